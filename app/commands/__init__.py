@@ -1,0 +1,1 @@
+"""Product commands: serve, users, apikeys."""

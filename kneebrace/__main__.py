@@ -1,0 +1,5 @@
+import sys
+
+from kneebrace.cli import main
+
+sys.exit(main())
