@@ -1,0 +1,384 @@
+"""The static knee-and-brace plant (thesis Ch. 3).
+
+For every sample the tibia sits where the knee's laxity load balances the external load plus the
+brace load (thesis Sec. 3.1: the Simulink model is treated as static):
+
+.. math::
+
+    F_{lax}(x, \\theta) = F_{ext} + F_{brace}(x, \\varphi, \\theta, f_m, f_l), \\qquad
+    T_{lax}(\\varphi, \\theta) = T_{ext} + T_{brace}(x, \\varphi, \\theta, f_m, f_l)
+
+solved for three knees under identical loads and flexion: ACL intact, ACL deficient, and ACL
+deficient with the brace. The two unbraced knees need no solve: they are the laxity model's
+compliance curves evaluated at the external load. The braced knee is a 2x2 nonlinear system
+(the PAM lines of action move with the tibia), solved by a vectorized Newton iteration started
+from the unbraced deficient knee.
+
+Loads beyond the operating range. External loads must lie within AP +-400 N and IE
++-12 500 N*mm (thesis Sec. 3.7; :class:`~kneebrace.errors.OperatingRangeError` otherwise). The
+brace adds up to ``2 * f_max`` of posterior pull, so the *total* load on a braced knee can leave
+that range for a moment (a -400 N posterior gait peak plus 160 N of pull). There the plant
+continues each laxity curve linearly with its end-of-range compliance (monotone, C1) and flags
+the samples in :attr:`PlantState.outside_operating_range`, instead of raising mid-run or
+clipping the load. This departure is listed in ``docs/model.md``.
+
+Examples
+--------
+A linear knee (1 mm per 10 N, 1 deg per 1000 N*mm) with a brace that pulls straight back:
+
+>>> import numpy as np
+>>> from kneebrace.plant import KneeBracePlant, LinearKnee, LinearBrace
+>>> knee = LinearKnee(ap_stiffness_n_per_mm=10.0, ie_stiffness_nmm_per_deg=1000.0)
+>>> plant = KneeBracePlant(intact=knee, deficient=knee, brace=LinearBrace(lever_arm_mm=50.0))
+>>> state = plant.solve(30.0, 100.0, 0.0, 20.0, 20.0)
+>>> float(state.deficient_ap_mm), float(state.braced_ap_mm)
+(10.0, 6.0)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from kneebrace.conventions import (
+    AP_LOAD_LIMIT_N,
+    FLEXION_MAX_DEG,
+    FLEXION_MIN_DEG,
+    IE_TORQUE_LIMIT_NMM,
+)
+from kneebrace.errors import OperatingRangeError
+
+ArrayLike = npt.ArrayLike
+Array = npt.NDArray[np.float64]
+
+
+class LaxityModel(Protocol):
+    """What the plant needs of a fitted knee (see :class:`kneebrace.laxity.KneeLaxityModel`)."""
+
+    def ap_displacement_mm(self, ap_force_n: ArrayLike, flexion_deg: ArrayLike) -> Array: ...
+
+    def ie_rotation_deg(self, ie_torque_nmm: ArrayLike, flexion_deg: ArrayLike) -> Array: ...
+
+    def ap_compliance_mm_per_n(self, ap_force_n: ArrayLike, flexion_deg: ArrayLike) -> Array: ...
+
+    def ie_compliance_deg_per_nmm(
+        self, ie_torque_nmm: ArrayLike, flexion_deg: ArrayLike
+    ) -> Array: ...
+
+
+class BraceModel(Protocol):
+    """Brace loads on the tibia for given pose and PAM forces (see :mod:`kneebrace.geometry`)."""
+
+    def loads(
+        self,
+        flexion_deg: Array,
+        ap_displacement_mm: Array,
+        ie_rotation_deg: Array,
+        f_medial_n: Array,
+        f_lateral_n: Array,
+    ) -> tuple[Array, Array]: ...
+
+
+@dataclass(frozen=True)
+class LinearKnee:
+    """An analytic knee with constant stiffness: the test case with a known equilibrium.
+
+    Attributes
+    ----------
+    ap_stiffness_n_per_mm:
+        AP stiffness in N/mm, > 0.
+    ie_stiffness_nmm_per_deg:
+        IE stiffness in N*mm/deg, > 0.
+    ap_offset_mm, ie_offset_deg:
+        Displacement at zero load (mm, deg).
+    """
+
+    ap_stiffness_n_per_mm: float
+    ie_stiffness_nmm_per_deg: float
+    ap_offset_mm: float = 0.0
+    ie_offset_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (self.ap_stiffness_n_per_mm > 0 and self.ie_stiffness_nmm_per_deg > 0):
+            raise ValueError("LinearKnee stiffnesses must be positive")
+
+    def ap_displacement_mm(self, ap_force_n: ArrayLike, flexion_deg: ArrayLike) -> Array:
+        force = np.asarray(ap_force_n, dtype=float)
+        return (
+            self.ap_offset_mm
+            + force / self.ap_stiffness_n_per_mm
+            + 0.0 * np.asarray(flexion_deg, dtype=float)
+        )
+
+    def ie_rotation_deg(self, ie_torque_nmm: ArrayLike, flexion_deg: ArrayLike) -> Array:
+        torque = np.asarray(ie_torque_nmm, dtype=float)
+        return (
+            self.ie_offset_deg
+            + torque / self.ie_stiffness_nmm_per_deg
+            + 0.0 * np.asarray(flexion_deg, dtype=float)
+        )
+
+    def ap_compliance_mm_per_n(self, ap_force_n: ArrayLike, flexion_deg: ArrayLike) -> Array:
+        shape = np.broadcast_shapes(np.shape(ap_force_n), np.shape(flexion_deg))
+        return np.full(shape, 1.0 / self.ap_stiffness_n_per_mm)
+
+    def ie_compliance_deg_per_nmm(self, ie_torque_nmm: ArrayLike, flexion_deg: ArrayLike) -> Array:
+        shape = np.broadcast_shapes(np.shape(ie_torque_nmm), np.shape(flexion_deg))
+        return np.full(shape, 1.0 / self.ie_stiffness_nmm_per_deg)
+
+
+@dataclass(frozen=True)
+class LinearBrace:
+    """An analytic brace whose PAMs pull straight back at a fixed lever arm.
+
+    AP load = -(f_medial + f_lateral) N (posterior); IE torque =
+    lever_arm_mm * (f_medial - f_lateral) N*mm (internal when the medial PAM pulls harder).
+
+    Attributes
+    ----------
+    lever_arm_mm:
+        Distance of each PAM's line of action from the tibia's long axis, mm.
+    """
+
+    lever_arm_mm: float
+
+    def loads(
+        self,
+        flexion_deg: Array,
+        ap_displacement_mm: Array,
+        ie_rotation_deg: Array,
+        f_medial_n: Array,
+        f_lateral_n: Array,
+    ) -> tuple[Array, Array]:
+        medial = np.asarray(f_medial_n, dtype=float)
+        lateral = np.asarray(f_lateral_n, dtype=float)
+        shape = np.broadcast_shapes(
+            np.shape(flexion_deg), np.shape(ap_displacement_mm), np.shape(ie_rotation_deg)
+        )
+        zero = np.zeros(shape)
+        return zero - (medial + lateral), zero + self.lever_arm_mm * (medial - lateral)
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """The three knees at each sample (arrays of one shape; units in the names)."""
+
+    intact_ap_mm: Array
+    intact_ie_deg: Array
+    deficient_ap_mm: Array
+    deficient_ie_deg: Array
+    braced_ap_mm: Array
+    braced_ie_deg: Array
+    brace_ap_force_n: Array
+    brace_ie_torque_nmm: Array
+    outside_operating_range: npt.NDArray[np.bool_]
+
+    def as_dict(self) -> dict[str, Array]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+class _ExtendedKnee:
+    """A laxity model continued linearly (C1) beyond the operating range; see module doc."""
+
+    def __init__(self, model: LaxityModel) -> None:
+        self.model = model
+
+    def ap(self, force: Array, flexion: Array) -> tuple[Array, Array, npt.NDArray[np.bool_]]:
+        return self._evaluate(
+            force,
+            flexion,
+            AP_LOAD_LIMIT_N,
+            self.model.ap_displacement_mm,
+            self.model.ap_compliance_mm_per_n,
+        )
+
+    def ie(self, torque: Array, flexion: Array) -> tuple[Array, Array, npt.NDArray[np.bool_]]:
+        return self._evaluate(
+            torque,
+            flexion,
+            IE_TORQUE_LIMIT_NMM,
+            self.model.ie_rotation_deg,
+            self.model.ie_compliance_deg_per_nmm,
+        )
+
+    @staticmethod
+    def _evaluate(
+        load: Array, flexion: Array, limit: float, curve, compliance
+    ) -> tuple[Array, Array, npt.NDArray[np.bool_]]:
+        clipped = np.clip(load, -limit, limit)
+        outside = clipped != load
+        displacement = curve(clipped, flexion)
+        slope = compliance(clipped, flexion)
+        if np.any(outside):
+            displacement = displacement + slope * (load - clipped)
+        return displacement, slope, outside
+
+
+def check_operating_range(
+    flexion_deg: Array, ap_force_n: Array, ie_torque_nmm: Array, *, what: str = "external load"
+) -> None:
+    """Raise :class:`OperatingRangeError` naming the first offending sample, if any."""
+    checks = (
+        ("flexion_deg", flexion_deg, FLEXION_MIN_DEG, FLEXION_MAX_DEG, "deg"),
+        ("ap_force_n", ap_force_n, -AP_LOAD_LIMIT_N, AP_LOAD_LIMIT_N, "N"),
+        ("ie_torque_nmm", ie_torque_nmm, -IE_TORQUE_LIMIT_NMM, IE_TORQUE_LIMIT_NMM, "N*mm"),
+    )
+    for name, values, low, high, unit in checks:
+        values = np.asarray(values, dtype=float)
+        bad = ~np.isfinite(values) | (values < low) | (values > high)
+        if np.any(bad):
+            index = int(np.flatnonzero(bad.ravel())[0])
+            value = float(values.ravel()[index])
+            raise OperatingRangeError(
+                f"{what}: {name} = {value:g} {unit} at sample {index} is outside the model's "
+                f"operating range [{low:g}, {high:g}] {unit} (thesis Sec. 3.7)"
+            )
+
+
+class KneeBracePlant:
+    """ACL intact, ACL deficient and braced ACL deficient knee under identical loads.
+
+    Parameters
+    ----------
+    intact, deficient:
+        Fitted laxity models (:class:`kneebrace.laxity.KneeLaxityModel` or any
+        :class:`LaxityModel`).
+    brace:
+        The brace (:class:`kneebrace.geometry.BraceGeometry` wrapped by
+        :func:`kneebrace.geometry.as_brace_model`, or any :class:`BraceModel`).
+    tolerance_mm, tolerance_deg:
+        Newton stops when both residuals are below these (mm, deg).
+    max_iterations:
+        Newton iteration cap; a sample that has not converged by then raises RuntimeError.
+    """
+
+    def __init__(
+        self,
+        *,
+        intact: LaxityModel,
+        deficient: LaxityModel,
+        brace: BraceModel,
+        tolerance_mm: float = 1e-7,
+        tolerance_deg: float = 1e-7,
+        max_iterations: int = 30,
+    ) -> None:
+        self.intact = intact
+        self.deficient = deficient
+        self.brace = brace
+        self._intact = _ExtendedKnee(intact)
+        self._deficient = _ExtendedKnee(deficient)
+        self.tolerance_mm = tolerance_mm
+        self.tolerance_deg = tolerance_deg
+        self.max_iterations = max_iterations
+
+    def solve(
+        self,
+        flexion_deg: ArrayLike,
+        ap_force_n: ArrayLike,
+        ie_torque_nmm: ArrayLike,
+        f_medial_n: ArrayLike,
+        f_lateral_n: ArrayLike,
+    ) -> PlantState:
+        """Static equilibrium of the three knees, vectorized over samples.
+
+        Parameters
+        ----------
+        flexion_deg:
+            Knee flexion, deg, within 0-90.
+        ap_force_n, ie_torque_nmm:
+            External AP load (N, + anterior) and IE torque (N*mm, + internal), within the
+            operating range.
+        f_medial_n, f_lateral_n:
+            PAM forces (N, >= 0) acting on the braced knee.
+        """
+        flexion, ap_force, ie_torque, medial, lateral = np.broadcast_arrays(
+            *(
+                np.asarray(v, dtype=float)
+                for v in (flexion_deg, ap_force_n, ie_torque_nmm, f_medial_n, f_lateral_n)
+            )
+        )
+        check_operating_range(flexion, ap_force, ie_torque)
+        if not (np.all(np.isfinite(medial)) and np.all(np.isfinite(lateral))):
+            raise ValueError("PAM forces must be finite")
+        if np.any(medial < 0) or np.any(lateral < 0):
+            raise ValueError("PAM forces pull only: f_medial_n and f_lateral_n must be >= 0")
+
+        intact_ap, _, _ = self._intact.ap(ap_force, flexion)
+        intact_ie, _, _ = self._intact.ie(ie_torque, flexion)
+        deficient_ap, _, _ = self._deficient.ap(ap_force, flexion)
+        deficient_ie, _, _ = self._deficient.ie(ie_torque, flexion)
+        braced_ap, braced_ie, brace_ap, brace_ie, outside = self._solve_braced(
+            flexion, ap_force, ie_torque, medial, lateral, deficient_ap, deficient_ie
+        )
+        return PlantState(
+            intact_ap_mm=intact_ap,
+            intact_ie_deg=intact_ie,
+            deficient_ap_mm=deficient_ap,
+            deficient_ie_deg=deficient_ie,
+            braced_ap_mm=braced_ap,
+            braced_ie_deg=braced_ie,
+            brace_ap_force_n=brace_ap,
+            brace_ie_torque_nmm=brace_ie,
+            outside_operating_range=outside,
+        )
+
+    def solve_braced(
+        self,
+        flexion_deg: ArrayLike,
+        ap_force_n: ArrayLike,
+        ie_torque_nmm: ArrayLike,
+        f_medial_n: ArrayLike,
+        f_lateral_n: ArrayLike,
+    ) -> tuple[Array, Array]:
+        """Only the braced knee: ``(ap_displacement_mm, ie_rotation_deg)``."""
+        flexion, ap_force, ie_torque, medial, lateral = np.broadcast_arrays(
+            *(
+                np.asarray(v, dtype=float)
+                for v in (flexion_deg, ap_force_n, ie_torque_nmm, f_medial_n, f_lateral_n)
+            )
+        )
+        x0, _, _ = self._deficient.ap(ap_force, flexion)
+        phi0, _, _ = self._deficient.ie(ie_torque, flexion)
+        ap, ie, _, _, _ = self._solve_braced(
+            flexion, ap_force, ie_torque, medial, lateral, x0, phi0
+        )
+        return ap, ie
+
+    def _solve_braced(
+        self,
+        flexion: Array,
+        ap_force: Array,
+        ie_torque: Array,
+        medial: Array,
+        lateral: Array,
+        x: Array,
+        phi: Array,
+    ) -> tuple[Array, Array, Array, Array, npt.NDArray[np.bool_]]:
+        # Newton on r(x, phi) = (x - X(F_ext + F_b), phi - PHI(T_ext + T_b)); Jacobian from the
+        # laxity compliances and finite-difference partials of the brace loads.
+        step_mm, step_deg = 1e-4, 1e-4
+        x = np.array(x, dtype=float, copy=True)
+        phi = np.array(phi, dtype=float, copy=True)
+        for _ in range(self.max_iterations):
+            brace_ap, brace_ie = self.brace.loads(flexion, x, phi, medial, lateral)
+            x_new, cx, out_ap = self._deficient.ap(ap_force + brace_ap, flexion)
+            phi_new, cphi, out_ie = self._deficient.ie(ie_torque + brace_ie, flexion)
+            r1 = x - x_new
+            r2 = phi - phi_new
+            if np.all(np.abs(r1) < self.tolerance_mm) and np.all(np.abs(r2) < self.tolerance_deg):
+                return x, phi, brace_ap, brace_ie, out_ap | out_ie
+            ap_dx, ie_dx = self.brace.loads(flexion, x + step_mm, phi, medial, lateral)
+            ap_dphi, ie_dphi = self.brace.loads(flexion, x, phi + step_deg, medial, lateral)
+            j11 = 1.0 - cx * (ap_dx - brace_ap) / step_mm
+            j12 = -cx * (ap_dphi - brace_ap) / step_deg
+            j21 = -cphi * (ie_dx - brace_ie) / step_mm
+            j22 = 1.0 - cphi * (ie_dphi - brace_ie) / step_deg
+            det = j11 * j22 - j12 * j21
+            x = x - (j22 * r1 - j12 * r2) / det
+            phi = phi - (-j21 * r1 + j11 * r2) / det
+        raise RuntimeError(
+            f"braced-knee equilibrium did not converge in {self.max_iterations} iterations"
+        )
