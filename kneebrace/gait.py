@@ -1,0 +1,680 @@
+"""Gait profiles: the normative walking profile and stride detection (thesis Sec. 3.3.2, 3.5, 4.3).
+
+The thesis drives the knee model with the knee flexion of Bovi et al. (2011, adult, natural
+speed; Sec. 3.3.2) and the AP force and IE torque of OrthoLoad patient K1L walking at 4 km/h
+(file ``k1l_180908_1_15p``), given in %BW and scaled to the 87.5 kg body weight of cadaver
+C926B_R (Sec. 4.3, Fig. 4.3). Neither data set ships with this project, so
+:func:`normative_gait` *synthesizes* a profile with the same published features:
+
+* flexion is a truncated Fourier series (10 harmonics) through the key points in
+  :data:`FLEXION_KEY_POINTS` (heel strike about 5 deg, loading-response peak 17.5 deg at 13.5 %,
+  mid-stance minimum 5 deg at 40 %, swing peak 60 deg at 71.5 %; Perry & Burnfield 2010,
+  Winter 2009, Bovi et al. 2011);
+* AP force and IE torque are sums of periodic smooth bumps (C-infinity, compact support) whose
+  extremes reproduce the thesis's values for 87.5 kg (Sec. 3.7: AP -400 N posterior to +100 N
+  anterior, IE -4 500 N*mm external to +10 200 N*mm internal), expressed in %BW and %BW*m like
+  OrthoLoad, so that they scale linearly with body weight. The *timing* of the load peaks is our
+  synthesis, not measured data (see ``docs/gait.md``).
+
+Because the loads scale linearly with body weight, patients heavier than
+:func:`normative_max_body_weight_kg` (about 87.5 kg) exceed the model's +-400 N AP operating range
+(Sec. 3.7); :meth:`GaitProfile.check_operating_range` reports this before the plant refuses.
+
+The thesis sets the ILC iteration time by hand (Ch. 7 lists gait-cycle detection as missing);
+:func:`estimate_stride_time_s` and :func:`detect_heel_strikes` estimate it from flexion.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import IO, Final
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+from scipy import optimize, signal
+from scipy.interpolate import PchipInterpolator
+
+from kneebrace.conventions import (
+    AP_LOAD_LIMIT_N,
+    DEFAULT_BODY_WEIGHT_KG,
+    FLEXION_MAX_DEG,
+    FLEXION_MIN_DEG,
+    GRAVITY_M_PER_S2,
+    IE_TORQUE_LIMIT_NMM,
+)
+from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
+
+FloatArray = npt.NDArray[np.float64]
+
+#: CSV columns of a gait profile, in order.
+GAIT_COLUMNS: Final = ("time_s", "gait_phase_pct", "flexion_deg", "ap_force_n", "ie_torque_nmm")
+
+#: Knee flexion key points (gait phase %, flexion deg) of the normative profile. Heel strike at
+#: 0 %, loading-response peak at 13.5 %, mid-stance minimum at 40 %, toe-off near 60 % with about
+#: 38 deg, swing peak at 71.5 %, terminal-swing extension before the next heel strike (Perry &
+#: Burnfield 2010; Winter 2009; Bovi et al. 2011 as used in thesis Sec. 3.3.2 / Fig. 3.5).
+FLEXION_KEY_POINTS: Final = (
+    (0.0, 5.0),
+    (5.0, 10.0),
+    (13.5, 17.5),
+    (20.0, 14.5),
+    (30.0, 7.5),
+    (40.0, 5.0),
+    (50.0, 9.0),
+    (60.0, 38.0),
+    (65.0, 51.0),
+    (71.5, 60.0),
+    (80.0, 49.0),
+    (87.0, 28.0),
+    (93.0, 11.0),
+    (97.0, 4.5),
+)
+
+#: Harmonics kept in the flexion Fourier series (enough to hold every key point within 0.5 deg).
+FLEXION_HARMONICS: Final = 10
+
+#: AP force extremes in %BW (positive anterior): the thesis values for 87.5 kg (Sec. 3.7, -400 N
+#: and +100 N) divided by 87.5 kg * 9.81 m/s^2, to 4 significant digits. The posterior peak is
+#: rounded toward zero so that the default patient stays inside the +-400 N operating range.
+AP_POSTERIOR_PEAK_PCT_BW: Final = -46.59
+AP_ANTERIOR_PEAK_PCT_BW: Final = 11.65
+
+#: IE torque extremes in %BW*m (OrthoLoad's unit: torque / body weight in N * 100, in N*m;
+#: positive internal): thesis Sec. 3.7, -4 500 and +10 200 N*mm for 87.5 kg.
+IE_EXTERNAL_PEAK_PCT_BW_M: Final = -0.5242
+IE_INTERNAL_PEAK_PCT_BW_M: Final = 1.188
+
+#: Load bumps (centre %, half-width %, relative amplitude), our synthesis of the stance pattern.
+#: AP: a short anterior shear at loading response, then a posterior shear through mid and terminal
+#: stance with its largest value in terminal stance; no load in swing.
+AP_ANTERIOR_BUMPS: Final = ((6.0, 6.0, 1.0),)
+AP_POSTERIOR_BUMPS: Final = ((25.0, 13.0, 0.55), (46.0, 14.0, 1.0))
+#: IE: external torque in early stance, internal torque in terminal stance (the larger peak,
+#: Bergmann et al. 2014 report about 10.5 N*m around the stem in walking), none in swing.
+IE_EXTERNAL_BUMPS: Final = ((14.0, 12.0, 1.0),)
+IE_INTERNAL_BUMPS: Final = ((45.0, 15.0, 1.0),)
+
+
+def body_weight_n(body_weight_kg: float) -> float:
+    """Body weight in N (``kg * 9.81``), the reference of OrthoLoad's %BW."""
+    return float(body_weight_kg) * GRAVITY_M_PER_S2
+
+
+def _wrapped_phase_fraction(phase_pct: npt.ArrayLike) -> FloatArray:
+    return np.mod(np.asarray(phase_pct, dtype=float) / 100.0, 1.0)
+
+
+def smooth_bump(x: npt.ArrayLike) -> FloatArray:
+    """The C-infinity bump ``exp(1 - 1 / (1 - x^2))`` for ``|x| < 1``, else 0; peak 1 at 0.
+
+    Examples
+    --------
+    >>> [float(v) for v in smooth_bump([0.0, 1.0, -2.0])]
+    [1.0, 0.0, 0.0]
+    """
+    x = np.asarray(x, dtype=float)
+    out = np.zeros_like(x)
+    inside = np.abs(x) < 1.0
+    out[inside] = np.exp(1.0 - 1.0 / (1.0 - x[inside] ** 2))
+    return out
+
+
+def _bump_sum(
+    phase_pct: npt.ArrayLike, bumps: tuple[tuple[float, float, float], ...]
+) -> FloatArray:
+    """Sum of periodic bumps over the stride (distance wrapped to [-50, 50) %)."""
+    phase = np.asarray(phase_pct, dtype=float)
+    total = np.zeros_like(phase)
+    for centre_pct, half_width_pct, amplitude in bumps:
+        distance = np.mod(phase - centre_pct + 50.0, 100.0) - 50.0
+        total = total + amplitude * smooth_bump(distance / half_width_pct)
+    return total
+
+
+@lru_cache(maxsize=1)
+def _flexion_fourier_coefficients() -> tuple[FloatArray, FloatArray]:
+    """Cosine and sine coefficients of the flexion series: least-squares projection of a
+    periodic shape-preserving (PCHIP) curve through :data:`FLEXION_KEY_POINTS`."""
+    points = np.asarray(FLEXION_KEY_POINTS, dtype=float)
+    phases = np.concatenate([points[:, 0] - 100.0, points[:, 0], points[:, 0] + 100.0])
+    curve = PchipInterpolator(phases, np.tile(points[:, 1], 3))
+    n_samples = 4096
+    spectrum = np.fft.rfft(curve(np.arange(n_samples) * 100.0 / n_samples)) / n_samples
+    k = FLEXION_HARMONICS + 1
+    cosine = 2.0 * spectrum[:k].real
+    cosine[0] /= 2.0
+    sine = -2.0 * spectrum[:k].imag
+    return cosine, sine
+
+
+def _normalized_extreme(bumps: tuple[tuple[float, float, float], ...]) -> float:
+    """Largest value of a bump sum over the stride (grid search refined by Brent's method)."""
+    grid = np.linspace(0.0, 100.0, 20001)
+    values = _bump_sum(grid, bumps)
+    i = int(np.argmax(values))
+    result = optimize.minimize_scalar(
+        lambda p: -float(_bump_sum(np.array([p]), bumps)[0]),
+        bounds=(grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]),
+        method="bounded",
+        options={"xatol": 1e-10},
+    )
+    return max(float(values[i]), -float(result.fun))
+
+
+@lru_cache(maxsize=1)
+def _load_peak_normalizers() -> tuple[float, float, float, float]:
+    return (
+        _normalized_extreme(AP_ANTERIOR_BUMPS),
+        _normalized_extreme(AP_POSTERIOR_BUMPS),
+        _normalized_extreme(IE_EXTERNAL_BUMPS),
+        _normalized_extreme(IE_INTERNAL_BUMPS),
+    )
+
+
+def normative_flexion_deg(gait_phase_pct: npt.ArrayLike) -> FloatArray:
+    """Normative knee flexion (deg) at a gait phase (%, heel strike at 0; periodic).
+
+    Examples
+    --------
+    >>> round(float(normative_flexion_deg(40.0)))
+    5
+    """
+    cosine, sine = _flexion_fourier_coefficients()
+    angle = 2.0 * np.pi * _wrapped_phase_fraction(gait_phase_pct)
+    k = np.arange(cosine.size)
+    angles = np.multiply.outer(angle, k)
+    return np.asarray(np.cos(angles) @ cosine + np.sin(angles) @ sine, dtype=float)
+
+
+def normative_ap_force_pct_bw(gait_phase_pct: npt.ArrayLike) -> FloatArray:
+    """Normative AP force in %BW (positive anterior) at a gait phase (%)."""
+    anterior, posterior, _, _ = _load_peak_normalizers()
+    anterior_shape = _bump_sum(gait_phase_pct, AP_ANTERIOR_BUMPS) / anterior
+    posterior_shape = _bump_sum(gait_phase_pct, AP_POSTERIOR_BUMPS) / posterior
+    # each shape peaks at exactly 1 and the two never overlap, so the extremes are the constants
+    return AP_ANTERIOR_PEAK_PCT_BW * anterior_shape + AP_POSTERIOR_PEAK_PCT_BW * posterior_shape
+
+
+def normative_ie_torque_pct_bw_m(gait_phase_pct: npt.ArrayLike) -> FloatArray:
+    """Normative IE torque in %BW*m (positive internal) at a gait phase (%)."""
+    _, _, external, internal = _load_peak_normalizers()
+    external_shape = _bump_sum(gait_phase_pct, IE_EXTERNAL_BUMPS) / external
+    internal_shape = _bump_sum(gait_phase_pct, IE_INTERNAL_BUMPS) / internal
+    return IE_EXTERNAL_PEAK_PCT_BW_M * external_shape + IE_INTERNAL_PEAK_PCT_BW_M * internal_shape
+
+
+def pct_bw_to_n(pct_bw: npt.ArrayLike, body_weight_kg: float) -> FloatArray:
+    """Force in %BW to N."""
+    return np.asarray(pct_bw, dtype=float) / 100.0 * body_weight_n(body_weight_kg)
+
+
+def pct_bw_m_to_nmm(pct_bw_m: npt.ArrayLike, body_weight_kg: float) -> FloatArray:
+    """Torque in %BW*m (OrthoLoad: N*m per N of body weight, times 100) to N*mm."""
+    return np.asarray(pct_bw_m, dtype=float) / 100.0 * body_weight_n(body_weight_kg) * 1000.0
+
+
+def normative_at_phase(
+    gait_phase_pct: npt.ArrayLike, *, body_weight_kg: float = DEFAULT_BODY_WEIGHT_KG
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Normative ``(flexion_deg, ap_force_n, ie_torque_nmm)`` at gait phases (%).
+
+    Examples
+    --------
+    >>> flexion, ap, ie = normative_at_phase([0.0, 90.0])
+    >>> [round(float(v)) for v in ap]      # no AP load at heel strike and in swing
+    [0, 0]
+    """
+    phase = np.asarray(gait_phase_pct, dtype=float)
+    return (
+        normative_flexion_deg(phase),
+        pct_bw_to_n(normative_ap_force_pct_bw(phase), body_weight_kg),
+        pct_bw_m_to_nmm(normative_ie_torque_pct_bw_m(phase), body_weight_kg),
+    )
+
+
+def normative_max_body_weight_kg() -> float:
+    """Heaviest body weight (kg) whose normative loads stay inside the operating range."""
+    ap_per_kg = abs(AP_POSTERIOR_PEAK_PCT_BW) / 100.0 * GRAVITY_M_PER_S2
+    ie_per_kg = IE_INTERNAL_PEAK_PCT_BW_M / 100.0 * GRAVITY_M_PER_S2 * 1000.0
+    return min(AP_LOAD_LIMIT_N / ap_per_kg, IE_TORQUE_LIMIT_NMM / ie_per_kg)
+
+
+def _read_only(values: npt.ArrayLike, name: str) -> FloatArray:
+    array = np.array(values, dtype=float)
+    if array.ndim != 1:
+        raise ValueError(f"{name} must be one-dimensional, got shape {array.shape}")
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True)
+class GaitProfile:
+    """Time series that drive the knee model during gait (thesis Sec. 3.3.2, 3.5, 4.3).
+
+    All arrays are one-dimensional, float64, read-only and of the same length.
+    """
+
+    time_s: FloatArray
+    """Sample times in s, uniform and strictly increasing."""
+    gait_phase_pct: FloatArray
+    """Gait phase in % of the stride, 0 at heel strike, in [0, 100); NaN only where the stride
+    is unknown (``stride_time_s is None``)."""
+    flexion_deg: FloatArray
+    """Knee flexion in deg, 0 = full extension."""
+    ap_force_n: FloatArray
+    """External AP force on the tibia in N, positive anterior."""
+    ie_torque_nmm: FloatArray
+    """External IE torque on the tibia in N*mm, positive internal."""
+    rate_hz: float
+    """Sample rate in Hz (> 0); ``time_s`` steps by ``1 / rate_hz``."""
+    stride_time_s: float | None
+    """Stride (gait cycle) duration in s (> 0), or None if unknown."""
+    body_weight_kg: float | None
+    """Body weight in kg (> 0) the loads were scaled with, or None if unknown."""
+    source: str = field(default="")
+    """Where the profile comes from, e.g. ``"normative"`` or a file name."""
+
+    def __post_init__(self) -> None:
+        for name in GAIT_COLUMNS:
+            object.__setattr__(self, name, _read_only(getattr(self, name), name))
+        n = self.time_s.size
+        if n < 2:
+            raise ValueError(f"a gait profile needs at least 2 samples, got {n}")
+        for name in GAIT_COLUMNS:
+            if getattr(self, name).size != n:
+                raise ValueError(f"{name} has {getattr(self, name).size} samples, time_s has {n}")
+        for name in ("time_s", "flexion_deg", "ap_force_n", "ie_torque_nmm"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"{name} contains non-finite values")
+        if not np.all(np.diff(self.time_s) > 0):
+            raise ValueError("time_s must be strictly increasing")
+        if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
+        step = np.diff(self.time_s)
+        if not np.allclose(step, 1.0 / self.rate_hz, rtol=1e-6, atol=1e-9):
+            raise ValueError("time_s must be a uniform grid with step 1 / rate_hz")
+        if self.stride_time_s is not None and not (
+            np.isfinite(self.stride_time_s) and self.stride_time_s > 0
+        ):
+            raise ValueError(f"stride_time_s must be positive or None, got {self.stride_time_s}")
+        if self.body_weight_kg is not None and not (
+            np.isfinite(self.body_weight_kg) and self.body_weight_kg > 0
+        ):
+            raise ValueError(f"body_weight_kg must be positive or None, got {self.body_weight_kg}")
+        phase = self.gait_phase_pct
+        if self.stride_time_s is None:
+            if not (np.all(np.isnan(phase)) or np.all(np.isfinite(phase))):
+                raise ValueError("gait_phase_pct must be all NaN or all finite")
+        elif not np.all(np.isfinite(phase)):
+            raise ValueError("gait_phase_pct must be finite when stride_time_s is known")
+        finite = phase[np.isfinite(phase)]
+        if np.any((finite < 0) | (finite >= 100)):
+            raise ValueError("gait_phase_pct must lie in [0, 100)")
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples."""
+        return int(self.time_s.size)
+
+    def to_dataframe(self) -> pd.DataFrame:
+        """The profile as a DataFrame with the columns of :data:`GAIT_COLUMNS`."""
+        return pd.DataFrame({name: np.array(getattr(self, name)) for name in GAIT_COLUMNS})
+
+    def write_csv(self, path_or_buffer: str | os.PathLike[str] | IO[str]) -> None:
+        """Write the profile as CSV (columns :data:`GAIT_COLUMNS`; unknown phase left empty)."""
+        self.to_dataframe().to_csv(path_or_buffer, index=False, float_format="%.10g")
+
+    def stride_indices(self) -> npt.NDArray[np.intp]:
+        """Sample indices where a stride starts (heel strike): where the phase wraps to 0, and
+        sample 0 if the profile starts exactly at heel strike.
+
+        Examples
+        --------
+        >>> normative_gait(duration_s=3.0, rate_hz=100.0, stride_time_s=1.0).stride_indices()
+        array([  0, 100, 200, 300])
+        """
+        phase = self.gait_phase_pct
+        if not np.all(np.isfinite(phase)):
+            raise ValueError("the gait phase is unknown (no stride time); strides cannot be found")
+        starts = np.flatnonzero(np.diff(phase) < 0) + 1
+        if phase[0] == 0.0:
+            starts = np.concatenate([[0], starts])
+        return starts.astype(np.intp)
+
+    def cycle_index(self) -> npt.NDArray[np.intp]:
+        """Stride number of every sample (0 for the first, possibly partial, stride)."""
+        phase = self.gait_phase_pct
+        if not np.all(np.isfinite(phase)):
+            raise ValueError("the gait phase is unknown (no stride time); strides cannot be found")
+        wraps = np.concatenate([[0], (np.diff(phase) < 0).astype(np.intp)])
+        return np.cumsum(wraps).astype(np.intp)
+
+    def check_operating_range(self) -> None:
+        """Raise :class:`OperatingRangeError` if any sample is outside the model's operating
+        range (flexion 0-90 deg, AP +-400 N, IE +-12 500 N*mm; thesis Sec. 3.7).
+
+        The normative loads scale linearly with body weight; the message names the heaviest body
+        weight at which this profile's loads would fit.
+        """
+        checks = (
+            ("flexion_deg", self.flexion_deg, FLEXION_MIN_DEG, FLEXION_MAX_DEG, "deg"),
+            ("ap_force_n", self.ap_force_n, -AP_LOAD_LIMIT_N, AP_LOAD_LIMIT_N, "N"),
+            (
+                "ie_torque_nmm",
+                self.ie_torque_nmm,
+                -IE_TORQUE_LIMIT_NMM,
+                IE_TORQUE_LIMIT_NMM,
+                "N*mm",
+            ),
+        )
+        messages = []
+        for name, values, low, high, unit in checks:
+            bad = (values < low) | (values > high)
+            if not np.any(bad):
+                continue
+            i = int(np.argmax(np.abs(values) * bad))
+            message = (
+                f"{name} = {values[i]:.6g} {unit} at t = {self.time_s[i]:.6g} s is outside "
+                f"[{low:g}, {high:g}] {unit}"
+            )
+            if name != "flexion_deg" and self.body_weight_kg is not None:
+                limit = high if values[i] > 0 else -low
+                fit_kg = self.body_weight_kg * limit / abs(float(values[i]))
+                message += f" (loads scale with body weight: they fit up to {fit_kg:.1f} kg)"
+            messages.append(message)
+        if messages:
+            raise OperatingRangeError(
+                f"gait profile {self.source!r} leaves the model's operating range (thesis "
+                f"Sec. 3.7): " + "; ".join(messages)
+            )
+
+
+@dataclass(frozen=True)
+class NormativeGaitSpec:
+    """Options of :func:`normative_gait`, validated on construction."""
+
+    body_weight_kg: float = DEFAULT_BODY_WEIGHT_KG
+    """Body weight in kg, (0, 400]; loads scale linearly with it."""
+    duration_s: float = 12.0
+    """Duration in s, (0, 3600]; the last sample is at ``duration_s`` (Sec. 4.3 uses 12 s)."""
+    rate_hz: float = 1000.0
+    """Sample rate in Hz, [10, 100 000]."""
+    stride_time_s: float = 1.1
+    """Stride duration in s, [0.5, 3.0] (about 1.1 s at natural speed)."""
+
+    def __post_init__(self) -> None:
+        ranges = {
+            "body_weight_kg": (0.0, 400.0, False),
+            "duration_s": (0.0, 3600.0, False),
+            "rate_hz": (10.0, 100_000.0, True),
+            "stride_time_s": (0.5, 3.0, True),
+        }
+        for name, (low, high, low_inclusive) in ranges.items():
+            value = getattr(self, name)
+            ok = (
+                np.isfinite(value)
+                and value <= high
+                and (value >= low if low_inclusive else value > low)
+            )
+            if not ok:
+                bracket = "[" if low_inclusive else "("
+                raise ValueError(f"{name} = {value!r} is outside {bracket}{low:g}, {high:g}]")
+        if int(np.floor(self.duration_s * self.rate_hz + 1e-9)) < 1:
+            raise ValueError("duration_s * rate_hz must give at least 2 samples")
+
+
+def normative_gait(
+    *,
+    body_weight_kg: float = DEFAULT_BODY_WEIGHT_KG,
+    duration_s: float = 12.0,
+    rate_hz: float = 1000.0,
+    stride_time_s: float = 1.1,
+) -> GaitProfile:
+    """The default normative gait profile (synthesized; see module docstring and docs/gait.md).
+
+    Parameters
+    ----------
+    body_weight_kg:
+        Body weight in kg; AP force and IE torque are scaled linearly with it (thesis Sec. 4.3
+        scales OrthoLoad's %BW to 87.5 kg).
+    duration_s:
+        Duration in s; samples at ``0, 1/rate_hz, ..., duration_s``.
+    rate_hz:
+        Sample rate in Hz.
+    stride_time_s:
+        Stride duration in s; heel strike at ``t = 0, stride_time_s, ...``.
+
+    Returns
+    -------
+    GaitProfile
+        Periodic, C-infinity signals; ``source == "normative"``.
+
+    Examples
+    --------
+    >>> gait = normative_gait()
+    >>> round(float(gait.ap_force_n.min())), round(float(gait.ie_torque_nmm.max()))
+    (-400, 10197)
+    """
+    spec = NormativeGaitSpec(
+        body_weight_kg=body_weight_kg,
+        duration_s=duration_s,
+        rate_hz=rate_hz,
+        stride_time_s=stride_time_s,
+    )
+    n = int(np.floor(spec.duration_s * spec.rate_hz + 1e-9)) + 1
+    k = np.arange(n, dtype=float)
+    cycles = k / (spec.stride_time_s * spec.rate_hz)
+    fraction = np.clip(cycles - np.floor(cycles + 1e-9), 0.0, None)
+    phase_pct = fraction * 100.0
+    flexion, ap, ie = normative_at_phase(phase_pct, body_weight_kg=spec.body_weight_kg)
+    return GaitProfile(
+        time_s=k / spec.rate_hz,
+        gait_phase_pct=phase_pct,
+        flexion_deg=flexion,
+        ap_force_n=ap,
+        ie_torque_nmm=ie,
+        rate_hz=float(spec.rate_hz),
+        stride_time_s=float(spec.stride_time_s),
+        body_weight_kg=float(spec.body_weight_kg),
+        source="normative",
+    )
+
+
+# --- stride detection (thesis Ch. 7: gait-cycle detection is missing) -------------------------
+
+#: Low-pass cut-off (Hz) applied to flexion before peak detection (Winter 2009 uses about 6 Hz
+#: for gait kinematics).
+FLEXION_LOWPASS_HZ: Final = 6.0
+
+
+def _checked_flexion(flexion_deg: npt.ArrayLike, rate_hz: float) -> FloatArray:
+    x = np.asarray(flexion_deg, dtype=float)
+    if x.ndim != 1 or x.size < 3:
+        raise KneebraceDataError(DataProblem("flexion must be a 1-D signal of at least 3 samples"))
+    if not np.all(np.isfinite(x)):
+        raise KneebraceDataError(DataProblem("flexion contains non-finite values"))
+    if not (np.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+    return x
+
+
+def _lowpass(x: FloatArray, rate_hz: float) -> FloatArray:
+    if rate_hz <= 4.0 * FLEXION_LOWPASS_HZ or x.size < 40:
+        return x
+    sos = signal.butter(4, FLEXION_LOWPASS_HZ, fs=rate_hz, output="sos")
+    return np.asarray(signal.sosfiltfilt(sos, x), dtype=float)
+
+
+def _parabolic_offset(left: float, centre: float, right: float) -> float:
+    """Vertex offset (in samples, within +-0.5) of the parabola through three samples."""
+    denominator = left - 2.0 * centre + right
+    if denominator == 0.0:
+        return 0.0
+    return float(np.clip(0.5 * (left - right) / denominator, -0.5, 0.5))
+
+
+def estimate_stride_time_s(
+    flexion_deg: npt.ArrayLike,
+    rate_hz: float,
+    *,
+    min_stride_s: float = 0.5,
+    max_stride_s: float = 3.0,
+) -> float:
+    """Stride duration (s) of a knee flexion signal, by autocorrelation.
+
+    The lag of the highest autocorrelation peak in ``[min_stride_s, max_stride_s]`` (biased
+    estimate, which favours the fundamental over its multiples) is refined to a fraction of a
+    sample by minimizing the mean squared difference between the signal and its copy shifted by
+    the lag. Needs at least two strides of signal.
+
+    Parameters
+    ----------
+    flexion_deg:
+        Knee flexion in deg, uniformly sampled.
+    rate_hz:
+        Sample rate in Hz.
+    min_stride_s, max_stride_s:
+        Search range of the stride duration in s.
+
+    Raises
+    ------
+    KneebraceDataError
+        If the signal is too short or not periodic in the search range.
+
+    Examples
+    --------
+    >>> gait = normative_gait(duration_s=6.0, rate_hz=200.0, stride_time_s=1.25)
+    >>> round(estimate_stride_time_s(gait.flexion_deg, 200.0), 3)
+    1.25
+    """
+    x = _checked_flexion(flexion_deg, rate_hz)
+    x = x - x.mean()
+    n = x.size
+    energy = float(x @ x)
+    min_lag = max(int(np.floor(min_stride_s * rate_hz)), 2)
+    max_lag = min(int(np.ceil(max_stride_s * rate_hz)), n // 2)
+    if energy == 0.0 or max_lag <= min_lag + 1:
+        raise KneebraceDataError(
+            DataProblem(
+                f"flexion signal of {n / rate_hz:.3g} s is too short or constant to estimate a "
+                f"stride between {min_stride_s:g} and {max_stride_s:g} s (needs two strides)"
+            )
+        )
+    size = int(2 ** np.ceil(np.log2(2 * n)))
+    spectrum = np.fft.rfft(x, size)
+    biased = np.fft.irfft(spectrum * np.conj(spectrum), size)[:n] / energy
+    lags = np.arange(min_lag, max_lag + 1)
+    window = biased[min_lag - 1 : max_lag + 2]
+    is_peak = (window[1:-1] >= window[:-2]) & (window[1:-1] > window[2:])
+    if not np.any(is_peak):
+        raise KneebraceDataError(
+            DataProblem("no periodic gait found in the flexion signal (no autocorrelation peak)")
+        )
+    candidates = lags[is_peak]
+    best = int(candidates[np.argmax(biased[candidates])])
+    if biased[best] < 0.3:
+        raise KneebraceDataError(
+            DataProblem(
+                f"no periodic gait found in the flexion signal (autocorrelation {biased[best]:.2f})"
+            )
+        )
+    # sub-sample refinement: the lag that minimizes the mean squared difference between the
+    # signal and its shifted copy (linear interpolation); exact for a periodic signal, and
+    # unaffected by the mean or by white noise (which only adds a constant)
+    samples = np.arange(n, dtype=float)
+
+    def mean_squared_difference(lag: float) -> float:
+        overlap = samples[: n - int(np.ceil(lag))]
+        shifted = np.interp(overlap + lag, samples, x)
+        return float(np.mean((shifted - x[: overlap.size]) ** 2))
+
+    result = optimize.minimize_scalar(
+        mean_squared_difference,
+        bounds=(best - 1.0, best + 1.0),
+        method="bounded",
+        options={"xatol": 1e-4},
+    )
+    return float(result.x) / rate_hz
+
+
+def _swing_peak_times_s(x: FloatArray, rate_hz: float, stride_s: float) -> FloatArray:
+    """Times (s) of the swing peaks: maxima of the low-passed flexion, one per stride,
+    refined to a fraction of a sample by a parabola through the three highest samples."""
+    smooth = _lowpass(x, rate_hz)
+    span = float(np.percentile(smooth, 95) - np.percentile(smooth, 5))
+    peaks, _ = signal.find_peaks(
+        smooth, distance=max(int(0.6 * stride_s * rate_hz), 1), prominence=0.4 * span
+    )
+    peaks = peaks[(peaks > 0) & (peaks < x.size - 1)]
+    offsets = [_parabolic_offset(smooth[p - 1], smooth[p], smooth[p + 1]) for p in peaks]
+    return (peaks + np.asarray(offsets, dtype=float)) / rate_hz
+
+
+@lru_cache(maxsize=32)
+def _swing_peak_phase_fraction(rate_hz: float, stride_s: float) -> float:
+    """Phase (fraction of the stride) at which :func:`_swing_peak_times_s` finds the swing peak
+    of the normative profile at this rate and stride. Calibrating on the template removes the
+    small shift that low-pass filtering gives an asymmetric peak."""
+    n = int(np.ceil(4 * stride_s * rate_hz))
+    template = normative_flexion_deg(100.0 * np.arange(n) / (stride_s * rate_hz))
+    peak_times = _swing_peak_times_s(template, rate_hz, stride_s)
+    fractions = np.mod(peak_times / stride_s, 1.0)
+    return float(np.median(fractions))
+
+
+def detect_heel_strikes(
+    flexion_deg: npt.ArrayLike,
+    rate_hz: float,
+    *,
+    stride_time_s: float | None = None,
+) -> npt.NDArray[np.intp]:
+    """Sample indices of heel strikes in a knee flexion signal.
+
+    Swing peaks (the largest flexion of each stride) are found in the 6 Hz low-passed signal and
+    refined to sub-sample time by a parabola; each heel strike is placed where the normative
+    profile has it relative to the swing peak, ``(100 - 71.5) %`` of the local stride later
+    (and one before the first peak). This is our kinematic event rule (the thesis sets the cycle
+    by hand, Ch. 7); on measured data it is accurate to a few % of the stride.
+
+    Parameters
+    ----------
+    flexion_deg:
+        Knee flexion in deg, uniformly sampled.
+    rate_hz:
+        Sample rate in Hz.
+    stride_time_s:
+        Stride duration in s if known; otherwise :func:`estimate_stride_time_s` is used.
+
+    Returns
+    -------
+    numpy.ndarray
+        Increasing sample indices (nearest sample) inside the signal.
+
+    Examples
+    --------
+    >>> gait = normative_gait(duration_s=4.0, rate_hz=100.0, stride_time_s=1.0)
+    >>> detect_heel_strikes(gait.flexion_deg, 100.0)
+    array([  0, 100, 200, 300, 400])
+    """
+    x = _checked_flexion(flexion_deg, rate_hz)
+    stride = estimate_stride_time_s(x, rate_hz) if stride_time_s is None else float(stride_time_s)
+    if not (np.isfinite(stride) and stride > 0):
+        raise ValueError(f"stride_time_s must be positive, got {stride_time_s}")
+    peak_times = _swing_peak_times_s(x, rate_hz, stride)
+    if peak_times.size == 0:
+        return np.zeros(0, dtype=np.intp)
+    local_strides = np.full(peak_times.size, stride)
+    if peak_times.size > 1:
+        gaps = np.diff(peak_times)
+        plausible = np.abs(gaps / stride - 1.0) < 0.3
+        local_strides[:-1] = np.where(plausible, gaps, stride)
+    peak_fraction = _swing_peak_phase_fraction(float(rate_hz), round(stride, 4))
+    after_peak = 1.0 - peak_fraction
+    strikes_s = np.concatenate(
+        [[peak_times[0] - peak_fraction * stride], peak_times + after_peak * local_strides]
+    )
+    indices = np.rint(strikes_s * rate_hz).astype(np.intp)
+    return np.unique(indices[(indices >= 0) & (indices < x.size)])
