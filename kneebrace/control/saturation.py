@@ -48,6 +48,7 @@ fidelity to Appendix E.
 
 from __future__ import annotations
 
+import math
 from typing import overload
 
 import numpy as np
@@ -183,6 +184,73 @@ def _state_machine(
     return m_out, l_out, state
 
 
+def _state_machine_scalar(
+    m_in: float, l_in: float, r: float, f_min: float, f_max: float
+) -> tuple[float, float, int]:
+    """Appendix E for one sample in plain Python (the per-sample control loop's fast path).
+
+    Same branches and formulas as :func:`_state_machine`; the tests check both agree.
+    """
+    avg = m_in / 2.0 + l_in / 2.0
+    diff = abs(m_in - l_in)
+
+    def blend(keep_diff: float, keep_avg: float) -> float:
+        raw = (
+            keep_diff if r == 0.0 else keep_avg if r == 1.0 else (1 - r) * keep_diff + r * keep_avg
+        )
+        return min(f_max, max(f_min, raw))
+
+    def free_vs_max() -> float:
+        return blend(f_max - diff, avg - abs(f_max - avg))
+
+    def free_vs_min() -> float:
+        return blend(f_min + diff, avg + abs(f_min - avg))
+
+    m_ok = f_min <= m_in <= f_max
+    l_ok = f_min <= l_in <= f_max
+    if m_ok and l_ok:
+        return m_in, l_in, 0
+    if m_in > f_max and l_ok:
+        return f_max, free_vs_max(), 1
+    if m_in < f_min and l_ok:
+        return f_min, free_vs_min(), 2
+    if m_in > f_max and l_in < f_min:
+        if abs(m_in - f_max) >= abs(l_in - f_min):
+            return f_max, free_vs_max(), 3
+        return free_vs_min(), f_min, 4
+    if l_in > f_max and m_ok:
+        return free_vs_max(), f_max, 5
+    if l_in < f_min and m_ok:
+        return free_vs_min(), f_min, 6
+    if l_in > f_max and m_in < f_min:
+        if abs(l_in - f_max) >= abs(m_in - f_min):
+            return free_vs_max(), f_max, 7
+        return f_min, free_vs_min(), 8
+    if m_in > f_max and l_in > f_max:
+        if m_in > l_in:
+            return f_max, free_vs_max(), 9
+        if l_in > m_in:
+            return free_vs_max(), f_max, 10
+        return f_max, f_max, 11
+    if m_in < f_min and l_in < f_min:
+        if m_in < l_in:
+            return f_min, free_vs_min(), 12
+        if l_in < m_in:
+            return free_vs_min(), f_min, 13
+        return f_min, f_min, 14
+    return 0.0, 0.0, ERROR_STATE
+
+
+def _check_finite_and_weight(
+    f_medial: npt.ArrayLike, f_lateral: npt.ArrayLike, r: npt.ArrayLike
+) -> None:
+    for name, values in (("f_medial", f_medial), ("f_lateral", f_lateral), ("r", r)):
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"{name} contains NaN or inf; refusing to command the PAMs")
+    if np.any((np.asarray(r) < 0.0) | (np.asarray(r) > 1.0)):
+        raise ValueError(f"AP-IE prioritization weight r must be in [0, 1], got {r!r}")
+
+
 @overload
 def actuator_saturation_handler(
     f_medial: float, f_lateral: float, r: float, f_min: float = ..., f_max: float = ...
@@ -245,19 +313,24 @@ def actuator_saturation_handler(
     """
     f_min = float(f_min)
     f_max = float(f_max)
-    if not (np.isfinite(f_min) and np.isfinite(f_max)):
+    if not (math.isfinite(f_min) and math.isfinite(f_max)):
         raise ValueError(f"PAM force range must be finite, got f_min={f_min}, f_max={f_max}")
     if not f_min < f_max:
         raise ValueError(f"need f_min < f_max, got f_min={f_min} N, f_max={f_max} N")
+    if all(isinstance(v, int | float) for v in (f_medial, f_lateral, r)):
+        # Per-sample control loop: plain Python, no array overhead.
+        m_s, l_s, r_s = float(f_medial), float(f_lateral), float(r)  # type: ignore[arg-type]
+        if not (math.isfinite(m_s) and math.isfinite(l_s) and 0.0 <= r_s <= 1.0):
+            _check_finite_and_weight(m_s, l_s, r_s)  # raises with the precise message
+        m_out, l_out, state = _state_machine_scalar(m_s, l_s, r_s, f_min, f_max)
+        return float(m_out), float(l_out), state
     m_in = np.asarray(f_medial, dtype=np.float64)
     l_in = np.asarray(f_lateral, dtype=np.float64)
     r_arr = np.asarray(r, dtype=np.float64)
-    for name, values in (("f_medial", m_in), ("f_lateral", l_in), ("r", r_arr)):
-        if not np.all(np.isfinite(values)):
-            raise ValueError(f"{name} contains NaN or inf; refusing to command the PAMs")
-    if np.any((r_arr < 0.0) | (r_arr > 1.0)):
-        raise ValueError(f"AP-IE prioritization weight r must be in [0, 1], got {r!r}")
-    m_out, l_out, state = _state_machine(m_in, l_in, r_arr, f_min, f_max)
+    _check_finite_and_weight(m_in, l_in, r_arr)
     if m_in.ndim == 0 and l_in.ndim == 0 and r_arr.ndim == 0:
-        return float(m_out), float(l_out), int(state)
-    return m_out, l_out, state
+        m_out, l_out, state = _state_machine_scalar(
+            float(m_in), float(l_in), float(r_arr), f_min, f_max
+        )
+        return float(m_out), float(l_out), state
+    return _state_machine(m_in, l_in, r_arr, f_min, f_max)

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from kneebrace.control import actuator_saturation_handler, split_components
-from kneebrace.control.saturation import ERROR_STATE, _state_machine
+from kneebrace.control.saturation import ERROR_STATE, _state_machine, _state_machine_scalar
 from tests.utils import assert_close
 
 
@@ -229,6 +229,7 @@ def test_error_state_only_reached_by_nan() -> None:
     np.testing.assert_array_equal(state, [ERROR_STATE, ERROR_STATE])
     np.testing.assert_array_equal(np.concatenate([m, lat]), 0.0)
     assert reference_state_machine(math.nan, 10.0, 1.0) == (0.0, 0.0, -1)
+    assert _state_machine_scalar(10.0, math.nan, 1.0, 0.0, 80.0) == (0.0, 0.0, -1)
 
 
 # Region representatives around the limits: below, at min, inside, at max, above.
@@ -354,3 +355,26 @@ def test_split_components_inverts(f_ap: float, f_ie: float) -> None:
     m, lat = split_components(f_ap, f_ie)
     assert float((m + lat) / 2) == pytest.approx(f_ap, abs=1e-6)
     assert float(m - lat) == pytest.approx(f_ie, abs=1e-6)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    m=st.lists(finite_floats, min_size=1, max_size=10),
+    data=st.data(),
+    r=st.one_of(st.sampled_from([0.0, 0.5, 1.0]), weights),
+    limits=force_range(),
+)
+def test_scalar_path_equals_vectorized_path(
+    m: list[float], data: st.DataObject, r: float, limits: tuple[float, float]
+) -> None:
+    # Scalar inputs take a plain-Python fast path; it must agree exactly with the array path,
+    # also at overflow-sized magnitudes.
+    lat = data.draw(st.lists(finite_floats, min_size=len(m), max_size=len(m)))
+    f_min, f_max = limits
+    m_arr, l_arr, s_arr = actuator_saturation_handler(np.array(m), np.array(lat), r, f_min, f_max)
+    for k, (mi, li) in enumerate(zip(m, lat, strict=True)):
+        m_s, l_s, s_s = actuator_saturation_handler(mi, li, r, f_min, f_max)
+        assert s_s == s_arr[k]
+        assert m_s == pytest.approx(m_arr[k], abs=1e-9, rel=1e-12)
+        assert l_s == pytest.approx(l_arr[k], abs=1e-9, rel=1e-12)
+        assert f_min <= m_s <= f_max and f_min <= l_s <= f_max
