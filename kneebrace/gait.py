@@ -593,7 +593,8 @@ def estimate_stride_time_s(
 
     result = optimize.minimize_scalar(
         mean_squared_difference,
-        bounds=(best - 1.0, best + 1.0),
+        # the biased peak sits a little short of the true lag (its 1 - lag/n taper)
+        bounds=(best - max(2.0, 0.02 * best), best + max(2.0, 0.02 * best)),
         method="bounded",
         options={"xatol": 1e-4},
     )
@@ -666,15 +667,20 @@ def detect_heel_strikes(
     peak_times = _swing_peak_times_s(x, rate_hz, stride)
     if peak_times.size == 0:
         return np.zeros(0, dtype=np.intp)
+    # stride k holds swing peak k at the template phase; its duration is best estimated by the
+    # peak-to-peak gap before the peak (or after it, for the first peak), if plausible
+    gaps = np.diff(peak_times)
+    plausible_gaps = np.where(np.abs(gaps / stride - 1.0) < 0.3, gaps, stride)
     local_strides = np.full(peak_times.size, stride)
     if peak_times.size > 1:
-        gaps = np.diff(peak_times)
-        plausible = np.abs(gaps / stride - 1.0) < 0.3
-        local_strides[:-1] = np.where(plausible, gaps, stride)
+        local_strides[1:] = plausible_gaps
+        local_strides[0] = plausible_gaps[0]
     peak_fraction = _swing_peak_phase_fraction(float(rate_hz), round(stride, 4))
-    after_peak = 1.0 - peak_fraction
     strikes_s = np.concatenate(
-        [[peak_times[0] - peak_fraction * stride], peak_times + after_peak * local_strides]
+        [
+            [peak_times[0] - peak_fraction * local_strides[0]],
+            peak_times + (1.0 - peak_fraction) * local_strides,
+        ]
     )
     indices = np.rint(strikes_s * rate_hz).astype(np.intp)
     return np.unique(indices[(indices >= 0) & (indices < x.size)])
