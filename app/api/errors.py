@@ -1,0 +1,89 @@
+"""One error model for every 4xx/5xx: ``{"error": {"code", "message", "problems"}}``."""
+
+from __future__ import annotations
+
+import logging
+from http import HTTPStatus
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from app.schemas import ErrorBody
+from app.services.errors import ServiceError
+from kneebrace.errors import DataProblem
+
+log = logging.getLogger("kneebrace.app")
+
+#: Documented on every API operation so that the OpenAPI schema states the error shape.
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    status: {"model": ErrorBody, "description": HTTPStatus(status).phrase}
+    for status in (400, 401, 403, 404, 409, 412, 413, 415, 422, 428, 429, 500, 503)
+}
+
+
+def _code(status: int) -> str:
+    try:
+        return HTTPStatus(status).phrase.lower().replace(" ", "_").replace("-", "_")
+    except ValueError:
+        return "error"
+
+
+def error_response(
+    status: int,
+    message: str,
+    *,
+    code: str | None = None,
+    problems: list[dict[str, Any]] | None = None,
+    headers: dict[str, str] | None = None,
+) -> JSONResponse:
+    body = {
+        "error": {"code": code or _code(status), "message": message, "problems": problems or []}
+    }
+    return JSONResponse(body, status_code=status, headers=headers)
+
+
+def _validation_problems(exc: RequestValidationError) -> list[dict[str, Any]]:
+    problems = []
+    for err in exc.errors():
+        loc = [str(p) for p in err.get("loc", ())]
+        problems.append(
+            DataProblem(
+                reason=str(err.get("msg", "invalid")), column=".".join(loc) or None
+            ).as_dict()
+        )
+    return problems
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(ServiceError)
+    async def _service(_request: Request, exc: ServiceError) -> JSONResponse:
+        return error_response(
+            exc.status_code,
+            exc.message,
+            code=exc.code,
+            problems=[p.as_dict() for p in exc.problems],
+            headers=exc.headers,
+        )
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(_request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        return error_response(
+            exc.status_code, str(exc.detail), headers=dict(exc.headers or {}) or None
+        )
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        return error_response(
+            422,
+            "the request is invalid",
+            code="invalid_request",
+            problems=_validation_problems(exc),
+        )
+
+    @app.exception_handler(Exception)
+    async def _internal(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return error_response(500, "internal server error", code="internal_error")

@@ -1,0 +1,72 @@
+from __future__ import annotations
+
+from fastapi import APIRouter, HTTPException, Request, Response
+from starlette.concurrency import run_in_threadpool
+
+from app.api.deps import CurrentPrincipal, DatabaseDep, SettingsDep
+from app.schemas import LoginIn, MeOut
+from app.security import Principal, clinic_name, origin_allowed
+from app.services import accounts
+
+router = APIRouter(prefix="/auth", tags=["auth"])
+
+
+def _me(db: DatabaseDep, principal: Principal) -> dict[str, object]:
+    return {
+        "user_id": principal.user_id,
+        "clinic_id": principal.clinic_id,
+        "clinic": clinic_name(db, principal.clinic_id),
+        "role": principal.role,
+        "via": principal.via,
+        "scope": principal.scope,
+        "display_name": principal.display_name,
+    }
+
+
+@router.post("/login", response_model=MeOut)
+async def login(
+    body: LoginIn, request: Request, response: Response, db: DatabaseDep, settings: SettingsDep
+) -> dict[str, object]:
+    """Password login; sets an HttpOnly, SameSite=Strict session cookie."""
+    if (request.headers.get("origin") or request.headers.get("referer")) and not origin_allowed(
+        request
+    ):
+        raise HTTPException(status_code=403, detail="request origin not allowed")
+    result = await run_in_threadpool(
+        accounts.login,
+        db,
+        body.username,
+        body.password,
+        max_failures=settings.login_max_failures,
+        lockout_s=settings.login_lockout_s,
+    )
+    if result.locked:
+        raise HTTPException(status_code=429, detail="too many failed logins; try again later")
+    if result.token is None or result.principal is None:
+        raise HTTPException(status_code=401, detail="wrong username or password")
+    response.set_cookie(
+        settings.session_cookie_name,
+        result.token,
+        httponly=True,
+        samesite="strict",
+        secure=settings.cookie_secure,
+        path="/",
+    )
+    return _me(db, result.principal)
+
+
+@router.post("/logout", status_code=204)
+async def logout(
+    request: Request, principal: CurrentPrincipal, db: DatabaseDep, settings: SettingsDep
+) -> Response:
+    token = request.cookies.get(settings.session_cookie_name)
+    if token:
+        await run_in_threadpool(accounts.logout, db, token, principal)
+    response = Response(status_code=204)
+    response.delete_cookie(settings.session_cookie_name, path="/")
+    return response
+
+
+@router.get("/me", response_model=MeOut)
+def me(principal: CurrentPrincipal, db: DatabaseDep) -> dict[str, object]:
+    return _me(db, principal)

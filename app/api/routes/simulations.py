@@ -1,0 +1,46 @@
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Path, Response
+from starlette.concurrency import run_in_threadpool
+
+from app.api.deps import CurrentPrincipal, SimulationsDep
+from app.api.routes.patients import CodePath
+from app.schemas import SimulationJobOut, SimulationRequest
+
+router = APIRouter(tags=["simulations"])
+
+
+@router.post(
+    "/patients/{code}/simulations",
+    responses={
+        200: {"description": "synchronous run: summary and series"},
+        202: {"model": SimulationJobOut, "description": "background job queued"},
+    },
+)
+async def simulate(
+    code: CodePath,
+    body: SimulationRequest,
+    principal: CurrentPrincipal,
+    simulations: SimulationsDep,
+    response: Response,
+) -> dict[str, Any]:
+    """Run the thesis controller on the patient's current profile (thesis Ch. 5).
+
+    ``background=false`` answers with ``{"summary": ..., "series": ...}``; ``background=true``
+    answers 202 with a job to poll at ``/api/simulations/{job_id}``.
+    """
+    if body.background:
+        response.status_code = 202
+        return await run_in_threadpool(simulations.submit, principal, code, body)
+    return await run_in_threadpool(simulations.run, principal, code, body)
+
+
+@router.get("/simulations/{job_id}", response_model=SimulationJobOut)
+def simulation_job(
+    job_id: Annotated[int, Path(ge=1, le=2**31 - 1)],
+    principal: CurrentPrincipal,
+    simulations: SimulationsDep,
+) -> dict[str, Any]:
+    return simulations.get(principal, job_id)

@@ -1,0 +1,136 @@
+"""The FastAPI application: REST API, OpenAPI at /docs, the dashboard if installed."""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import json
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from app.api.errors import install_error_handlers
+from app.api.routes import api_router, health
+from app.core.config import Settings
+from app.db.session import Database
+from app.services.bootstrap import first_start
+from app.services.jobs import SimulationService
+from app.services.profiles import ProfileService
+
+log = logging.getLogger("kneebrace.app")
+
+#: Request bodies above this many multiples of the upload limit are refused everywhere (an
+#: import embeds up to five files plus the profile).
+BODY_LIMIT_FACTOR = 6
+
+
+class BodySizeLimit:
+    """Pure ASGI middleware: 413 for a body over ``limit`` bytes, without buffering it."""
+
+    def __init__(self, app: ASGIApp, *, limit: int) -> None:
+        self.app = app
+        self.limit = limit
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        declared = dict(scope.get("headers") or []).get(b"content-length")
+        if declared is not None and declared.isdigit() and int(declared) > self.limit:
+            await _too_large(send, self.limit)
+            return
+        received = 0
+
+        async def limited_receive() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.limit:
+                    from fastapi import HTTPException
+
+                    raise HTTPException(413, f"the request body is larger than {self.limit} bytes")
+            return message
+
+        await self.app(scope, limited_receive, send)
+
+
+async def _too_large(send: Send, limit: int) -> None:
+    body = json.dumps(
+        {
+            "error": {
+                "code": "payload_too_large",
+                "message": f"the request body is larger than {limit} bytes",
+                "problems": [],
+            }
+        }
+    ).encode()
+    await send(
+        {
+            "type": "http.response.start",
+            "status": 413,
+            "headers": [(b"content-type", b"application/json"), (b"connection", b"close")],
+        }
+    )
+    await send({"type": "http.response.body", "body": body})
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the app. Storage is opened, migrated and bootstrapped in the lifespan."""
+    settings = settings or Settings()
+    db = Database.from_url(
+        settings.resolved_database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms
+    )
+    profiles = ProfileService(db, max_upload_bytes=settings.max_upload_bytes)
+    simulations = SimulationService(db, profiles, workers=settings.simulation_workers)
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        first_start(db, settings, profiles)
+        try:
+            yield
+        finally:
+            manager = getattr(_app.state, "dashboard_manager", None)
+            close = getattr(manager, "close", None)
+            if callable(close):
+                close()
+            simulations.shutdown()
+            db.dispose()
+
+    app = FastAPI(
+        title="kneebrace",
+        summary="Patient profiles, uploads and simulations for the soft robotic knee brace",
+        version="0.1.0",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.db = db
+    app.state.profiles = profiles
+    app.state.simulations = simulations
+    install_error_handlers(app)
+    app.include_router(health.router)
+    app.include_router(api_router)
+    app.add_middleware(
+        BodySizeLimit,
+        limit=BODY_LIMIT_FACTOR * settings.max_upload_bytes,
+    )
+    if settings.dashboard:
+        _mount_dashboard(app, settings)
+    return app
+
+
+def _mount_dashboard(app: FastAPI, settings: Settings) -> None:
+    if importlib.util.find_spec("app.dashboard") is None:
+        return
+    module: Any = importlib.import_module("app.dashboard")
+    mount = getattr(module, "mount_dashboard", None)
+    if mount is None:
+        return
+    try:
+        mount(app, settings)
+    except Exception:  # the REST API stays usable; the failure is logged loudly
+        log.exception("the dashboard could not be mounted")

@@ -1,0 +1,121 @@
+"""Simulations: synchronous runs and background jobs whose status lives in the database."""
+
+from __future__ import annotations
+
+import json
+from concurrent.futures import ThreadPoolExecutor
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import select
+
+from app.db.models import Patient, SimulationJob
+from app.db.session import Database
+from app.schemas import SimulationRequest
+from app.security import Principal
+from app.services import audit
+from app.services import datasets as ds
+from app.services.errors import Forbidden, NotFound, ServiceError
+from app.services.profiles import ProfileService
+from app.services.simulation import run_simulation
+
+
+class SimulationService:
+    def __init__(self, db: Database, profiles: ProfileService, *, workers: int = 1) -> None:
+        self.db = db
+        self.profiles = profiles
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="kneebrace-sim")
+
+    def run(
+        self, principal: Principal, patient_code: str, request: SimulationRequest
+    ) -> dict[str, Any]:
+        """Run now and return ``{"summary", "series"}``; audited as simulation.run."""
+        _, version, profile, blobs = self.profiles.snapshot(principal, patient_code)
+        result = run_simulation(profile, request, ds.blob_lookup(blobs))
+        with self.db.write() as session:
+            audit.record(
+                session,
+                actor=principal.actor,
+                action="simulation.run",
+                outcome="ok",
+                clinic_id=principal.clinic_id,
+                target=f"patient:{patient_code}",
+                detail=f"version={version}",
+            )
+        return result
+
+    def submit(
+        self, principal: Principal, patient_code: str, request: SimulationRequest
+    ) -> dict[str, Any]:
+        """Queue a background run; returns the job (status "queued")."""
+        if not principal.can_write:
+            raise Forbidden("this API key is read-only")
+        patient_id, version, profile, blobs = self.profiles.snapshot(principal, patient_code)
+        with self.db.write() as session:
+            job = SimulationJob(
+                clinic_id=principal.clinic_id,
+                patient_id=patient_id,
+                profile_version=version,
+                status="queued",
+                request=request.model_dump(mode="json"),
+            )
+            session.add(job)
+            audit.record(
+                session,
+                actor=principal.actor,
+                action="simulation.submit",
+                outcome="ok",
+                clinic_id=principal.clinic_id,
+                target=f"patient:{patient_code}",
+            )
+            session.flush()
+            job_id = job.id
+        self._pool.submit(self._work, job_id, profile, request, blobs)
+        return self.get(principal, job_id)
+
+    def _set(self, job_id: int, **values: Any) -> None:
+        with self.db.write() as session:
+            job = session.get(SimulationJob, job_id)
+            if job is not None:
+                for key, value in values.items():
+                    setattr(job, key, value)
+
+    def _work(self, job_id: int, profile: Any, request: SimulationRequest, blobs: Any) -> None:
+        self._set(job_id, status="running")
+        try:
+            result = run_simulation(profile, request, ds.blob_lookup(blobs))
+            # Round-trip through JSON now, so a bad value fails the job, not a later read.
+            result = json.loads(json.dumps(result, allow_nan=False))
+        except ServiceError as exc:
+            self._set(job_id, status="failed", error=exc.message, finished_at=datetime.now(UTC))
+        except Exception as exc:  # a crashing engine must not leave the job "running"
+            self._set(
+                job_id,
+                status="failed",
+                error=f"internal error: {type(exc).__name__}",
+                finished_at=datetime.now(UTC),
+            )
+        else:
+            self._set(job_id, status="done", result=result, finished_at=datetime.now(UTC))
+
+    def get(self, principal: Principal, job_id: int) -> dict[str, Any]:
+        with self.db.read() as session:
+            row = session.execute(
+                select(SimulationJob, Patient.code)
+                .join(Patient, Patient.id == SimulationJob.patient_id)
+                .where(SimulationJob.id == job_id, SimulationJob.clinic_id == principal.clinic_id)
+            ).first()
+            if row is None:
+                raise NotFound("no such job")
+            job, code = row
+            return {
+                "job_id": job.id,
+                "status": job.status,
+                "patient_code": code,
+                "profile_version": job.profile_version,
+                "error": job.error,
+                "result": job.result,
+            }
+
+    def shutdown(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
