@@ -223,6 +223,17 @@ def _build_profile(
         np.full(n, np.nan) if stride is None else _gait_phase_pct(flexion, grid_s, rate_hz, stride)
     )
     missing = [name for name in _SIGNALS if name not in resampled]
+    if missing and fill_missing == "error":
+        raise KneebraceDataError(
+            [
+                DataProblem(
+                    f"signal {name!r} is missing (or pass fill_missing='normative')",
+                    file=file,
+                    column=name,
+                )
+                for name in missing
+            ]
+        )
     if missing:
         if stride is None:
             raise KneebraceDataError(
@@ -475,6 +486,15 @@ def read_opensim_mot(
         )
     if "time" not in columns:
         problems.append(DataProblem("required column 'time' is missing", file=file, column="time"))
+    if fill_missing == "error":
+        problems.append(
+            DataProblem(
+                "a motion file has no AP force or IE torque: pass fill_missing='normative' and "
+                "body_weight_kg to use the normative loads",
+                file=file,
+                column="ap_force_n, ie_torque_nmm",
+            )
+        )
     if len(table_rows) < MIN_ROWS:
         problems.append(
             DataProblem(f"needs at least {MIN_ROWS} data rows, has {len(table_rows)}", file=file)
