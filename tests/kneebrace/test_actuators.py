@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 import pytest
 from hypothesis import given, settings
@@ -217,7 +218,9 @@ def test_default_pam_reaches_f_max_over_the_working_range() -> None:
     # The working range: 0-90 deg flexion at zero displacement, and every pose of the thesis's
     # inverse-plant identification (App. J, up to 80 N per PAM). 80 N must be reachable at all.
     geometry = BraceGeometry()
-    poses = [(np.linspace(0.0, 90.0, 91), 0.0, 0.0)]
+    poses: list[tuple[npt.ArrayLike, npt.ArrayLike, npt.ArrayLike]] = [
+        (np.linspace(0.0, 90.0, 91), 0.0, 0.0)
+    ]
     for name in ("ap", "ie"):
         data = pd.read_csv(DATA / "inverse_plant" / f"{name}.csv")
         poses.append((data["flexion_deg"], data["ap_displacement_mm"], data["ie_rotation_deg"]))
