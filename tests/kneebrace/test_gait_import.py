@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from kneebrace.errors import KneebraceDataError
 from kneebrace.gait import GaitProfile, normative_at_phase, normative_gait
@@ -347,3 +349,44 @@ def test_real_opensim_file() -> None:
         body_weight_kg=75.0,
     )
     assert_close(left.flexion_deg[0], 8.2)
+
+
+def test_binary_upload_and_unreadable_files() -> None:
+    buffer = io.StringIO()
+    normative_gait(duration_s=3.0, rate_hz=100.0).write_csv(buffer)
+    upload = io.BytesIO(buffer.getvalue().encode("utf-8"))
+    profile = read_gait_csv(upload, file_name="upload.csv", rate_hz=100.0)
+    assert profile.stride_time_s is not None
+    assert_close(profile.stride_time_s, 1.1, rtol=1e-3)
+    with pytest.raises(KneebraceDataError, match="not a readable CSV"):
+        read_gait_csv(io.BytesIO(b""), file_name="empty.csv")
+    with pytest.raises(KneebraceDataError, match="at least 4 data rows"):
+        read_gait_csv(io.StringIO("time_s,flexion_deg,ap_force_n,ie_torque_nmm\n"))
+
+
+@settings(max_examples=10, deadline=None)
+@given(
+    file_rate_hz=st.sampled_from([50.0, 100.0, 120.0, 200.0]),
+    rate_hz=st.sampled_from([100.0, 250.0, 1000.0]),
+    body_weight_kg=st.floats(min_value=40.0, max_value=87.5),
+)
+def test_csv_round_trip_at_any_rate(
+    file_rate_hz: float, rate_hz: float, body_weight_kg: float
+) -> None:
+    truth = normative_gait(duration_s=3.0, rate_hz=file_rate_hz, body_weight_kg=body_weight_kg)
+    buffer = io.StringIO()
+    truth.write_csv(buffer)
+    profile = read_gait_csv(
+        io.StringIO(buffer.getvalue()),
+        rate_hz=rate_hz,
+        body_weight_kg=body_weight_kg,
+        interpolation="cubic",
+    )
+    _, ap, ie = normative_at_phase(
+        np.mod(profile.time_s / 1.1, 1.0) * 100.0, body_weight_kg=body_weight_kg
+    )
+    # cubic resampling of a smooth signal sampled at >= 50 Hz: within a few % of the peak
+    assert np.abs(profile.ap_force_n - ap).max() < 0.05 * np.abs(ap).max()
+    assert np.abs(profile.ie_torque_nmm - ie).max() < 0.05 * np.abs(ie).max()
+    assert profile.stride_time_s is not None
+    assert_close(profile.stride_time_s, 1.1, rtol=0.005)
