@@ -1,0 +1,286 @@
+"""The dashboard's registry: viser server, proxy tickets, one session per browser tab.
+
+How a tab is tied to a clinician: the reverse proxy (``app.dashboard.proxy``) authenticates the
+browser's websocket, then opens its own upstream websocket to viser carrying a one-time ticket
+header. The ticket names the principal. When viser reports the new connection, the manager reads
+the ticket from that connection's handshake, so viser client id -> principal is known before the
+tab gets any scene or GUI; an upstream connection without a valid ticket (anyone on the loopback
+interface who is not the proxy) is closed at once.
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import viser
+
+from app.dashboard.loop import SessionLoop
+from app.dashboard.session import DashboardSession, PatientContext
+from app.dashboard.view import DashboardView
+
+log = logging.getLogger("kneebrace.dashboard")
+
+TICKET_HEADER = "X-Kneebrace-Ticket"
+TICKET_TTL_S = 30.0
+
+
+class PrincipalLike(Protocol):
+    """What the dashboard needs of ``app.security.Principal``."""
+
+    @property
+    def clinic_id(self) -> int: ...
+
+    @property
+    def display_name(self) -> str: ...
+
+
+class PatientSource(Protocol):
+    """What the dashboard needs of ``app.services.profiles.ProfileService``."""
+
+    def list_patients(self, principal: Any) -> list[dict[str, Any]]: ...
+
+    def get_profile(self, principal: Any, patient_code: str) -> dict[str, Any]: ...
+
+    def save_settings(
+        self, principal: Any, patient_code: str, settings: dict[str, Any], if_match: str
+    ) -> str: ...
+
+
+def principal_key(principal: PrincipalLike) -> str:
+    return f"{principal.clinic_id}:{principal.display_name}"
+
+
+@dataclass
+class _Entry:
+    session: DashboardSession
+    principal: Any
+    view: DashboardView | None = None
+    loop: SessionLoop | None = None
+    etag: str | None = None
+    faults: list[dict[str, Any]] = field(default_factory=list)
+
+
+#: Profile key <-> session setting name (the profile schema calls r plain ``r``).
+_PROFILE_NAMES = {"r": "priority_r"}
+
+
+def patient_from_profile(code: str, profile: dict[str, Any]) -> PatientContext:
+    """A :class:`PatientContext` from a profile document (``app.schemas.ProfileData``)."""
+    data = profile.get("profile", profile)
+    controller = dict(data.get("controller") or {})
+    settings = {str(_PROFILE_NAMES.get(k, k)): v for k, v in controller.items()}
+    settings = {k: v for k, v in settings.items() if not isinstance(v, list | dict)}
+    weight = float(data.get("body_weight_kg") or PatientContext().body_weight_kg)
+    return PatientContext(patient_code=code, body_weight_kg=weight, settings=settings)
+
+
+class DashboardManager:
+    """Owns the viser server and every live session."""
+
+    def __init__(
+        self,
+        *,
+        patients: Callable[[], PatientSource | None] = lambda: None,
+        push_rate_hz: float = 30.0,
+        viser_port: int = 0,
+    ) -> None:
+        self._patients = patients
+        self.push_rate_hz = push_rate_hz
+        self._lock = threading.Lock()
+        self._tickets: dict[str, tuple[Any, float]] = {}
+        self._client_principal: dict[int, Any] = {}
+        self._entries: dict[int, _Entry] = {}
+        self.server = viser.ViserServer(host="127.0.0.1", port=viser_port, verbose=False)
+        host, port = self.server.get_host(), self.server.get_port()
+        if host != "127.0.0.1" or port <= 0 or (viser_port and port != viser_port):
+            self.server.stop()
+            raise RuntimeError(f"viser could not bind 127.0.0.1:{viser_port} (got {host}:{port})")
+        self.port = port
+        _disable_share(self.server)
+        self.server._websock_server.on_client_connect(self._check_ticket)
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+
+    # ------------------------------------------------------------------ tickets
+    def issue_ticket(self, principal: Any) -> str:
+        """A one-time ticket the proxy sends upstream for an authenticated browser."""
+        ticket = secrets.token_urlsafe(32)
+        now = time.monotonic()
+        with self._lock:
+            self._tickets = {k: v for k, v in self._tickets.items() if v[1] > now}
+            self._tickets[ticket] = (principal, now + TICKET_TTL_S)
+        return ticket
+
+    def _redeem(self, ticket: str | None) -> Any | None:
+        if not ticket:
+            return None
+        with self._lock:
+            principal, expires = self._tickets.pop(ticket, (None, 0.0))
+        return principal if expires > time.monotonic() else None
+
+    async def _check_ticket(self, conn: Any) -> None:
+        live = self.server._websock_server._live_connections.get(conn.client_id)
+        headers = live.request.headers if live is not None and live.request is not None else {}
+        principal = self._redeem(headers.get(TICKET_HEADER))
+        if principal is None:
+            log.warning("viser connection %s without a valid proxy ticket: closed", conn.client_id)
+            if live is not None:
+                await live.close(1008, "not via the kneebrace proxy")
+            return
+        with self._lock:
+            self._client_principal[conn.client_id] = principal
+
+    # ----------------------------------------------------------------- sessions
+    def _patient_for(
+        self, principal: Any, code: str | None = None
+    ) -> tuple[PatientContext, str | None, list[str]]:
+        source = self._patients()
+        if source is None:
+            return PatientContext(), None, ["DEMO"]
+        try:
+            codes = [p["code"] for p in source.list_patients(principal)]
+        except Exception:  # the store is down: the demo patient still works
+            log.exception("listing patients failed")
+            return PatientContext(), None, ["DEMO"]
+        if not codes:
+            return PatientContext(), None, ["DEMO"]
+        chosen = str(code if code in codes else codes[0])
+        profile = source.get_profile(principal, chosen)
+        return patient_from_profile(chosen, profile), profile.get("etag"), codes
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            principal = self._client_principal.get(client.client_id)
+        if principal is None:
+            return  # refused in _check_ticket; nothing is drawn for it
+        self._start(client, principal, None)
+
+    def _start(self, client: viser.ClientHandle, principal: Any, code: str | None) -> None:
+        patient, etag, codes = self._patient_for(principal, code)
+        session = DashboardSession(patient, owner=principal_key(principal))
+        entry = _Entry(session=session, principal=principal, etag=etag)
+        client.scene.reset()
+        client.gui.reset()
+        entry.view = DashboardView(
+            client,
+            session,
+            on_save=lambda s: self._save(entry),
+            patients=codes,
+            on_patient=lambda c: self._switch(client, c),
+        )
+        view = entry.view
+        entry.loop = SessionLoop(session, view.render, push_rate_hz=self.push_rate_hz)
+        with self._lock:
+            old = self._entries.pop(client.client_id, None)
+            self._entries[client.client_id] = entry
+        if old is not None and old.loop is not None:
+            old.loop.stop()
+        entry.loop.start()
+
+    def _switch(self, client: viser.ClientHandle, code: str) -> None:
+        with self._lock:
+            entry = self._entries.get(client.client_id)
+        if entry is None or entry.session.patient.patient_code == code:
+            return
+        self._start(client, entry.principal, code)
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            entry = self._entries.pop(client.client_id, None)
+            self._client_principal.pop(client.client_id, None)
+        if entry is not None and entry.loop is not None:
+            entry.loop.stop()
+
+    def _save(self, entry: _Entry) -> str:
+        source = self._patients()
+        code = entry.session.patient.patient_code
+        if source is None or code == "DEMO" and entry.etag is None:
+            return "Saving needs a stored patient (the demo runs without a profile store)."
+        settings = entry.session.profile_settings()
+        payload = {
+            "r": settings["priority_r"],
+            "gamma_ap": settings["gamma_ap"],
+            "gamma_ie": settings["gamma_ie"],
+            "inverse_plant": settings["inverse_plant"],
+            "f_max_n": settings["f_max_n"],
+            "slew_rate_n_per_s": settings["slew_rate_n_per_s"],
+        }
+        try:
+            entry.etag = source.save_settings(entry.principal, code, payload, entry.etag or "")
+        except Exception as error:  # shown to the clinician; the session keeps running
+            entry.faults.append({"time": time.time(), "event": "save failed", "detail": str(error)})
+            return f"Not saved: {error}"
+        return f"Saved to **{code}**."
+
+    # --------------------------------------------------------------------- REST
+    def _visible(self, principal: Any) -> list[tuple[int, _Entry]]:
+        with self._lock:
+            return [
+                (cid, e)
+                for cid, e in self._entries.items()
+                if e.principal.clinic_id == principal.clinic_id
+            ]
+
+    def sessions_for(self, principal: Any) -> list[dict[str, Any]]:
+        """The live sessions of the principal's clinic: time, cycle, latest recovery, forces,
+        settings, loop statistics."""
+        out = []
+        for cid, entry in self._visible(principal):
+            state = entry.session.state_dict()
+            state["session_id"] = str(cid)
+            state["owner"] = entry.session.owner
+            state["mine"] = entry.session.owner == principal_key(principal)
+            state["loop"] = entry.loop.stats.as_dict() if entry.loop is not None else None
+            out.append(state)
+        return out
+
+    list_sessions = sessions_for
+
+    def session_for(self, principal: Any, session_id: str) -> DashboardSession | None:
+        for cid, entry in self._visible(principal):
+            if str(cid) == session_id:
+                return entry.session
+        return None
+
+    def fault_log(self, principal: Any, session_id: str) -> list[dict[str, Any]] | None:
+        for cid, entry in self._visible(principal):
+            if str(cid) == session_id:
+                loop_error = entry.loop.error if entry.loop is not None else None
+                extra = (
+                    [{"event": "loop stopped", "detail": repr(loop_error)}] if loop_error else []
+                )
+                return list(entry.faults) + extra
+        return None
+
+    def close(self) -> None:
+        with self._lock:
+            entries = list(self._entries.values())
+            self._entries.clear()
+        for entry in entries:
+            if entry.loop is not None:
+                entry.loop.stop()
+        self.server.stop()
+
+
+def _disable_share(server: viser.ViserServer) -> None:
+    """viser's share URL opens a public tunnel (share.viser.studio) to the server: refuse it.
+
+    viser registers ``ShareUrlRequest`` / ``ShareUrlDisconnect`` handlers in ``ViserServer``
+    (``_viser.py``) that call ``request_share_url``; drop them and make the method refuse. The
+    proxy also drops those messages and every tab hides the button (``configure_theme``).
+    """
+    from viser import _messages
+
+    for message in (_messages.ShareUrlRequest, _messages.ShareUrlDisconnect):
+        server._websock_server._incoming_handlers.pop(message, None)
+
+    def refuse(*_: Any, **__: Any) -> None:
+        raise RuntimeError("share URLs are disabled in kneebrace")
+
+    server.request_share_url = refuse  # type: ignore[method-assign]

@@ -1,0 +1,434 @@
+"""One clinician's dashboard session: settings, the live closed loop, history and handlers.
+
+Nothing here knows about websockets or viser: the GUI (``app.dashboard.view``) and the tests call
+the same methods. Every value from a browser passes through :meth:`DashboardSession.set_value`,
+which clamps it to the documented range before it reaches the science.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import threading
+import zipfile
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from app.dashboard import reduced
+from app.dashboard.engine import (
+    SETTING_RANGES,
+    ControlSettings,
+    LiveStepper,
+    StepBatch,
+    build_stepper,
+)
+from kneebrace.conventions import DEFAULT_BODY_WEIGHT_KG
+from kneebrace.errors import DataProblem, KneebraceDataError
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SliderSpec:
+    """A numeric setting the browser may change: label, range, step and unit."""
+
+    label: str
+    low: float
+    high: float
+    step: float
+    unit: str
+
+
+#: Every numeric setting, in GUI order. The range is the one the server enforces.
+SLIDERS: dict[str, SliderSpec] = {
+    "priority_r": SliderSpec("AP-IE priority r", 0.0, 1.0, 0.05, ""),
+    "gamma_ap": SliderSpec("gamma AP", 0.0, 10.0, 0.1, "N/mm"),
+    "gamma_ie": SliderSpec("gamma IE", 0.0, 10.0, 0.1, "N/deg"),
+    "slew_rate_n_per_s": SliderSpec("PAM slew rate", 80.0, 5120.0, 10.0, "N/s"),
+    "f_max_n": SliderSpec("max PAM force", 1.0, 80.0, 1.0, "N"),
+    "body_weight_kg": SliderSpec("body weight", 30.0, 200.0, 0.5, "kg"),
+    "speed": SliderSpec("speed", 0.1, 10.0, 0.1, "x real time"),
+    "magnification": SliderSpec("magnification", 1.0, 20.0, 0.5, "x"),
+}
+assert all(SLIDERS[k].low == lo and SLIDERS[k].high == hi for k, (lo, hi) in SETTING_RANGES.items())
+
+#: Samples kept for the plots (two gait cycles are shown) and for the exported report.
+HISTORY_SAMPLES = 30_000
+PLOT_DECIMATION = 10
+MAX_UPLOAD_BYTES = 1_000_000
+
+
+@dataclass(frozen=True)
+class PatientContext:
+    """The patient a session simulates (from the profile store or the built-in demo).
+
+    Attributes
+    ----------
+    patient_code:
+        Opaque code of the patient (never a name).
+    body_weight_kg:
+        Body weight, kg, 30-200.
+    settings:
+        Saved controller settings, or the thesis defaults.
+    """
+
+    patient_code: str = "DEMO"
+    body_weight_kg: float = DEFAULT_BODY_WEIGHT_KG
+    settings: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class CycleRecovery:
+    """Running MAE sums of one gait cycle for recovery (Eq. 5.1)."""
+
+    cycle: int
+    braced_ap: float = 0.0
+    deficient_ap: float = 0.0
+    braced_ie: float = 0.0
+    deficient_ie: float = 0.0
+    samples: int = 0
+
+    def add(self, batch: StepBatch, mask: npt.NDArray[np.bool_]) -> None:
+        self.braced_ap += float(np.abs(batch.braced_ap_mm[mask] - batch.intact_ap_mm[mask]).sum())
+        self.deficient_ap += float(
+            np.abs(batch.deficient_ap_mm[mask] - batch.intact_ap_mm[mask]).sum()
+        )
+        self.braced_ie += float(np.abs(batch.braced_ie_deg[mask] - batch.intact_ie_deg[mask]).sum())
+        self.deficient_ie += float(
+            np.abs(batch.deficient_ie_deg[mask] - batch.intact_ie_deg[mask]).sum()
+        )
+        self.samples += int(mask.sum())
+
+    def recovery_pct(self) -> tuple[float, float]:
+        """Recovery (Eq. 5.1) of AP and IE motion, %; NaN where the deficient knee already
+        moves like the intact one (no excess laxity to recover)."""
+
+        def pct(braced: float, deficient: float) -> float:
+            return 100.0 - 100.0 * braced / deficient if deficient > 1e-12 else float("nan")
+
+        return pct(self.braced_ap, self.deficient_ap), pct(self.braced_ie, self.deficient_ie)
+
+
+class DashboardSession:
+    """Settings + live stepper + history of one browser tab."""
+
+    def __init__(self, patient: PatientContext, *, owner: str = "") -> None:
+        self.patient = patient
+        self.owner = owner
+        self._lock = threading.RLock()
+        saved = {k: v for k, v in patient.settings.items() if k in SLIDERS or k == "inverse_plant"}
+        self.control = ControlSettings(body_weight_kg=float(patient.body_weight_kg))
+        self.speed = 1.0
+        self.magnification = 5.0
+        self.paused = False
+        self.deficient_ap: reduced.LaxityTable | None = None
+        self.deficient_ie: reduced.LaxityTable | None = None
+        self.gait: reduced.GaitCycle | None = None
+        self.messages: deque[str] = deque(maxlen=20)
+        self.stepper: LiveStepper = build_stepper(self.control)
+        for name, value in saved.items():
+            self.set_value(name, value)
+        self._clear_history()
+
+    # ----------------------------------------------------------------- settings
+    def set_value(self, name: str, raw: object) -> float | bool:
+        """Validate and clamp one setting from the browser and apply it at the next sample.
+
+        Returns the value actually applied (the GUI writes it back to its control).
+        """
+        if name == "inverse_plant":
+            if not isinstance(raw, bool):
+                raise ValueError("inverse_plant must be true or false")
+            with self._lock:
+                self._configure(inverse_plant=raw)
+            return raw
+        spec = SLIDERS.get(name)
+        if spec is None:
+            raise KeyError(f"unknown setting {name!r}")
+        if isinstance(raw, bool) or not isinstance(raw, int | float):
+            raise ValueError(f"{name} must be a number")
+        value = float(raw)
+        if not np.isfinite(value):
+            raise ValueError(f"{name} must be finite")
+        value = float(np.clip(value, spec.low, spec.high))
+        with self._lock:
+            if name == "speed":
+                self.speed = value
+            elif name == "magnification":
+                self.magnification = value
+            else:
+                self._configure(**{name: value})
+        return value
+
+    def _configure(self, **changes: float | bool) -> None:
+        self.control = dataclasses.replace(self.control, **changes)  # type: ignore[arg-type]
+        self.stepper.configure(self.control)
+
+    def settings_dict(self) -> dict[str, float | bool]:
+        with self._lock:
+            out: dict[str, float | bool] = dataclasses.asdict(self.control)
+            out["speed"] = self.speed
+            out["magnification"] = self.magnification
+            return out
+
+    # ---------------------------------------------------------------- lifecycle
+    def pause(self) -> None:
+        self.paused = True
+
+    def resume(self) -> None:
+        self.paused = False
+
+    def reset(self) -> None:
+        """Back to t = 0 with no learned signal."""
+        with self._lock:
+            self.stepper.reset()
+            self._clear_history()
+
+    def reset_learning(self) -> None:
+        """Forget the learned ILC signal; time and settings continue."""
+        with self._lock:
+            self.stepper.reset_learning()
+            self.messages.append("learning reset")
+
+    def _clear_history(self) -> None:
+        self._history: deque[StepBatch] = deque()
+        self._history_samples = 0
+        self.latest: StepBatch | None = None
+        self.cycles: list[CycleRecovery] = []
+
+    # ------------------------------------------------------------------ stepping
+    def advance(self, n_samples: int) -> StepBatch:
+        """Step plant and controller ``n_samples`` samples (1 ms each) with the current settings."""
+        with self._lock:
+            batch = self.stepper.step(n_samples)
+            self.latest = batch
+            self._history.append(batch)
+            self._history_samples += len(batch)
+            while self._history_samples - len(self._history[0]) >= HISTORY_SAMPLES:
+                self._history_samples -= len(self._history.popleft())
+            for cycle in np.unique(batch.cycle):
+                if not self.cycles or self.cycles[-1].cycle != cycle:
+                    self.cycles.append(CycleRecovery(int(cycle)))
+                self.cycles[-1].add(batch, batch.cycle == cycle)
+            return batch
+
+    def history(self, *, last_samples: int | None = None) -> dict[str, Array]:
+        """Concatenated recent samples, field name -> array."""
+        with self._lock:
+            if not self._history:
+                return {f.name: np.zeros(0) for f in dataclasses.fields(StepBatch)}
+            out = {
+                f.name: np.concatenate([getattr(b, f.name) for b in self._history])
+                for f in dataclasses.fields(StepBatch)
+            }
+        if last_samples is not None:
+            out = {k: v[-last_samples:] for k, v in out.items()}
+        return out
+
+    def recovery_table(self) -> list[dict[str, float | int]]:
+        """Recovery per completed gait cycle (Eq. 5.1), oldest first."""
+        with self._lock:
+            done = self.cycles[:-1]
+        rows: list[dict[str, float | int]] = []
+        for c in done:
+            ap, ie = c.recovery_pct()
+            rows.append({"cycle": c.cycle, "ap_recovery_pct": ap, "ie_recovery_pct": ie})
+        return rows
+
+    def plot_data(self) -> dict[str, tuple[Array, ...]]:
+        """uPlot data tuples (x first) for the four live plots."""
+        samples = 2 * self.stepper.cycle_samples
+        h = self.history(last_samples=samples)
+        d = slice(None, None, PLOT_DECIMATION)
+        t = h["time_s"][d]
+        rec = self.recovery_table()[-30:]
+        cycles = np.array([r["cycle"] for r in rec], dtype=float)
+        return {
+            "ap": (t, h["intact_ap_mm"][d], h["deficient_ap_mm"][d], h["braced_ap_mm"][d]),
+            "ie": (t, h["intact_ie_deg"][d], h["deficient_ie_deg"][d], h["braced_ie_deg"][d]),
+            "pam": (t, h["f_medial_n"][d], h["f_lateral_n"][d]),
+            "recovery": (
+                cycles,
+                np.array([r["ap_recovery_pct"] for r in rec], dtype=float),
+                np.array([r["ie_recovery_pct"] for r in rec], dtype=float),
+            ),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        """What the REST layer reports for this session (JSON-ready)."""
+        with self._lock:
+            latest = self.latest
+            rec = self.recovery_table()
+            state: dict[str, Any] = {
+                "patient_code": self.patient.patient_code,
+                "paused": self.paused,
+                "time_s": float(latest.time_s[-1]) if latest is not None else 0.0,
+                "cycle": int(latest.cycle[-1]) if latest is not None else 0,
+                "settings": self.settings_dict(),
+                "gait": self.gait.name if self.gait is not None else "normative level walking",
+                "laxity_source": {
+                    "ap": self.deficient_ap.source if self.deficient_ap else "acl_deficient_ap.csv",
+                    "ie": self.deficient_ie.source if self.deficient_ie else "acl_deficient_ie.csv",
+                },
+                "latest_recovery": _finite_or_none(rec[-1]) if rec else None,
+                "forces": None,
+            }
+            if latest is not None:
+                state["forces"] = {
+                    "f_medial_n": float(latest.f_medial_n[-1]),
+                    "f_lateral_n": float(latest.f_lateral_n[-1]),
+                }
+            return state
+
+    # ------------------------------------------------------------------- uploads
+    def upload_laxity(self, file_name: str, content: bytes) -> list[DataProblem]:
+        """Replace the ACL deficient knee's AP or IE curves with an uploaded CSV.
+
+        Returns the problems found; on any problem nothing changes. The learned ILC signal is
+        kept (same gait cycle length).
+        """
+        problems = _size_problem(file_name, content)
+        if problems:
+            return problems
+        try:
+            table = reduced.read_laxity_table(content, file_name=file_name)
+        except KneebraceDataError as error:
+            return error.problems
+        with self._lock:
+            ap = table if table.dof == "ap" else self.deficient_ap
+            ie = table if table.dof == "ie" else self.deficient_ie
+            self._rebuild(deficient_ap=ap, deficient_ie=ie, gait=self.gait)
+            self.messages.append(f"deficient {table.dof.upper()} laxity from {file_name}")
+        return []
+
+    def upload_gait(self, file_name: str, content: bytes) -> list[DataProblem]:
+        """Use an uploaded gait cycle CSV (format in ``docs/dashboard.md``)."""
+        problems = _size_problem(file_name, content)
+        if problems:
+            return problems
+        try:
+            gait = reduced.read_gait_cycle(
+                content, file_name=file_name, body_weight_kg=self.control.body_weight_kg
+            )
+        except KneebraceDataError as error:
+            return error.problems
+        with self._lock:
+            self._rebuild(deficient_ap=self.deficient_ap, deficient_ie=self.deficient_ie, gait=gait)
+            self.messages.append(f"gait from {file_name}")
+        return []
+
+    def use_default_gait(self) -> None:
+        with self._lock:
+            self._rebuild(deficient_ap=self.deficient_ap, deficient_ie=self.deficient_ie, gait=None)
+
+    def _rebuild(
+        self,
+        *,
+        deficient_ap: reduced.LaxityTable | None,
+        deficient_ie: reduced.LaxityTable | None,
+        gait: reduced.GaitCycle | None,
+    ) -> None:
+        old = self.stepper
+        new = build_stepper(
+            self.control, deficient_ap=deficient_ap, deficient_ie=deficient_ie, gait=gait
+        )
+        if new.cycle_samples == old.cycle_samples:
+            _carry_learning(old, new)
+        else:
+            self._clear_history()
+        self.stepper = new
+        self.deficient_ap, self.deficient_ie, self.gait = deficient_ap, deficient_ie, gait
+
+    # -------------------------------------------------------------------- output
+    def profile_settings(self) -> dict[str, float | bool]:
+        """The settings worth saving to the patient's profile (not display-only ones)."""
+        return dataclasses.asdict(self.control)
+
+    def export_report(self) -> bytes:
+        """A zip: ``timeseries.csv`` (recent samples), ``plots.png``, ``summary.json``."""
+        history = self.history()
+        buffer = io.BytesIO()
+        with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+            archive.writestr("timeseries.csv", _timeseries_csv(history))
+            archive.writestr("plots.png", _plots_png(history, self.recovery_table()))
+            archive.writestr("summary.json", json.dumps(self.summary(), indent=2))
+        return buffer.getvalue()
+
+    def summary(self) -> dict[str, Any]:
+        state = self.state_dict()
+        state["recovery_per_cycle"] = [_finite_or_none(r) for r in self.recovery_table()]
+        state["equations"] = "recovery: thesis Eq. 5.1; controller: Eq. 4.1-4.5, Appendix E"
+        return state
+
+
+def _carry_learning(old: LiveStepper, new: LiveStepper) -> None:
+    """Keep the learned ILC signal and the time when the plant is rebuilt."""
+    old_controller = getattr(old, "controller", None)
+    new_controller = getattr(new, "controller", None)
+    if old_controller is not None and new_controller is not None:
+        new_controller.u_ap_n[:] = old_controller.u_ap_n
+        new_controller.u_ie_n[:] = old_controller.u_ie_n
+        new_controller.f_medial_n = old_controller.f_medial_n
+        new_controller.f_lateral_n = old_controller.f_lateral_n
+    if hasattr(old, "sample_index") and hasattr(new, "sample_index"):
+        new.sample_index = old.sample_index
+
+
+def _size_problem(file_name: str, content: bytes) -> list[DataProblem]:
+    if len(content) > MAX_UPLOAD_BYTES:
+        return [DataProblem(f"file larger than {MAX_UPLOAD_BYTES // 1000} kB", file=file_name)]
+    return []
+
+
+def _finite_or_none(row: dict[str, float | int]) -> dict[str, float | int | None]:
+    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in row.items()}
+
+
+def _timeseries_csv(history: dict[str, Array]) -> str:
+    names = list(history)
+    table = (
+        np.column_stack([history[n].astype(float) for n in names])
+        if history[names[0]].size
+        else None
+    )
+    out = io.StringIO()
+    out.write(",".join(names) + "\n")
+    if table is not None:
+        np.savetxt(out, table, delimiter=",", fmt="%.6g")
+    return out.getvalue()
+
+
+def _plots_png(history: dict[str, Array], recovery: list[dict[str, float | int]]) -> bytes:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9, 9), dpi=80)
+    axes = fig.subplots(4, 1)
+    t = history["time_s"]
+    for ax, dof, unit in ((axes[0], "ap", "mm"), (axes[1], "ie", "deg")):
+        for knee in ("intact", "deficient", "braced"):
+            ax.plot(t, history[f"{knee}_{dof}_{unit}"], label=knee)
+        ax.set_ylabel(f"{dof.upper()} [{unit}]")
+        ax.legend(loc="upper right")
+    axes[2].plot(t, history["f_medial_n"], label="medial")
+    axes[2].plot(t, history["f_lateral_n"], label="lateral")
+    axes[2].set_ylabel("PAM force [N]")
+    axes[2].set_xlabel("time [s]")
+    axes[2].legend(loc="upper right")
+    cycles = [r["cycle"] for r in recovery]
+    axes[3].plot(cycles, [r["ap_recovery_pct"] for r in recovery], "o-", label="AP")
+    axes[3].plot(cycles, [r["ie_recovery_pct"] for r in recovery], "o-", label="IE")
+    axes[3].set_xlabel("gait cycle")
+    axes[3].set_ylabel("recovery [%] (Eq. 5.1)")
+    axes[3].legend(loc="lower right")
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png")
+    return buffer.getvalue()

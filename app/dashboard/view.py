@@ -1,0 +1,313 @@
+"""The viser scene and GUI of one browser tab, wired to its :class:`DashboardSession`.
+
+Everything is built on the client's own handles (``client.scene``, ``client.gui``), so one tab
+never sees another tab's patient. Handlers only call session methods; values written back to the
+controls are the clamped values the server applied.
+
+Scene frame (viser units are metres): origin at the joint centre, +x anterior, +y lateral (left
+knee), +z superior; the same frame as :class:`app.dashboard.reduced.StraightPullBrace`.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import trimesh
+import viser
+import viser.transforms as vtf
+import viser.uplot as uplot
+
+from app.dashboard.session import SLIDERS, DashboardSession
+from kneebrace.errors import DataProblem
+
+MESH_DIR = Path(__file__).resolve().parents[2] / "assets" / "meshes"
+MM = 1e-3  # scene units per mm
+#: Plots are refreshed every n-th push (scene every push).
+PLOT_EVERY = 3
+
+
+@functools.lru_cache(maxsize=4)
+def load_mesh(name: str) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint32]]:
+    """Vertices (m) and faces of ``assets/meshes/<name>.stl`` (built by scripts/build_meshes.py)."""
+    mesh = trimesh.load(MESH_DIR / f"{name}.stl", file_type="stl", force="mesh")
+    assert isinstance(mesh, trimesh.Trimesh)
+    return (np.asarray(mesh.vertices) * MM).astype(np.float32), np.asarray(mesh.faces, np.uint32)
+
+
+def force_colour(force_n: float, f_max_n: float) -> tuple[int, int, int]:
+    """Blue (0 N) to red (f_max)."""
+    w = float(np.clip(force_n / max(f_max_n, 1e-9), 0.0, 1.0))
+    return (int(40 + 215 * w), int(90 * (1 - w) + 40), int(230 * (1 - w) + 25))
+
+
+def tibia_pose(
+    flexion_deg: float, ap_mm: float, ie_deg: float, magnification: float
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """(wxyz, position in m) of the tibia: flexion about +y, AP along the flexed x and internal
+    rotation about -z, with AP and IE magnified for visibility."""
+    flex = vtf.SO3.from_y_radians(np.radians(flexion_deg))
+    rot = flex @ vtf.SO3.from_z_radians(-np.radians(ie_deg * magnification))
+    position = flex.apply(np.array([ap_mm * magnification * MM, 0.0, 0.0]))
+    return np.asarray(rot.wxyz, np.float64), np.asarray(position, np.float64)
+
+
+def problems_markdown(problems: list[DataProblem]) -> str:
+    lines = [f"- {p}" for p in problems[:12]]
+    if len(problems) > 12:
+        lines.append(f"- ... and {len(problems) - 12} more")
+    return "**Upload refused, nothing changed:**\n" + "\n".join(lines)
+
+
+class DashboardView:
+    """Scene + GUI of one tab. ``render()`` is called by the loop after every batch."""
+
+    def __init__(
+        self,
+        client: viser.ClientHandle,
+        session: DashboardSession,
+        *,
+        on_save: Callable[[DashboardSession], str] | None = None,
+        patients: list[str] | None = None,
+        on_patient: Callable[[str], None] | None = None,
+    ) -> None:
+        self.client = client
+        self.session = session
+        self.on_save = on_save
+        self._pushes = 0
+        client.gui.configure_theme(show_share_button=False, control_width="large", show_logo=False)
+        self._build_scene()
+        self._build_gui(patients or [session.patient.patient_code], on_patient)
+
+    # ------------------------------------------------------------------- scene
+    def _build_scene(self) -> None:
+        scene = self.client.scene
+        scene.set_up_direction("+z")
+        femur_v, femur_f = load_mesh("femur")
+        tibia_v, tibia_f = load_mesh("tibia")
+        scene.add_mesh_simple("/knee/femur", femur_v, femur_f, color=(225, 215, 190))
+        self.tibia = scene.add_frame("/knee/tibia", show_axes=False)
+        scene.add_mesh_simple("/knee/tibia/bone", tibia_v, tibia_f, color=(225, 215, 190))
+        scene.add_box(
+            "/knee/tibia/cuff",
+            color=(70, 70, 80),
+            dimensions=(0.11, 0.11, 0.04),
+            position=(0.0, 0.0, -0.09),
+            opacity=0.5,
+        )
+        scene.add_box(
+            "/knee/thigh_cuff",
+            color=(70, 70, 80),
+            dimensions=(0.12, 0.12, 0.04),
+            position=(0.0, 0.0, 0.11),
+            opacity=0.5,
+        )
+        self.ghost = scene.add_frame("/knee/ghost", show_axes=False)
+        scene.add_mesh_simple(
+            "/knee/ghost/bone", tibia_v, tibia_f, color=(120, 220, 120), opacity=0.3
+        )
+        self.pams = {
+            side: scene.add_line_segments(
+                f"/knee/pam_{side}", np.zeros((1, 2, 3), np.float32), (40, 90, 230), thickness=0.008
+            )
+            for side in ("medial", "lateral")
+        }
+
+    # --------------------------------------------------------------------- gui
+    def _build_gui(self, patients: list[str], on_patient: Callable[[str], None] | None) -> None:
+        gui = self.client.gui
+        s = self.session
+        settings = s.settings_dict()
+        self.status = gui.add_markdown("starting ...")
+        self.sliders: dict[str, Any] = {}
+        with gui.add_folder("Run"):
+            self.pause_button = gui.add_button("Pause")
+            self.pause_button.on_click(lambda _: self._toggle_pause())
+            gui.add_button("Reset simulation").on_click(lambda _: s.reset())
+            for name in ("speed", "magnification"):
+                self._add_slider(name, settings[name])
+        with gui.add_folder("Controller"):
+            for name in ("priority_r", "gamma_ap", "gamma_ie", "slew_rate_n_per_s", "f_max_n"):
+                self._add_slider(name, settings[name])
+            self.inverse_plant = gui.add_checkbox("inverse plant", bool(settings["inverse_plant"]))
+
+            @self.inverse_plant.on_update
+            def _(_: Any) -> None:
+                self.session.set_value("inverse_plant", bool(self.inverse_plant.value))
+
+            gui.add_button("Reset learning").on_click(lambda _: s.reset_learning())
+        with gui.add_folder("Patient"):
+            self.patient_dropdown = gui.add_dropdown(
+                "patient", patients, initial_value=s.patient.patient_code
+            )
+            if on_patient is not None:
+                self.patient_dropdown.on_update(
+                    lambda _: on_patient(str(self.patient_dropdown.value))
+                )
+            self._add_slider("body_weight_kg", settings["body_weight_kg"])
+            laxity = gui.add_upload_button("Upload deficient laxity CSV", mime_type="text/csv")
+            laxity.on_upload(lambda _: self._upload(s.upload_laxity, laxity.value))
+            self.gait = gui.add_dropdown(
+                "gait",
+                ("normative level walking", "uploaded"),
+                initial_value="normative level walking",
+            )
+            self.gait.on_update(lambda _: self._choose_gait())
+            gait_upload = gui.add_upload_button("Upload gait CSV", mime_type="text/csv")
+            gait_upload.on_upload(
+                lambda _: self._upload(s.upload_gait, gait_upload.value, gait=True)
+            )
+            self.upload_status = gui.add_markdown("")
+        with gui.add_folder("Plots"):
+            series = (
+                uplot.Series(label="t [s]"),
+                uplot.Series(label="intact", stroke="green", width=2),
+                uplot.Series(label="deficient", stroke="red", width=2),
+                uplot.Series(label="braced", stroke="blue", width=2),
+            )
+            empty = (np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))
+            self.plots = {
+                "ap": gui.add_uplot(empty, series, title="AP motion [mm]", aspect=2.0),
+                "ie": gui.add_uplot(empty, series, title="IE motion [deg]", aspect=2.0),
+                "pam": gui.add_uplot(
+                    empty[:3],
+                    (
+                        uplot.Series(label="t [s]"),
+                        uplot.Series(label="medial", stroke="purple", width=2),
+                        uplot.Series(label="lateral", stroke="orange", width=2),
+                    ),
+                    title="PAM forces [N]",
+                    aspect=2.0,
+                ),
+                "recovery": gui.add_uplot(
+                    empty[:3],
+                    (
+                        uplot.Series(label="cycle"),
+                        uplot.Series(label="AP %", stroke="blue", width=2),
+                        uplot.Series(label="IE %", stroke="teal", width=2),
+                    ),
+                    title="Recovery per cycle [%] (Eq. 5.1)",
+                    aspect=2.0,
+                ),
+            }
+        with gui.add_folder("Output"):
+            gui.add_button("Save to profile").on_click(lambda _: self._save())
+            gui.add_button("Export report").on_click(lambda _: self._export())
+            self.output_status = gui.add_markdown("")
+
+    def _add_slider(self, name: str, value: float | bool) -> None:
+        spec = SLIDERS[name]
+        label = f"{spec.label} [{spec.unit}]" if spec.unit else spec.label
+        handle = self.client.gui.add_slider(label, spec.low, spec.high, spec.step, float(value))
+        self.sliders[name] = handle
+
+        @handle.on_update
+        def _(_: Any) -> None:
+            try:
+                applied = self.session.set_value(name, handle.value)
+            except ValueError:
+                applied = self.session.settings_dict()[name]
+            if applied != handle.value:
+                handle.value = applied  # type: ignore[misc]
+
+    # ---------------------------------------------------------------- handlers
+    def _toggle_pause(self) -> None:
+        if self.session.paused:
+            self.session.resume()
+            self.pause_button.label = "Pause"
+        else:
+            self.session.pause()
+            self.pause_button.label = "Resume"
+
+    def _upload(
+        self, handler: Callable[[str, bytes], list[DataProblem]], file: Any, *, gait: bool = False
+    ) -> None:
+        problems = handler(str(file.name), bytes(file.content))
+        if problems:
+            self.upload_status.content = problems_markdown(problems)
+        else:
+            self.upload_status.content = f"Using **{file.name}**."
+            if gait:
+                self.gait.value = "uploaded"  # type: ignore[misc]
+
+    def _choose_gait(self) -> None:
+        if self.gait.value == "normative level walking":
+            self.session.use_default_gait()
+        elif self.session.gait is None:
+            self.upload_status.content = "Upload a gait CSV first."
+            self.gait.value = "normative level walking"  # type: ignore[misc]
+
+    def _save(self) -> None:
+        if self.on_save is None:
+            self.output_status.content = "No profile store configured."
+            return
+        self.output_status.content = self.on_save(self.session)
+
+    def _export(self) -> None:
+        data = self.session.export_report()
+        self.client.send_file_download(
+            f"kneebrace_report_{self.session.patient.patient_code}.zip", data
+        )
+        self.output_status.content = f"Report exported ({len(data) // 1000} kB)."
+
+    # ------------------------------------------------------------------ render
+    def render(self) -> None:
+        s = self.session
+        batch = s.latest
+        if batch is None:
+            return
+        flexion = float(batch.flexion_deg[-1])
+        mag = s.magnification
+        with self.client.atomic():
+            self.tibia.wxyz, self.tibia.position = tibia_pose(
+                flexion, float(batch.braced_ap_mm[-1]), float(batch.braced_ie_deg[-1]), mag
+            )
+            self.ghost.wxyz, self.ghost.position = tibia_pose(
+                flexion, float(batch.intact_ap_mm[-1]), float(batch.intact_ie_deg[-1]), mag
+            )
+            # PAMs from the geometry the physics uses, at the drawn (magnified) pose.
+            medial, lateral = s.stepper.pam_endpoints_mm(
+                flexion, float(batch.braced_ap_mm[-1]) * mag, float(batch.braced_ie_deg[-1]) * mag
+            )
+            f_max = s.control.f_max_n
+            for side, ends, force in (
+                ("medial", medial, batch.f_medial_n[-1]),
+                ("lateral", lateral, batch.f_lateral_n[-1]),
+            ):
+                self.pams[side].points = (ends[None] * MM).astype(np.float32)
+                self.pams[side].colors = np.array(
+                    [force_colour(float(force), f_max)] * 2, np.uint8
+                )[None]
+        self._pushes += 1
+        if self._pushes % PLOT_EVERY == 0:
+            self._render_plots()
+
+    def _render_plots(self) -> None:
+        s = self.session
+        data = s.plot_data()
+        for key, handle in self.plots.items():
+            arrays = data[key]
+            if arrays[0].size >= 2:
+                handle.data = arrays
+        state = s.state_dict()
+        rec = state["latest_recovery"]
+        rec_text = (
+            f"AP {_fmt(rec['ap_recovery_pct'])} %, IE {_fmt(rec['ie_recovery_pct'])} %"
+            if rec
+            else "after the first cycle"
+        )
+        forces = state["forces"] or {"f_medial_n": 0.0, "f_lateral_n": 0.0}
+        self.status.content = (
+            f"**{state['patient_code']}** · t = {state['time_s']:.1f} s · cycle {state['cycle']}"
+            f"{' · paused' if state['paused'] else ''}  \n"
+            f"recovery (Eq. 5.1): {rec_text}  \n"
+            f"PAM medial {forces['f_medial_n']:.1f} N, lateral {forces['f_lateral_n']:.1f} N"
+        )
+
+
+def _fmt(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.1f}"
