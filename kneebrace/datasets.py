@@ -107,19 +107,19 @@ class LaxityData:
         if problems:
             raise KneebraceDataError(problems)
 
-    def table(self, dof: Dof) -> pd.DataFrame:
+    def table(self, dof: str) -> pd.DataFrame:
         """The AP (``"ap"``) or IE (``"ie"``) table."""
         return self.ap if dof == "ap" else self.ie
 
-    def file_name(self, dof: Dof) -> str:
+    def file_name(self, dof: str) -> str:
         """File name of the AP or IE table, for error messages."""
         return self.ap_file if dof == "ap" else self.ie_file
 
-    def flexion_angles_deg(self, dof: Dof) -> tuple[float, ...]:
+    def flexion_angles_deg(self, dof: str) -> tuple[float, ...]:
         """Sorted distinct flexion angles (deg) of the AP or IE table."""
         return tuple(float(a) for a in np.unique(self.table(dof)["flexion_deg"].to_numpy()))
 
-    def block(self, dof: Dof, flexion_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def block(self, dof: str, flexion_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Rows at one flexion angle: ``(load, displacement, row)``, in file order.
 
         Load is N (AP) or N*mm (IE); displacement mm (AP) or deg (IE); row is the 1-based data
@@ -417,13 +417,19 @@ def _check_values(
     if not check_counts:
         return problems
 
+    # Angles with a bad row are not checked further: their counts and order would only echo
+    # the problem already reported.
+    in_range = np.isfinite(values[:, 0]) & (values[:, 0] >= FLEXION_MIN_DEG)
+    in_range &= values[:, 0] <= FLEXION_MAX_DEG
+    skipped = set(values[~good & in_range, 0].tolist())
+    n_angles = len(np.unique(values[in_range, 0]))
     values = values[good]
     rows_arr = rows_arr[good]
-    angles = np.unique(values[:, 0])
-    if len(angles) < 2:
+    angles = [a for a in np.unique(values[:, 0]) if a not in skipped]
+    if n_angles < 2:
         problems.append(
             DataProblem(
-                f"need at least 2 flexion angles, found {len(angles)}",
+                f"need at least 2 flexion angles, found {n_angles}",
                 file=file_name,
                 column=flexion_col,
             )

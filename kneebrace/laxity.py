@@ -835,8 +835,8 @@ def _fit_extra_laxity(
     ref_angles = reference.flexion_deg_by_dof[dof]
     ref_curves = dict(zip(ref_angles, reference.curves[dof], strict=True))
     fitted: dict[float, float] = {}
-    for angle in data.flexion_angles_deg(dof):  # type: ignore[arg-type]
-        loads, disps, _ = data.block(dof, angle)  # type: ignore[arg-type]
+    for angle in data.flexion_angles_deg(dof):
+        loads, disps, _ = data.block(dof, angle)
         anterior = loads > 0
         if not np.any(anterior):
             continue
