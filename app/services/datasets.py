@@ -75,11 +75,34 @@ def parse_laxity(content: bytes, *, file_name: str, dof: str) -> Any:
     )
 
 
-def parse_gait(content: bytes, *, file_name: str, fmt: str) -> Any:
-    """A gait profile from a CSV or an OpenSim .mot file."""
+def parse_gait(
+    content: bytes,
+    *,
+    file_name: str,
+    fmt: str,
+    body_weight_kg: float | None = None,
+    knee_side: str | None = None,
+) -> Any:
+    """A gait profile from a CSV or an OpenSim .mot file (kneebrace.gait_import).
+
+    A .mot file carries flexion only; its loads come from the normative profile scaled to the
+    patient's body weight (thesis Sec. 4.3).
+    """
     text = decode_text(content, file_name=file_name)
-    reader = _engine("gait", "read_gait_csv" if fmt == "csv" else "read_opensim_mot")
-    return _run_check(lambda: reader(io.StringIO(text), file_name=file_name), file_name=file_name)
+    module = "gait_import"
+    if fmt == "csv":
+        reader = _engine(module, "read_gait_csv")
+        options: dict[str, Any] = {"body_weight_kg": body_weight_kg}
+    else:
+        reader = _engine(module, "read_opensim_mot")
+        options = {
+            "body_weight_kg": body_weight_kg,
+            "fill_missing": "normative",
+            "side": {"left": "l", "right": "r"}.get(knee_side or ""),
+        }
+    return _run_check(
+        lambda: reader(io.StringIO(text), file_name=file_name, **options), file_name=file_name
+    )
 
 
 def _knee_data(knee: Knee, refs: KneeLaxity, blobs: BlobLookup) -> Any:
@@ -114,11 +137,20 @@ def fitted_knees(profile: ProfileData, blobs: BlobLookup) -> tuple[Any, Any]:
     return intact, deficient
 
 
-def gait_profile(ref: GaitRef, blobs: BlobLookup) -> Any:
-    """The profile's gait: the engine's normative gait or the parsed upload."""
+def gait_profile(profile: ProfileData, blobs: BlobLookup) -> Any:
+    """The profile's gait: the engine's normative gait (scaled to the body weight, thesis
+    Sec. 4.3) or the parsed upload."""
+    ref: GaitRef = profile.gait
     if isinstance(ref, UploadedGait):
-        return parse_gait(blobs(ref.sha256), file_name=ref.file_name, fmt=ref.format)
-    return _engine("gait", "normative_gait")()
+        return parse_gait(
+            blobs(ref.sha256),
+            file_name=ref.file_name,
+            fmt=ref.format,
+            body_weight_kg=profile.body_weight_kg,
+            knee_side=profile.knee_side,
+        )
+    normative_gait = _engine("gait", "normative_gait")
+    return _run_check(lambda: normative_gait(body_weight_kg=profile.body_weight_kg), file_name=None)
 
 
 def validate_profile_data(profile: ProfileData, blobs: BlobLookup) -> None:
@@ -135,7 +167,7 @@ def validate_profile_data(profile: ProfileData, blobs: BlobLookup) -> None:
     if any(isinstance(ref, UploadedFile) for ref in laxity_refs):
         fitted_knees(profile, blobs)
     if isinstance(profile.gait, UploadedGait):
-        gait_profile(profile.gait, blobs)
+        gait_profile(profile, blobs)
 
 
 def referenced_files(profile: ProfileData) -> dict[str, tuple[str, str]]:

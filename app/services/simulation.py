@@ -67,7 +67,7 @@ def run_simulation(
     """Run the thesis controller on the profile's knee, gait and settings (thesis Ch. 5)."""
     simulate = _simulate()
     intact, deficient = ds.fitted_knees(profile, blobs)
-    gait = ds.gait_profile(profile.gait, blobs)
+    gait = ds.gait_profile(profile, blobs)
     c = profile.controller
     try:
         result = simulate(
