@@ -16,14 +16,8 @@ APP_COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def available_commands() -> dict[str, tuple[str, str]]:
-    """Science commands plus the app commands whose modules exist in this checkout."""
-    import importlib.util
-
-    commands = dict(SCIENCE_COMMANDS)
-    for name, (module_name, help_text) in APP_COMMANDS.items():
-        if importlib.util.find_spec(module_name) is not None:
-            commands[name] = (module_name, help_text)
-    return commands
+    """Science commands plus the product commands."""
+    return {**SCIENCE_COMMANDS, **APP_COMMANDS}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

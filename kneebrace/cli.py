@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import sys
 from collections.abc import Sequence
 
@@ -22,8 +23,17 @@ SCIENCE_COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def available(commands: dict[str, tuple[str, str]]) -> dict[str, tuple[str, str]]:
+    """The commands whose modules are importable in this installation."""
+    return {
+        name: entry
+        for name, entry in commands.items()
+        if importlib.util.find_spec(entry[0]) is not None
+    }
+
+
 def build_parser(commands: dict[str, tuple[str, str]] | None = None) -> argparse.ArgumentParser:
-    commands = dict(SCIENCE_COMMANDS if commands is None else commands)
+    commands = available(SCIENCE_COMMANDS if commands is None else commands)
     parser = argparse.ArgumentParser(
         prog="kneebrace", description="Soft robotic knee brace: simulation and control."
     )

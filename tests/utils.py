@@ -17,4 +17,6 @@ def assert_close(
     """``np.testing.assert_allclose`` that also fails on any NaN or inf in ``actual``."""
     actual_arr = np.asarray(actual, dtype=float)
     assert np.all(np.isfinite(actual_arr)), f"non-finite values in result {err_msg}"
-    np.testing.assert_allclose(actual_arr, expected, atol=atol, rtol=rtol, err_msg=err_msg)
+    np.testing.assert_allclose(
+        actual_arr, np.asarray(expected, dtype=float), atol=atol, rtol=rtol, err_msg=err_msg
+    )

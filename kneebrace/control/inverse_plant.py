@@ -183,6 +183,12 @@ class InversePlantFeedforward:
         self._ap_n = 0.0
         self._ie_n = 0.0
 
+    def last_output(self) -> tuple[float, float]:
+        """The last AP and IE force components (N), held while no measurement arrives."""
+        if not self.enabled:
+            return 0.0, 0.0
+        return self._ap_n, self._ie_n
+
     def step(
         self,
         *,
