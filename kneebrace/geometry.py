@@ -229,21 +229,18 @@ def _prepare(
     return shape, flat
 
 
-def _cos_sin_deg(angle_deg: Array) -> tuple[Array, Array]:
+def _cos_sin_deg(angle_deg: Array, cos_out: Array, sin_out: Array, scratch: Array) -> None:
     # Tangent half-angle form: one np.tan instead of np.cos + np.sin (several times cheaper on
-    # 12 000 samples), exact for |angle| < 180 deg up to rounding. In-place arithmetic keeps the
-    # number of temporaries low: on a busy machine, allocating and freeing 100 kB buffers costs
-    # more than the arithmetic.
-    t = np.multiply(angle_deg, 0.5 * _DEG)
-    np.tan(t, out=t)
-    t2 = t * t
-    inv = t2 + 1.0
-    np.divide(1.0, inv, out=inv)
-    np.subtract(1.0, t2, out=t2)
-    t2 *= inv
-    t *= inv
-    t *= 2.0
-    return t2, t
+    # 12 000 samples), exact for |angle| < 180 deg up to rounding.
+    np.multiply(angle_deg, 0.5 * _DEG, out=sin_out)
+    np.tan(sin_out, out=sin_out)
+    np.multiply(sin_out, sin_out, out=cos_out)
+    np.add(cos_out, 1.0, out=scratch)
+    np.divide(1.0, scratch, out=scratch)
+    np.subtract(1.0, cos_out, out=cos_out)
+    cos_out *= scratch
+    sin_out *= scratch
+    sin_out *= 2.0
 
 
 @dataclass(frozen=True)
@@ -252,7 +249,7 @@ class _Line:
 
     ``ux, uy``: unit pull on the tibia; ``length_mm``; ``wx, wy``: velocity of the tibia
     attachment per radian of IE rotation (``e_z x r``, ``r`` the attachment relative to the long
-    axis). ``u_z`` and ``w_z`` are not needed by any load.
+    axis). ``u_z`` and ``w_z`` are not needed by any load. All are rows of one workspace.
     """
 
     ux: Array
@@ -262,40 +259,58 @@ class _Line:
     wy: Array
 
 
-def _lines(geometry: BraceGeometry, flexion: Array, ap: Array, ie: Array) -> tuple[_Line, _Line]:
-    # Working in frame B = R_y(theta)^T (knee frame) keeps the AP axis at e_x and the long axis
-    # at e_z, so every load is a plain component; only the femur points need rotating.
-    c, s = _cos_sin_deg(flexion)
-    cp, sp = _cos_sin_deg(ie)
+_WORK_ROWS = 18
+
+
+def _lines(
+    geometry: BraceGeometry, flexion: Array, ap: Array, ie: Array
+) -> tuple[_Line, _Line, Array]:
+    """Both lines, plus a free scratch row, all in one workspace allocation.
+
+    Working in frame B = R_y(theta)^T (knee frame) keeps the AP axis at e_x and the long axis at
+    e_z, so every load is a plain component; only the femur points need rotating. Everything is
+    computed in place in a single ``(18, n)`` block: on a busy machine, allocating and freeing
+    dozens of 100 kB temporaries costs more than the arithmetic itself.
+    """
+    work = np.empty((_WORK_ROWS, flexion.size))
+    c, s, cp, sp, tmp, femur_bx, dz2 = work[:7]
+    _cos_sin_deg(flexion, c, s, tmp)
+    _cos_sin_deg(ie, cp, sp, tmp)
     xf, zf = geometry.femur_anterior_mm, geometry.femur_proximal_mm
     xt, zt = geometry.tibia_anterior_mm, -geometry.tibia_distal_mm
-    femur_bx = c * xf
-    femur_bx -= s * zf
+    np.multiply(c, xf, out=femur_bx)
+    np.multiply(s, zf, out=tmp)
+    femur_bx -= tmp
     femur_bx -= ap  # femur point relative to the translated long axis
-    dz = s * xf
-    dz += c * zf
-    dz -= zt
-    dz *= dz
+    np.multiply(s, xf, out=dz2)
+    np.multiply(c, zf, out=tmp)
+    dz2 += tmp
+    dz2 -= zt
+    dz2 *= dz2
     lines = []
-    for sign in (1.0, -1.0):
+    for side, sign in enumerate((1.0, -1.0)):
         yf, yt = sign * geometry.femur_half_width_mm, sign * geometry.tibia_half_width_mm
-        rx = cp * xt
-        rx -= sp * yt
-        ry = sp * xt
-        ry += cp * yt
-        dx = femur_bx - rx
-        dy = np.subtract(yf, ry)
-        length = dx * dx
-        length += dy * dy
-        length += dz
+        ux, uy, length, wx, wy = work[7 + 5 * side : 12 + 5 * side]
+        np.multiply(cp, xt, out=wy)  # r_x: tibia point relative to the long axis
+        np.multiply(sp, yt, out=tmp)
+        wy -= tmp
+        np.multiply(sp, xt, out=wx)  # r_y
+        np.multiply(cp, yt, out=tmp)
+        wx += tmp
+        np.subtract(femur_bx, wy, out=ux)
+        np.subtract(yf, wx, out=uy)
+        np.multiply(ux, ux, out=length)
+        np.multiply(uy, uy, out=tmp)
+        length += tmp
+        length += dz2
         np.sqrt(length, out=length)
         if length.size and length.min() < 1e-6:
             raise OperatingRangeError("a PAM line has zero length at this pose")
-        dx /= length
-        dy /= length
-        np.negative(ry, out=ry)
-        lines.append(_Line(ux=dx, uy=dy, length_mm=length, wx=ry, wy=rx))
-    return lines[0], lines[1]
+        ux /= length
+        uy /= length
+        np.negative(wx, out=wx)  # w = e_z x r = (-r_y, r_x)
+        lines.append(_Line(ux=ux, uy=uy, length_mm=length, wx=wx, wy=wy))
+    return lines[0], lines[1], work[17]
 
 
 def pam_lengths_mm(
@@ -330,8 +345,8 @@ def pam_lengths_mm(
         If flexion is outside 0-90 deg.
     """
     shape, (flexion, ap, ie) = _prepare(flexion_deg, ap_displacement_mm, ie_rotation_deg)
-    medial, lateral = _lines(geometry, flexion, ap, ie)
-    return medial.length_mm.reshape(shape), lateral.length_mm.reshape(shape)
+    medial, lateral, _ = _lines(geometry, flexion, ap, ie)
+    return medial.length_mm.reshape(shape).copy(), lateral.length_mm.reshape(shape).copy()
 
 
 def brace_loads(
@@ -377,13 +392,16 @@ def brace_loads(
     shape, (flexion, ap, ie, medial, lateral) = _prepare(
         flexion_deg, ap_displacement_mm, ie_rotation_deg, f_medial_n, f_lateral_n
     )
-    ap_force = np.zeros(flexion.shape)
+    line_m, line_l, tmp = _lines(geometry, flexion, ap, ie)
+    ap_force = medial * line_m.ux
+    np.multiply(lateral, line_l.ux, out=tmp)
+    ap_force += tmp
     ie_torque = np.zeros(flexion.shape)
-    for line, force in zip(_lines(geometry, flexion, ap, ie), (medial, lateral), strict=True):
-        ap_force += force * line.ux
-        moment = line.wx  # scratch: the line is not used again
+    for line, force in ((line_m, medial), (line_l, lateral)):
+        moment = line.wx  # the workspace row is free to overwrite now
         moment *= line.ux
-        moment += line.wy * line.uy
+        np.multiply(line.wy, line.uy, out=tmp)
+        moment += tmp
         moment *= force
         ie_torque += moment
     return ap_force.reshape(shape), ie_torque.reshape(shape)
@@ -435,30 +453,50 @@ def brace_loads_with_derivatives(
     shape, (flexion, ap, ie, medial, lateral) = _prepare(
         flexion_deg, ap_displacement_mm, ie_rotation_deg, f_medial_n, f_lateral_n
     )
-    total = [np.zeros(flexion.shape) for _ in range(6)]
-    for line, force in zip(_lines(geometry, flexion, ap, ie), (medial, lateral), strict=True):
+    line_m, line_l, _ = _lines(geometry, flexion, ap, ie)
+    total = np.zeros((6, flexion.size))
+    uw, f_over_l, t1, t2 = np.empty((4, flexion.size))
+    for line, force in ((line_m, medial), (line_l, lateral)):
         ux, uy, wx, wy = line.ux, line.uy, line.wx, line.wy
-        uw = ux * wx + uy * wy
-        f_over_l = force / line.length_mm
-        cross = f_over_l * (wx - ux * uw)
-        terms = (
-            force * ux,
-            force * uw,
-            -f_over_l * (1.0 - ux * ux),
-            -cross * _DEG,
-            -cross,
-            (-f_over_l * (wx * wx + wy * wy - uw * uw) + force * (uy * wx - ux * wy)) * _DEG,
-        )
-        for acc, term in zip(total, terms, strict=True):
-            acc += term
-    total = [t.reshape(shape) for t in total]
+        np.multiply(ux, wx, out=uw)
+        np.multiply(uy, wy, out=t1)
+        uw += t1
+        np.divide(force, line.length_mm, out=f_over_l)
+        np.multiply(force, ux, out=t1)
+        total[0] += t1
+        np.multiply(force, uw, out=t1)
+        total[1] += t1
+        np.multiply(ux, ux, out=t1)  # dF/dap = -f (1 - ux^2) / l
+        np.subtract(1.0, t1, out=t1)
+        t1 *= f_over_l
+        total[2] -= t1
+        np.multiply(ux, uw, out=t1)  # dF/dpsi = dT/dap = -f (wx - ux u.w) / l
+        np.subtract(wx, t1, out=t1)
+        t1 *= f_over_l
+        total[4] -= t1
+        t1 *= _DEG
+        total[3] -= t1
+        np.multiply(wx, wx, out=t1)  # dT/dpsi = -f (|w|^2 - (u.w)^2) / l + f u.(e_z x w)
+        np.multiply(wy, wy, out=t2)
+        t1 += t2
+        np.multiply(uw, uw, out=t2)
+        t1 -= t2
+        t1 *= f_over_l
+        total[5] -= t1
+        np.multiply(uy, wx, out=t2)
+        np.multiply(ux, wy, out=t1)
+        t2 -= t1
+        t2 *= force
+        total[5] += t2
+    total[5] *= _DEG
+    rows = total.reshape(6, *shape)
     return BraceLoadDerivatives(
-        ap_force_n=total[0],
-        ie_torque_nmm=total[1],
-        dap_dap_n_per_mm=total[2],
-        dap_die_n_per_deg=total[3],
-        die_dap_nmm_per_mm=total[4],
-        die_die_nmm_per_deg=total[5],
+        ap_force_n=rows[0],
+        ie_torque_nmm=rows[1],
+        dap_dap_n_per_mm=rows[2],
+        dap_die_n_per_deg=rows[3],
+        die_dap_nmm_per_mm=rows[4],
+        die_die_nmm_per_deg=rows[5],
     )
 
 
@@ -555,8 +593,9 @@ def tibia_pose(
         ``"knee"`` (x anterior, y medial, z proximal) or ``"body"`` (y to the subject's left).
     """
     shape, (flexion, ap, ie) = _prepare(flexion_deg, ap_displacement_mm, ie_rotation_deg)
-    c, s = _cos_sin_deg(flexion)
-    cp, sp = _cos_sin_deg(ie)
+    c, s, cp, sp, tmp = np.empty((5, flexion.size))
+    _cos_sin_deg(flexion, c, s, tmp)
+    _cos_sin_deg(ie, cp, sp, tmp)
     zero, one = np.zeros_like(c), np.ones_like(c)
     flex = np.stack(
         [np.stack([c, zero, s], -1), np.stack([zero, one, zero], -1), np.stack([-s, zero, c], -1)],
