@@ -61,7 +61,9 @@ True
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import ClassVar, Literal
 
 import numpy as np
@@ -125,15 +127,17 @@ class BraceGeometry:
     tibia_half_width_mm: float = 55.0
     knee_side: KneeSide = field(default="right")
 
-    #: Calibration bounds (mm) per parameter, in :meth:`parameters` order.
-    BOUNDS: ClassVar[dict[str, tuple[float, float]]] = {
-        "femur_anterior_mm": (-80.0, 40.0),
-        "femur_proximal_mm": (0.0, 150.0),
-        "femur_half_width_mm": (30.0, 100.0),
-        "tibia_anterior_mm": (-60.0, 80.0),
-        "tibia_distal_mm": (40.0, 250.0),
-        "tibia_half_width_mm": (30.0, 100.0),
-    }
+    #: Calibration bounds (mm) per parameter, in :meth:`parameters` order (read-only).
+    BOUNDS: ClassVar[Mapping[str, tuple[float, float]]] = MappingProxyType(
+        {
+            "femur_anterior_mm": (-80.0, 40.0),
+            "femur_proximal_mm": (0.0, 150.0),
+            "femur_half_width_mm": (30.0, 100.0),
+            "tibia_anterior_mm": (-60.0, 80.0),
+            "tibia_distal_mm": (40.0, 250.0),
+            "tibia_half_width_mm": (30.0, 100.0),
+        }
+    )
 
     def __post_init__(self) -> None:
         if self.knee_side not in ("left", "right"):
