@@ -8,6 +8,7 @@ import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
@@ -58,7 +59,7 @@ def make_settings(tmp_path: Path, database_url: str | None = None, **overrides: 
         "max_upload_bytes": 64 * 1024,
     }
     values.update(overrides)
-    return Settings(**values)
+    return Settings.model_validate(values)
 
 
 @dataclass
@@ -70,7 +71,7 @@ class World:
     clinic_ids: dict[str, int]
 
     @property
-    def app(self):  # type: ignore[no-untyped-def]
+    def app(self) -> Any:
         return self.client.app
 
     def login(self, username: str) -> TestClient:
