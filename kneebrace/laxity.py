@@ -757,7 +757,9 @@ class KneeLaxityModel:
         else:
             lo = self._forward_flat(dof, np.full(x.shape, -limit), th)[0]
             hi = self._forward_flat(dof, np.full(x.shape, limit), th)[0]
-        bad = ~(np.isfinite(x) & (x >= lo) & (x <= hi))
+        # Round-off slack: the range ends come from a separate (possibly iterative) evaluation.
+        slack = 1e-9 * (hi - lo)
+        bad = ~(np.isfinite(x) & (x >= lo - slack) & (x <= hi + slack))
         if np.any(bad):
             i = int(np.flatnonzero(bad)[0])
             raise OperatingRangeError(
