@@ -201,7 +201,7 @@ def test_first_start_prints_one_time_password_once(tmp_path: Path) -> None:
         user = session.scalars(select(User).where(User.username == "admin")).one()
         assert user.role == "admin" and password not in user.password_hash
     with app.state.db.engine.connect() as conn:
-        dump = "\n".join(conn.connection.iterdump())  # type: ignore[attr-defined]
+        dump = "\n".join(conn.connection.iterdump())
     assert password not in dump
     with TestClient(app) as client:
         login = client.post("/api/auth/login", json={"username": "admin", "password": password})
@@ -255,7 +255,7 @@ def test_cross_clinic_matrix(sqlite_world: World) -> None:
         "key-rw": TestClient(world.app, headers=world.key_headers("A:read-write")),
         "key-r": TestClient(world.app, headers=world.key_headers("A:read")),
     }
-    bodies = {
+    bodies: dict[str, dict[str, Any]] = {
         "PUT /api/patients/{code}": {"profile": {}},
         "POST /api/patients/{code}/simulations": {},
     }
