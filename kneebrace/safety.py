@@ -286,7 +286,8 @@ class Measurement:
     ie_rotation_deg: float | None
     """IE tibial rotation, deg, positive internal."""
 
-    def values(self) -> tuple[object, object, object, object]:
+    def values(self) -> tuple[float | None, float | None, float | None, float | None]:
+        """``(time_s, flexion_deg, ap_displacement_mm, ie_rotation_deg)``."""
         return (self.time_s, self.flexion_deg, self.ap_displacement_mm, self.ie_rotation_deg)
 
 

@@ -125,6 +125,31 @@ def test_soft_limit_table_interpolates_linearly_and_holds_ends() -> None:
         SoftLimits.from_points([(30, 7.0, None), (90, None, None)])
 
 
+@settings(max_examples=1500, derandomize=True, database=None, deadline=None)
+@given(
+    table=st.lists(
+        st.tuples(st.floats(0, 90), st.floats(-30, 50), st.floats(-45, 60)),
+        min_size=1,
+        max_size=6,
+        unique_by=lambda p: p[0],
+    ),
+    flexion=st.floats(-10, 120),
+)
+def test_soft_limit_interpolation_stays_between_neighbouring_points(table, flexion) -> None:
+    soft = SoftLimits.from_points(table)
+    rows = sorted(table)
+    for f, ap, ie in rows:  # nodes are reproduced
+        assert soft.max_ap_mm_at(f) == pytest.approx(ap, abs=1e-9)
+        assert soft.max_ie_deg_at(f) == pytest.approx(ie, abs=1e-9)
+    fs = [r[0] for r in rows]
+    i = int(np.searchsorted(fs, flexion))
+    near = rows[max(i - 1, 0) : i + 1]  # the bracketing points (one at the ends)
+    for col, value in ((1, soft.max_ap_mm_at(flexion)), (2, soft.max_ie_deg_at(flexion))):
+        assert value is not None and math.isfinite(value)
+        lo, hi = min(r[col] for r in near), max(r[col] for r in near)
+        assert lo - 1e-9 <= value <= hi + 1e-9
+
+
 # --- restraint shape --------------------------------------------------------------------------
 
 
@@ -141,7 +166,7 @@ def test_restraint_is_c1_at_the_limit_and_matches_its_formula() -> None:
     assert restraint_force_n(1e9, **kw) == 80.0
 
 
-@settings(max_examples=300, derandomize=True, database=None)
+@settings(max_examples=2000, derandomize=True, database=None, deadline=None)
 @given(
     d=st.floats(-10, 10),
     step=st.floats(0, 1e-3),
@@ -377,7 +402,7 @@ _sensor = st.one_of(
 )
 
 
-@settings(max_examples=1500, derandomize=True, database=None, deadline=None)
+@settings(max_examples=600, derandomize=True, database=None, deadline=None)
 @given(
     steps=st.lists(st.tuples(_command, _command, _sensor, st.booleans()), max_size=60),
     soft=st.booleans(),
@@ -401,6 +426,66 @@ def test_invariants_hold_for_any_input_sequence(steps, soft) -> None:
             sup.reset()
     json.dumps(sup.status(), allow_nan=False)
     json.dumps(sup.fault_log(), allow_nan=False)
+
+
+_SPECIALS = np.array([math.nan, math.inf, -math.inf, 1e308, -1e308, 0.0, 80.0])
+
+
+def _random_stream(rng: np.random.Generator, n: int, p: tuple[float, ...]):
+    """n samples of (medial, lateral, measurement or None); p = (p_bad_cmd, p_missing,
+    p_frozen, p_bad_sensor) probabilities of each injection per sample."""
+    p_cmd, p_missing, p_frozen, p_sensor = p
+    cmds = rng.normal(40.0, 60.0, size=(n, 2)) * rng.choice([1.0, 1e3], size=(n, 2), p=[0.9, 0.1])
+    bad = rng.random((n, 2)) < p_cmd
+    cmds[bad] = rng.choice(_SPECIALS, size=int(bad.sum()))
+    readings = (
+        np.column_stack([rng.uniform(0, 90, n), rng.normal(10, 8, n), rng.normal(5, 10, n)]).cumsum(
+            axis=0
+        )
+        / np.arange(1, n + 1)[:, None]
+    )  # a wandering, correlated knee
+    seq, prev, stream = 0, None, []
+    for k in range(n):
+        u = rng.random(3)
+        if u[0] < p_missing:
+            m = None
+        elif u[1] < p_frozen and prev is not None:
+            m = prev if u[2] < 0.5 else Measurement(seq + 1, *prev.values())
+            seq += 0 if m is prev else 1
+        else:
+            seq += 1
+            values = readings[k].copy()
+            if u[2] < p_sensor:
+                values[rng.integers(3)] = rng.choice(_SPECIALS[:3])
+            m = Measurement(seq, seq * DT_S, *map(float, values))
+        prev = m if m is not None else prev
+        stream.append((float(cmds[k, 0]), float(cmds[k, 1]), m))
+    return stream
+
+
+@settings(max_examples=2500, derandomize=True, database=None, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    p=st.tuples(*[st.sampled_from([0.0, 0.001, 0.01, 0.1]) for _ in range(4)]),
+    watchdog=st.integers(1, 60),
+    soft=st.booleans(),
+    resets=st.integers(0, 3),
+)
+def test_invariants_hold_for_random_streams(seed, p, watchdog, soft, resets) -> None:
+    rng = np.random.default_rng(seed)
+    soft_limits = SoftLimits.from_points([(0, 4.0, 5.0), (90, 13.0, 20.0)]) if soft else None
+    lim = SafetyLimits(soft_limits=soft_limits, watchdog_samples=watchdog)
+    sup = SafetySupervisor(lim, dt_s=DT_S)
+    prev = (0.0, 0.0)
+    reset_at = set(rng.integers(0, 100, size=resets))
+    for k, (medial, lateral, m) in enumerate(_random_stream(rng, 100, p)):
+        out = sup.step(medial, lateral, m)
+        check_step(prev, out, lim)
+        prev = (out.medial_n, out.lateral_n)
+        if k in reset_at:
+            sup.reset()
+    if p == (0.0, 0.0, 0.0, 0.0):
+        assert sup.fault is None  # clean streams never trip the supervisor
 
 
 # --- ILC windup -------------------------------------------------------------------------------
