@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 import pytest
 from hypothesis import given, settings
@@ -14,6 +16,7 @@ import kneebrace
 from kneebrace.errors import OperatingRangeError
 from kneebrace.geometry import (
     BraceGeometry,
+    BraceLoadDerivatives,
     as_brace_model,
     brace_loads,
     brace_loads_with_derivatives,
@@ -288,7 +291,9 @@ def test_array_call_equals_loop_over_scalars() -> None:
         assert_close(a, ap_force[i], rtol=1e-13, atol=1e-12)
         assert_close(t, ie_torque[i], rtol=1e-13, atol=1e-10)
         di = brace_loads_with_derivatives(GEOMETRY, flexion[i], ap[i], ie[i], fm[i], fl[i])
-        assert_close(di.die_die_nmm_per_deg, d.die_die_nmm_per_deg[i], rtol=1e-13, atol=1e-10)
+        for name in BraceLoadDerivatives.__dataclass_fields__:
+            assert np.shape(getattr(di, name)) == ()
+            assert_close(getattr(di, name), getattr(d, name)[i], rtol=1e-12, atol=1e-10)
         m, lat = pam_lengths_mm(GEOMETRY, flexion[i], ap[i], ie[i])
         assert_close(m, medial[i], rtol=1e-14)
         assert_close(lat, lateral[i], rtol=1e-14)
@@ -306,17 +311,26 @@ def test_broadcasting_shapes() -> None:
     assert_close(model.loads(flexion, 0.0, 0.0, forces_n, 10.0)[0], ap_force)
 
 
-def test_rejects_bad_inputs() -> None:
+@pytest.mark.parametrize("wrap", [float, lambda v: np.array([v, v])], ids=["scalar", "array"])
+def test_rejects_bad_inputs(wrap: Callable[[float], npt.ArrayLike]) -> None:
+    # scalar calls take a plain-Python path and arrays a numpy one: both must check the same
+    good = wrap(10.0)
     with pytest.raises(ValueError, match="non-finite"):
-        brace_loads(GEOMETRY, 30.0, np.nan, 0.0, 10.0, 10.0)
+        brace_loads(GEOMETRY, 30.0, wrap(np.nan), 0.0, good, good)
     with pytest.raises(ValueError, match="non-finite"):
-        brace_loads(GEOMETRY, 30.0, 0.0, 0.0, np.array([1.0, np.inf]), 10.0)
+        brace_loads(GEOMETRY, 30.0, 0.0, 0.0, wrap(np.inf), good)
+    with pytest.raises(ValueError, match="non-finite"):
+        brace_loads_with_derivatives(GEOMETRY, 30.0, 0.0, wrap(np.nan), good, good)
     with pytest.raises(ValueError, match="only pull"):
-        brace_loads(GEOMETRY, 30.0, 0.0, 0.0, -1.0, 10.0)
+        brace_loads(GEOMETRY, 30.0, 0.0, 0.0, wrap(-1.0), good)
+    with pytest.raises(ValueError, match="only pull"):
+        brace_loads_with_derivatives(GEOMETRY, 30.0, 0.0, 0.0, good, wrap(-1.0))
     with pytest.raises(OperatingRangeError):
-        brace_loads(GEOMETRY, 95.0, 0.0, 0.0, 10.0, 10.0)
+        brace_loads(GEOMETRY, wrap(95.0), 0.0, 0.0, good, good)
     with pytest.raises(OperatingRangeError):
-        pam_lengths_mm(GEOMETRY, -1.0, 0.0, 0.0)
+        pam_lengths_mm(GEOMETRY, wrap(-1.0), 0.0, 0.0)
+    with pytest.raises(ValueError, match="non-finite"):
+        pam_lengths_mm(GEOMETRY, 10.0, 0.0, wrap(np.inf))
 
 
 def test_parameters_round_trip_and_bounds() -> None:
