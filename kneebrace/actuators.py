@@ -33,7 +33,9 @@ Examples
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -180,17 +182,24 @@ class SlewLimiter:
             On a non-finite command, a shape mismatch or a bad ``dt_s``.
         """
         dt = _check_dt(dt_s)
-        target = self.limits.clip(command_n)
-        if target.shape != self._state.shape:
-            raise ValueError(f"command shape {target.shape} != channel shape {self._state.shape}")
+        command = np.asarray(command_n, dtype=float)
+        if command.shape != self._state.shape:
+            raise ValueError(f"command shape {command.shape} != channel shape {self._state.shape}")
+        # Plain Python over the (two) channels: several times cheaper than numpy calls on tiny
+        # arrays, and this runs once per control sample.
         limits = self.limits
-        delta = np.clip(
-            target - self._state, -limits.fall_rate_n_per_s * dt, limits.rise_rate_n_per_s * dt
-        )
-        new = self._state + delta
-        new = np.where(np.abs(target - new) <= _snap_n(limits), target, new)
-        self._state = new
-        return new.copy()
+        f_max, snap = limits.f_max_n, _snap_n(limits)
+        rise, fall = limits.rise_rate_n_per_s * dt, limits.fall_rate_n_per_s * dt
+        new = []
+        for goal, state in zip(command.ravel().tolist(), self._state.ravel().tolist(), strict=True):
+            if not math.isfinite(goal):
+                raise ValueError("command_n contains non-finite values")
+            goal = min(max(goal, 0.0), f_max)
+            delta = goal - state
+            state += rise if delta > rise else (-fall if delta < -fall else delta)
+            new.append(goal if abs(goal - state) <= snap else state)
+        self._state = np.array(new).reshape(self._state.shape)
+        return self._state.copy()
 
 
 def apply_slew_limits(
@@ -300,6 +309,11 @@ class PamModel:
         """Rest cross-section ``pi D_0^2 / 4``, mm^2."""
         return float(np.pi * self.rest_diameter_mm**2 / 4.0)
 
+    @cached_property
+    def _bracket_coefficients(self) -> tuple[float, float]:
+        theta = math.radians(self.braid_angle_deg)
+        return 3.0 / math.tan(theta) ** 2, 1.0 / math.sin(theta) ** 2
+
     @property
     def max_contraction(self) -> float:
         """Contraction where the bracket of Eq. 2.2 reaches zero (no force at any pressure)."""
@@ -316,8 +330,8 @@ def contraction_ratio(length_mm: ArrayLike, model: PamModel = DEFAULT_PAM_MODEL)
 
 
 def _bracket(contraction: Array, model: PamModel) -> Array:
-    theta = np.deg2rad(model.braid_angle_deg)
-    return 3.0 / np.tan(theta) ** 2 * (1.0 - contraction) ** 2 - 1.0 / np.sin(theta) ** 2
+    a, b = model._bracket_coefficients
+    return a * (1.0 - contraction) ** 2 - b
 
 
 def daerden_lefeber_force_n(
@@ -433,6 +447,27 @@ def pam_output(
     )
 
 
+def _pam_output_one(
+    command: float, length: float, model: PamModel
+) -> tuple[float, float, float, bool]:
+    """Plain-Python :func:`pam_output` for one PAM: (force_n, pressure_kpa, contraction,
+    reachable). Same rules; the tests check both agree."""
+    if not (math.isfinite(command) and math.isfinite(length)):
+        raise ValueError("force_command_n and length_mm must be finite")
+    if command < 0:
+        raise ValueError("force_command_n must be >= 0: a PAM can only pull")
+    if length <= 0:
+        raise ValueError("length_mm must be > 0")
+    eps = (model.rest_length_mm - length) / model.rest_length_mm
+    a, b = model._bracket_coefficients
+    gain = model.area_mm2 * _KPA_TO_N_PER_MM2 * (a * (1.0 - max(eps, 0.0)) ** 2 - b)
+    if gain <= 0:
+        return 0.0, 0.0, eps, command == 0.0
+    capacity = gain * model.max_pressure_kpa
+    force = min(command, capacity)
+    return force, min(force / gain, model.max_pressure_kpa), eps, command <= capacity * (1 + 1e-12)
+
+
 class PamActuators:
     """Both PAMs per sample: limits and slew (:class:`SlewLimiter`), then Eq. 2.2 pressure.
 
@@ -462,12 +497,29 @@ class PamActuators:
 
     def step(self, command_n: ArrayLike, length_mm: ArrayLike, dt_s: float) -> PamOutput:
         """One sample: commanded forces (N) at the current PAM lengths (mm) over ``dt_s`` (s)."""
+        lengths = _finite(length_mm, "length_mm")  # checked first: a bad call changes no state
+        channels = self._limiter.delivered_n.shape
+        if lengths.shape != channels:
+            raise ValueError(f"length shape {lengths.shape} != channel shape {channels}")
+        if lengths.min(initial=1.0) <= 0:
+            raise ValueError("length_mm must be > 0")
         slewed = self._limiter.step(command_n, dt_s)
-        out = pam_output(slewed, length_mm, self.model)
-        if out.force_n.shape != slewed.shape:
-            raise ValueError(f"length shape {np.shape(length_mm)} != channel shape {slewed.shape}")
-        self._limiter.reset(out.force_n)
-        return out
+        rows = [
+            _pam_output_one(command, length, self.model)
+            for command, length in zip(
+                slewed.ravel().tolist(), lengths.ravel().tolist(), strict=True
+            )
+        ]
+        force, pressure, contraction, reachable = (
+            np.array(col).reshape(slewed.shape) for col in zip(*rows, strict=True)
+        )
+        self._limiter.reset(force)
+        return PamOutput(
+            force_n=force.astype(float),
+            pressure_kpa=pressure.astype(float),
+            contraction=contraction.astype(float),
+            reachable=reachable.astype(bool),
+        )
 
 
 __all__ = [

@@ -259,3 +259,38 @@ def test_actuators_combine_slew_and_pressure() -> None:
     # the slew state follows the delivered (pressure-limited) force
     released = actuators.step((80.0, 80.0), (140.0, 140.0), 0.1)
     assert_close(released.force_n[1], out.force_n[1] + 16.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    commands_n=st.tuples(st.floats(0.0, 80.0), st.floats(0.0, 80.0)),
+    lengths_mm=st.tuples(st.floats(80.0, 200.0), st.floats(80.0, 200.0)),
+)
+def test_actuator_step_agrees_with_vectorized_pam_output(
+    commands_n: tuple[float, float], lengths_mm: tuple[float, float]
+) -> None:
+    # PamActuators.step takes a plain-Python path per channel; pam_output is vectorized
+    out = PamActuators().step(commands_n, lengths_mm, 0.01)
+    expected = pam_output(np.array(commands_n), np.array(lengths_mm))
+    assert_close(out.force_n, expected.force_n, rtol=1e-12, atol=1e-12)
+    assert_close(out.pressure_kpa, expected.pressure_kpa, rtol=1e-12, atol=1e-12)
+    assert_close(out.contraction, expected.contraction, rtol=1e-12, atol=1e-15)
+    assert out.reachable.tolist() == expected.reachable.tolist()
+
+
+def test_actuator_step_rejects_bad_input() -> None:
+    actuators = PamActuators()
+    with pytest.raises(ValueError, match="finite"):
+        actuators.step((10.0, 10.0), (140.0, np.nan), 0.01)
+    with pytest.raises(ValueError, match="shape"):
+        actuators.step((10.0, 10.0), (140.0,), 0.01)
+    with pytest.raises(ValueError, match="non-finite"):
+        actuators.step((np.inf, 10.0), (140.0, 140.0), 0.01)
+    with pytest.raises(ValueError, match="length"):
+        actuators.step((10.0, 10.0), (140.0, 0.0), 0.01)
+    # rejected calls leave the slew state untouched
+    limits = PamLimits(rise_rate_nmax_per_s=1.0, fall_rate_nmax_per_s=1.0)
+    slewed = PamActuators(limits)
+    with pytest.raises(ValueError):
+        slewed.step((80.0, 80.0), (140.0, np.nan), 0.1)
+    assert_close(slewed.step((80.0, 80.0), (140.0, 140.0), 0.1).force_n, [8.0, 8.0])
