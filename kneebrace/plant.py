@@ -37,8 +37,9 @@ A linear knee (1 mm per 10 N, 1 deg per 1000 N*mm) with a brace that pulls strai
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -48,6 +49,7 @@ from kneebrace.conventions import (
     FLEXION_MAX_DEG,
     FLEXION_MIN_DEG,
     IE_TORQUE_LIMIT_NMM,
+    LOAD_LIMIT,
 )
 from kneebrace.errors import OperatingRangeError
 
@@ -56,17 +58,31 @@ Array = npt.NDArray[np.float64]
 
 
 class LaxityModel(Protocol):
-    """What the plant needs of a fitted knee (see :class:`kneebrace.laxity.KneeLaxityModel`)."""
+    """What the plant needs of a fitted knee (see :class:`kneebrace.laxity.KneeLaxityModel`).
+
+    ``dof`` is ``"ap"`` (load N, displacement mm) or ``"ie"`` (load N*mm, displacement deg).
+    """
 
     def ap_displacement_mm(self, ap_force_n: ArrayLike, flexion_deg: ArrayLike) -> Array: ...
 
     def ie_rotation_deg(self, ie_torque_nmm: ArrayLike, flexion_deg: ArrayLike) -> Array: ...
 
-    def ap_compliance_mm_per_n(self, ap_force_n: ArrayLike, flexion_deg: ArrayLike) -> Array: ...
+    def displacement_and_compliance(
+        self, dof: Literal["ap", "ie"], load: ArrayLike, flexion_deg: ArrayLike
+    ) -> tuple[Array, Array]: ...
 
-    def ie_compliance_deg_per_nmm(
-        self, ie_torque_nmm: ArrayLike, flexion_deg: ArrayLike
-    ) -> Array: ...
+    def displacement_and_compliance_scalar(
+        self, dof: Literal["ap", "ie"], load: float, flexion_deg: float
+    ) -> tuple[float, float]: ...
+
+
+class LoadDerivatives(Protocol):
+    ap_force_n: Array
+    ie_torque_nmm: Array
+    dap_dap_n_per_mm: Array
+    dap_die_n_per_deg: Array
+    die_dap_nmm_per_mm: Array
+    die_die_nmm_per_deg: Array
 
 
 class BraceModel(Protocol):
@@ -74,12 +90,21 @@ class BraceModel(Protocol):
 
     def loads(
         self,
-        flexion_deg: Array,
-        ap_displacement_mm: Array,
-        ie_rotation_deg: Array,
-        f_medial_n: Array,
-        f_lateral_n: Array,
+        flexion_deg: ArrayLike,
+        ap_displacement_mm: ArrayLike,
+        ie_rotation_deg: ArrayLike,
+        f_medial_n: ArrayLike,
+        f_lateral_n: ArrayLike,
     ) -> tuple[Array, Array]: ...
+
+    def loads_with_derivatives(
+        self,
+        flexion_deg: ArrayLike,
+        ap_displacement_mm: ArrayLike,
+        ie_rotation_deg: ArrayLike,
+        f_medial_n: ArrayLike,
+        f_lateral_n: ArrayLike,
+    ) -> LoadDerivatives: ...
 
 
 @dataclass(frozen=True)
@@ -121,13 +146,23 @@ class LinearKnee:
             + 0.0 * np.asarray(flexion_deg, dtype=float)
         )
 
-    def ap_compliance_mm_per_n(self, ap_force_n: ArrayLike, flexion_deg: ArrayLike) -> Array:
-        shape = np.broadcast_shapes(np.shape(ap_force_n), np.shape(flexion_deg))
-        return np.full(shape, 1.0 / self.ap_stiffness_n_per_mm)
+    def displacement_and_compliance(
+        self, dof: Literal["ap", "ie"], load: ArrayLike, flexion_deg: ArrayLike
+    ) -> tuple[Array, Array]:
+        stiffness, offset = self._constants(dof)
+        load_arr, _ = np.broadcast_arrays(np.asarray(load, dtype=float), np.asarray(flexion_deg))
+        return offset + load_arr / stiffness, np.full(load_arr.shape, 1.0 / stiffness)
 
-    def ie_compliance_deg_per_nmm(self, ie_torque_nmm: ArrayLike, flexion_deg: ArrayLike) -> Array:
-        shape = np.broadcast_shapes(np.shape(ie_torque_nmm), np.shape(flexion_deg))
-        return np.full(shape, 1.0 / self.ie_stiffness_nmm_per_deg)
+    def displacement_and_compliance_scalar(
+        self, dof: Literal["ap", "ie"], load: float, flexion_deg: float
+    ) -> tuple[float, float]:
+        stiffness, offset = self._constants(dof)
+        return offset + load / stiffness, 1.0 / stiffness
+
+    def _constants(self, dof: str) -> tuple[float, float]:
+        if dof == "ap":
+            return self.ap_stiffness_n_per_mm, self.ap_offset_mm
+        return self.ie_stiffness_nmm_per_deg, self.ie_offset_deg
 
 
 @dataclass(frozen=True)
@@ -147,11 +182,11 @@ class LinearBrace:
 
     def loads(
         self,
-        flexion_deg: Array,
-        ap_displacement_mm: Array,
-        ie_rotation_deg: Array,
-        f_medial_n: Array,
-        f_lateral_n: Array,
+        flexion_deg: ArrayLike,
+        ap_displacement_mm: ArrayLike,
+        ie_rotation_deg: ArrayLike,
+        f_medial_n: ArrayLike,
+        f_lateral_n: ArrayLike,
     ) -> tuple[Array, Array]:
         medial = np.asarray(f_medial_n, dtype=float)
         lateral = np.asarray(f_lateral_n, dtype=float)
@@ -160,6 +195,30 @@ class LinearBrace:
         )
         zero = np.zeros(shape)
         return zero - (medial + lateral), zero + self.lever_arm_mm * (medial - lateral)
+
+    def loads_with_derivatives(
+        self,
+        flexion_deg: ArrayLike,
+        ap_displacement_mm: ArrayLike,
+        ie_rotation_deg: ArrayLike,
+        f_medial_n: ArrayLike,
+        f_lateral_n: ArrayLike,
+    ) -> LoadDerivatives:
+        ap, ie = self.loads(
+            flexion_deg, ap_displacement_mm, ie_rotation_deg, f_medial_n, f_lateral_n
+        )
+        zero = np.zeros(np.shape(ap))
+        return _Derivatives(ap, ie, zero, zero, zero, zero)
+
+
+@dataclass(frozen=True)
+class _Derivatives:
+    ap_force_n: Array
+    ie_torque_nmm: Array
+    dap_dap_n_per_mm: Array
+    dap_die_n_per_deg: Array
+    die_dap_nmm_per_mm: Array
+    die_die_nmm_per_deg: Array
 
 
 @dataclass(frozen=True)
@@ -186,35 +245,26 @@ class _ExtendedKnee:
     def __init__(self, model: LaxityModel) -> None:
         self.model = model
 
-    def ap(self, force: Array, flexion: Array) -> tuple[Array, Array, npt.NDArray[np.bool_]]:
-        return self._evaluate(
-            force,
-            flexion,
-            AP_LOAD_LIMIT_N,
-            self.model.ap_displacement_mm,
-            self.model.ap_compliance_mm_per_n,
-        )
-
-    def ie(self, torque: Array, flexion: Array) -> tuple[Array, Array, npt.NDArray[np.bool_]]:
-        return self._evaluate(
-            torque,
-            flexion,
-            IE_TORQUE_LIMIT_NMM,
-            self.model.ie_rotation_deg,
-            self.model.ie_compliance_deg_per_nmm,
-        )
-
-    @staticmethod
-    def _evaluate(
-        load: Array, flexion: Array, limit: float, curve, compliance
+    def evaluate(
+        self, dof: Literal["ap", "ie"], load: Array, flexion: Array
     ) -> tuple[Array, Array, npt.NDArray[np.bool_]]:
+        limit = LOAD_LIMIT[dof]
         clipped = np.clip(load, -limit, limit)
         outside = clipped != load
-        displacement = curve(clipped, flexion)
-        slope = compliance(clipped, flexion)
+        displacement, slope = self.model.displacement_and_compliance(dof, clipped, flexion)
         if np.any(outside):
             displacement = displacement + slope * (load - clipped)
         return displacement, slope, outside
+
+    def evaluate_scalar(
+        self, dof: Literal["ap", "ie"], load: float, flexion: float
+    ) -> tuple[float, float, bool]:
+        limit = LOAD_LIMIT[dof]
+        clipped = min(max(load, -limit), limit)
+        displacement, slope = self.model.displacement_and_compliance_scalar(dof, clipped, flexion)
+        if clipped != load:
+            return displacement + slope * (load - clipped), slope, True
+        return displacement, slope, False
 
 
 def check_operating_range(
@@ -306,10 +356,10 @@ class KneeBracePlant:
         if np.any(medial < 0) or np.any(lateral < 0):
             raise ValueError("PAM forces pull only: f_medial_n and f_lateral_n must be >= 0")
 
-        intact_ap, _, _ = self._intact.ap(ap_force, flexion)
-        intact_ie, _, _ = self._intact.ie(ie_torque, flexion)
-        deficient_ap, _, _ = self._deficient.ap(ap_force, flexion)
-        deficient_ie, _, _ = self._deficient.ie(ie_torque, flexion)
+        intact_ap = self.intact.ap_displacement_mm(ap_force, flexion)
+        intact_ie = self.intact.ie_rotation_deg(ie_torque, flexion)
+        deficient_ap = self.deficient.ap_displacement_mm(ap_force, flexion)
+        deficient_ie = self.deficient.ie_rotation_deg(ie_torque, flexion)
         braced_ap, braced_ie, brace_ap, brace_ie, outside = self._solve_braced(
             flexion, ap_force, ie_torque, medial, lateral, deficient_ap, deficient_ie
         )
@@ -333,19 +383,69 @@ class KneeBracePlant:
         f_medial_n: ArrayLike,
         f_lateral_n: ArrayLike,
     ) -> tuple[Array, Array]:
-        """Only the braced knee: ``(ap_displacement_mm, ie_rotation_deg)``."""
+        """Only the braced knee: ``(ap_displacement_mm, ie_rotation_deg)``, vectorized."""
         flexion, ap_force, ie_torque, medial, lateral = np.broadcast_arrays(
             *(
                 np.asarray(v, dtype=float)
                 for v in (flexion_deg, ap_force_n, ie_torque_nmm, f_medial_n, f_lateral_n)
             )
         )
-        x0, _, _ = self._deficient.ap(ap_force, flexion)
-        phi0, _, _ = self._deficient.ie(ie_torque, flexion)
+        x0 = self.deficient.ap_displacement_mm(ap_force, flexion)
+        phi0 = self.deficient.ie_rotation_deg(ie_torque, flexion)
         ap, ie, _, _, _ = self._solve_braced(
             flexion, ap_force, ie_torque, medial, lateral, x0, phi0
         )
         return ap, ie
+
+    def step_braced(
+        self,
+        flexion_deg: float,
+        ap_force_n: float,
+        ie_torque_nmm: float,
+        f_medial_n: float,
+        f_lateral_n: float,
+        *,
+        start: tuple[float, float] | None = None,
+    ) -> tuple[float, float]:
+        """One sample of :meth:`solve_braced` in plain Python, for the per-sample control loop.
+
+        ``start`` (the previous sample's pose, mm and deg) warm-starts the Newton iteration; the
+        result is the same equilibrium as :meth:`solve_braced` to within the tolerances.
+        """
+        flexion, force, torque = float(flexion_deg), float(ap_force_n), float(ie_torque_nmm)
+        medial, lateral = float(f_medial_n), float(f_lateral_n)
+        if not (
+            FLEXION_MIN_DEG <= flexion <= FLEXION_MAX_DEG
+            and -AP_LOAD_LIMIT_N <= force <= AP_LOAD_LIMIT_N
+            and -IE_TORQUE_LIMIT_NMM <= torque <= IE_TORQUE_LIMIT_NMM
+        ):
+            check_operating_range(np.array(flexion), np.array(force), np.array(torque))
+        if not (0.0 <= medial < math.inf and 0.0 <= lateral < math.inf):
+            raise ValueError("PAM forces pull only: f_medial_n and f_lateral_n must be finite >= 0")
+        if start is None:
+            x = self._deficient.evaluate_scalar("ap", force, flexion)[0]
+            phi = self._deficient.evaluate_scalar("ie", torque, flexion)[0]
+        else:
+            x, phi = float(start[0]), float(start[1])
+        loads = self.brace.loads_with_derivatives
+        for _ in range(self.max_iterations):
+            d = loads(flexion, x, phi, medial, lateral)
+            brace_ap, brace_ie = float(d.ap_force_n), float(d.ie_torque_nmm)
+            x_new, cx, _ = self._deficient.evaluate_scalar("ap", force + brace_ap, flexion)
+            phi_new, cphi, _ = self._deficient.evaluate_scalar("ie", torque + brace_ie, flexion)
+            r1, r2 = x - x_new, phi - phi_new
+            if abs(r1) < self.tolerance_mm and abs(r2) < self.tolerance_deg:
+                return x, phi
+            j11 = 1.0 - cx * float(d.dap_dap_n_per_mm)
+            j12 = -cx * float(d.dap_die_n_per_deg)
+            j21 = -cphi * float(d.die_dap_nmm_per_mm)
+            j22 = 1.0 - cphi * float(d.die_die_nmm_per_deg)
+            det = j11 * j22 - j12 * j21
+            x -= (j22 * r1 - j12 * r2) / det
+            phi -= (-j21 * r1 + j11 * r2) / det
+        raise RuntimeError(
+            f"braced-knee equilibrium did not converge in {self.max_iterations} iterations"
+        )
 
     def _solve_braced(
         self,
@@ -357,28 +457,43 @@ class KneeBracePlant:
         x: Array,
         phi: Array,
     ) -> tuple[Array, Array, Array, Array, npt.NDArray[np.bool_]]:
-        # Newton on r(x, phi) = (x - X(F_ext + F_b), phi - PHI(T_ext + T_b)); Jacobian from the
-        # laxity compliances and finite-difference partials of the brace loads.
-        step_mm, step_deg = 1e-4, 1e-4
+        # Newton on r(x, phi) = (x - X(F_ext + F_b), phi - PHI(T_ext + T_b)); the Jacobian from
+        # the laxity compliances and the brace's analytic pose derivatives. Converged samples
+        # drop out of the active set.
         x = np.array(x, dtype=float, copy=True)
         phi = np.array(phi, dtype=float, copy=True)
+        brace_ap = np.zeros_like(x)
+        brace_ie = np.zeros_like(x)
+        outside = np.zeros(x.shape, dtype=bool)
+        active = np.arange(x.size)
+        flat = [a.ravel() for a in (flexion, ap_force, ie_torque, medial, lateral)]
+        xf, phif = x.ravel(), phi.ravel()
+        bap, bie, outf = brace_ap.ravel(), brace_ie.ravel(), outside.ravel()
         for _ in range(self.max_iterations):
-            brace_ap, brace_ie = self.brace.loads(flexion, x, phi, medial, lateral)
-            x_new, cx, out_ap = self._deficient.ap(ap_force + brace_ap, flexion)
-            phi_new, cphi, out_ie = self._deficient.ie(ie_torque + brace_ie, flexion)
-            r1 = x - x_new
-            r2 = phi - phi_new
-            if np.all(np.abs(r1) < self.tolerance_mm) and np.all(np.abs(r2) < self.tolerance_deg):
-                return x, phi, brace_ap, brace_ie, out_ap | out_ie
-            ap_dx, ie_dx = self.brace.loads(flexion, x + step_mm, phi, medial, lateral)
-            ap_dphi, ie_dphi = self.brace.loads(flexion, x, phi + step_deg, medial, lateral)
-            j11 = 1.0 - cx * (ap_dx - brace_ap) / step_mm
-            j12 = -cx * (ap_dphi - brace_ap) / step_deg
-            j21 = -cphi * (ie_dx - brace_ie) / step_mm
-            j22 = 1.0 - cphi * (ie_dphi - brace_ie) / step_deg
+            th, f_ext, t_ext, fm, fl = (a[active] for a in flat)
+            xa, pa = xf[active], phif[active]
+            d = self.brace.loads_with_derivatives(th, xa, pa, fm, fl)
+            x_new, cx, out_ap = self._deficient.evaluate("ap", f_ext + d.ap_force_n, th)
+            phi_new, cphi, out_ie = self._deficient.evaluate("ie", t_ext + d.ie_torque_nmm, th)
+            r1 = xa - x_new
+            r2 = pa - phi_new
+            done = (np.abs(r1) < self.tolerance_mm) & (np.abs(r2) < self.tolerance_deg)
+            finished = active[done]
+            bap[finished] = d.ap_force_n[done]
+            bie[finished] = d.ie_torque_nmm[done]
+            outf[finished] = (out_ap | out_ie)[done]
+            if np.all(done):
+                return x, phi, brace_ap, brace_ie, outside
+            j11 = 1.0 - cx * d.dap_dap_n_per_mm
+            j12 = -cx * d.dap_die_n_per_deg
+            j21 = -cphi * d.die_dap_nmm_per_mm
+            j22 = 1.0 - cphi * d.die_die_nmm_per_deg
             det = j11 * j22 - j12 * j21
-            x = x - (j22 * r1 - j12 * r2) / det
-            phi = phi - (-j21 * r1 + j11 * r2) / det
+            keep = ~done
+            idx = active[keep]
+            xf[idx] = xa[keep] - ((j22 * r1 - j12 * r2) / det)[keep]
+            phif[idx] = pa[keep] - ((-j21 * r1 + j11 * r2) / det)[keep]
+            active = idx
         raise RuntimeError(
             f"braced-knee equilibrium did not converge in {self.max_iterations} iterations"
         )

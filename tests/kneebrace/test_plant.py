@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -53,6 +54,22 @@ class PoseDependentBrace:
             lever * (f_medial_n - f_lateral_n) + 0.3 * ap_displacement_mm * f_medial_n,
         )
 
+    def loads_with_derivatives(self, flexion_deg, ap_mm, ie_deg, f_medial_n, f_lateral_n):
+        ap, ie = self.loads(flexion_deg, ap_mm, ie_deg, f_medial_n, f_lateral_n)
+        h = 1e-6  # central differences: the analytic case needs no geometry module
+        ap_p, ie_p = self.loads(flexion_deg, ap_mm + h, ie_deg, f_medial_n, f_lateral_n)
+        ap_m, ie_m = self.loads(flexion_deg, ap_mm - h, ie_deg, f_medial_n, f_lateral_n)
+        ap_q, ie_q = self.loads(flexion_deg, ap_mm, ie_deg + h, f_medial_n, f_lateral_n)
+        ap_r, ie_r = self.loads(flexion_deg, ap_mm, ie_deg - h, f_medial_n, f_lateral_n)
+        return SimpleNamespace(
+            ap_force_n=ap,
+            ie_torque_nmm=ie,
+            dap_dap_n_per_mm=(ap_p - ap_m) / (2 * h),
+            dap_die_n_per_deg=(ap_q - ap_r) / (2 * h),
+            die_dap_nmm_per_mm=(ie_p - ie_m) / (2 * h),
+            die_die_nmm_per_deg=(ie_q - ie_r) / (2 * h),
+        )
+
 
 def test_pose_dependent_brace_matches_a_general_root_finder() -> None:
     brace = PoseDependentBrace()
@@ -67,6 +84,10 @@ def test_pose_dependent_brace_matches_a_general_root_finder() -> None:
 
         expected = fsolve(residual, [0.0, 0.0], xtol=1e-12)
         assert_close([float(state.braced_ap_mm), float(state.braced_ie_deg)], expected, atol=1e-6)
+        assert_close(plant.step_braced(flexion, ap, ie, fm, fl), expected, atol=1e-6)
+        assert_close(
+            plant.step_braced(flexion, ap, ie, fm, fl, start=(3.0, -2.0)), expected, atol=1e-6
+        )
 
 
 def test_external_load_outside_the_operating_range_raises() -> None:
@@ -92,3 +113,50 @@ def test_negative_or_nan_pam_force_is_refused() -> None:
         plant.solve(30.0, 0.0, 0.0, -1.0, 0.0)
     with pytest.raises(ValueError, match="finite"):
         plant.solve(30.0, 0.0, 0.0, np.inf, 0.0)
+
+
+def test_scalar_step_matches_the_vectorized_solve_on_the_real_knee() -> None:
+    from kneebrace.geometry import BraceGeometry, as_brace_model
+    from kneebrace.laxity import default_knee_models
+
+    models = default_knee_models()
+    plant = KneeBracePlant(
+        intact=models["intact"],
+        deficient=models["deficient"],
+        brace=as_brace_model(BraceGeometry()),
+    )
+    rng = np.random.default_rng(11)
+    n = 200
+    flexion = rng.uniform(0, 90, n)
+    ap = rng.uniform(-230, 100, n)
+    ie = rng.uniform(-4500, 9000, n)
+    fm, fl = rng.uniform(0, 80, n), rng.uniform(0, 80, n)
+    ap_vec, ie_vec = plant.solve_braced(flexion, ap, ie, fm, fl)
+    scalar = np.array(
+        [plant.step_braced(*args) for args in zip(flexion, ap, ie, fm, fl, strict=True)]
+    )
+    assert_close(scalar[:, 0], ap_vec, atol=1e-6)
+    assert_close(scalar[:, 1], ie_vec, atol=1e-6)
+
+
+def test_zero_brace_force_gives_the_bare_laxity_model() -> None:
+    from kneebrace.geometry import BraceGeometry, as_brace_model
+    from kneebrace.laxity import default_knee_models
+
+    models = default_knee_models()
+    plant = KneeBracePlant(
+        intact=models["intact"],
+        deficient=models["deficient"],
+        brace=as_brace_model(BraceGeometry()),
+    )
+    flexion = np.linspace(0, 90, 37)
+    ap = np.linspace(-400, 400, 37)
+    ie = np.linspace(-12500, 12500, 37)
+    state = plant.solve(flexion, ap, ie, 0.0, 0.0)
+    intact, deficient = models["intact"], models["deficient"]
+    np.testing.assert_array_equal(state.intact_ap_mm, intact.ap_displacement_mm(ap, flexion))
+    np.testing.assert_array_equal(state.intact_ie_deg, intact.ie_rotation_deg(ie, flexion))
+    np.testing.assert_array_equal(state.deficient_ap_mm, deficient.ap_displacement_mm(ap, flexion))
+    np.testing.assert_array_equal(state.deficient_ie_deg, deficient.ie_rotation_deg(ie, flexion))
+    assert_close(state.braced_ap_mm, state.deficient_ap_mm, atol=1e-12)
+    assert_close(state.braced_ie_deg, state.deficient_ie_deg, atol=1e-12)
