@@ -1,7 +1,7 @@
 """The one adapter between the REST API and ``kneebrace.simulation.simulate`` (lead's module).
 
-Everything the engine needs is built from a stored profile here, so a change of the engine's
-call is a change of :func:`run_simulation` only.
+Everything the engine needs is built from a stored profile here (:func:`_engine_inputs`), so a
+change of the engine's call is a change of this module only.
 """
 
 from __future__ import annotations
@@ -11,9 +11,10 @@ from typing import Any
 
 import numpy as np
 
-from app.schemas import ProfileData, SimulationRequest
+from app.schemas import ProfileData, SimulationRequest, UploadedGait
 from app.services import datasets as ds
 from app.services.errors import InvalidData, Unavailable
+from kneebrace.conventions import PAM_MAX_FORCE_N
 from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
 
 #: Longest series returned to a client; longer ones are decimated evenly.
@@ -48,17 +49,65 @@ def _jsonable(value: Any) -> Any:
 
 
 def summarise(result: Any) -> dict[str, Any]:
-    """``{"summary": {...}, "series": {...}}`` from whatever SimulationResult offers."""
-    for name in ("as_dict", "to_dict"):
-        method = getattr(result, name, None)
-        if callable(method):
-            raw = method()
-            break
+    """``{"summary": {...}, "series": {column: [...]}, "fault_log": [...]}`` of a
+    :class:`kneebrace.simulation.SimulationResult` (series decimated to MAX_SERIES_POINTS)."""
+    series = getattr(result, "series", None)
+    columns: dict[str, Any] = {}
+    if series is not None:
+        columns = {str(c): np.asarray(series[c]) for c in series.columns}
+    return {
+        "summary": _jsonable(dict(getattr(result, "summary", {}) or {})),
+        "series": _jsonable(columns),
+        "fault_log": _jsonable(list(getattr(result, "fault_log", []) or [])),
+    }
+
+
+def _engine_inputs(profile: ProfileData, request: SimulationRequest, blobs: ds.BlobLookup) -> Any:
+    import dataclasses
+
+    from kneebrace.actuators import PamLimits
+    from kneebrace.control.controller import ControllerSettings as EngineSettings
+    from kneebrace.geometry import BraceGeometry, as_brace_model
+    from kneebrace.plant import KneeBracePlant
+    from kneebrace.simulation import simulation_safety_limits
+
+    intact, deficient = ds.fitted_knees(profile, blobs)
+    if isinstance(profile.gait, UploadedGait):
+        gait = ds.gait_profile(profile, blobs)
     else:
-        raw = dict(vars(result)) if hasattr(result, "__dict__") else {"value": result}
-    summary = {k: v for k, v in raw.items() if not isinstance(v, np.ndarray | list | tuple)}
-    series = {k: v for k, v in raw.items() if isinstance(v, np.ndarray | list | tuple)}
-    return {"summary": _jsonable(summary), "series": _jsonable(series)}
+        from kneebrace.gait import normative_gait
+
+        gait = normative_gait(body_weight_kg=profile.body_weight_kg, duration_s=request.duration_s)
+    c = profile.controller
+    geometry = BraceGeometry()  # the one named placement, "default"
+    plant = KneeBracePlant(intact=intact, deficient=deficient, brace=as_brace_model(geometry))
+    settings = EngineSettings(
+        priority_r=c.r,
+        gamma_ap_n_per_mm=c.gamma_ap,
+        gamma_ie_n_per_deg=c.gamma_ie,
+        inverse_plant=c.inverse_plant,
+        f_max_n=c.f_max_n,
+    )
+    rate_nmax_per_s = c.slew_rate_n_per_s / PAM_MAX_FORCE_N  # Sec. 5.5 states N_max/s
+    pam_limits = PamLimits(
+        f_max_n=c.f_max_n,
+        rise_rate_nmax_per_s=rate_nmax_per_s,
+        fall_rate_nmax_per_s=rate_nmax_per_s,
+    )
+    safety = dataclasses.replace(
+        simulation_safety_limits(c.f_max_n), soft_limits=c.soft_limits_for_engine()
+    )
+    flexion: float | str = "gait" if request.flexion_deg is None else request.flexion_deg
+    return {
+        "plant": plant,
+        "geometry": geometry,
+        "gait": gait,
+        "flexion": flexion,
+        "settings": settings,
+        "pam_limits": pam_limits,
+        "safety_limits": safety,
+        "with_oracle": False,
+    }
 
 
 def run_simulation(
@@ -66,25 +115,8 @@ def run_simulation(
 ) -> dict[str, Any]:
     """Run the thesis controller on the profile's knee, gait and settings (thesis Ch. 5)."""
     simulate = _simulate()
-    intact, deficient = ds.fitted_knees(profile, blobs)
-    gait = ds.gait_profile(profile, blobs)
-    c = profile.controller
     try:
-        result = simulate(
-            laxity_intact=intact,
-            laxity_deficient=deficient,
-            gait=gait,
-            r=c.r,
-            gamma_ap=c.gamma_ap,
-            gamma_ie=c.gamma_ie,
-            inverse_plant=c.inverse_plant,
-            f_max_n=c.f_max_n,
-            slew_rate_n_per_s=c.slew_rate_n_per_s,
-            soft_limits=c.soft_limits_for_engine(),
-            flexion_deg=request.flexion_deg,
-            duration_s=request.duration_s,
-            body_weight_kg=profile.body_weight_kg,
-        )
+        result = simulate(**_engine_inputs(profile, request, blobs))
     except KneebraceDataError as exc:
         raise InvalidData("the simulation refused its inputs", problems=exc.problems) from None
     except (OperatingRangeError, ValueError) as exc:

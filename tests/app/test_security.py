@@ -182,7 +182,7 @@ def test_api_key_scopes_revocation_and_hashing(sqlite_world: World) -> None:
     from app.services import accounts
 
     key_id = next(k["id"] for k in accounts.list_api_keys(db) if k["name"] == "read")
-    accounts.revoke_api_key(db, int(key_id))
+    accounts.revoke_api_key(db, int(str(key_id)))
     assert world.client.get("/api/patients", headers=world.key_headers("A:read")).status_code == 401
 
 

@@ -1,0 +1,50 @@
+"""Simulations through the API: a synchronous run and a background job (thesis Ch. 5)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+from tests.app.conftest import World
+
+WRITE = "A:read-write"
+
+
+def test_sync_and_background_simulation(sqlite_world: World) -> None:
+    world = sqlite_world
+    headers = world.key_headers(WRITE)
+    assert (
+        world.client.post(
+            "/api/patients", json={"code": "P-0001", "profile": {}}, headers=headers
+        ).status_code
+        == 201
+    )
+    request = {"flexion_deg": 30.0, "duration_s": 1.0}
+    sync = world.client.post("/api/patients/P-0001/simulations", json=request, headers=headers)
+    assert sync.status_code == 200, sync.text
+    summary, series = sync.json()["summary"], sync.json()["series"]
+    assert math.isfinite(summary["recovery_ap_pct"]) and math.isfinite(summary["recovery_ie_pct"])
+    assert len(series["time_s"]) == len(series["flexion_deg"]) > 10
+    assert set(series["flexion_deg"]) == {30.0}
+
+    job = world.client.post(
+        "/api/patients/P-0001/simulations", json=request | {"background": True}, headers=headers
+    )
+    assert job.status_code == 202 and job.json()["status"] in ("queued", "running", "done")
+    job_id = job.json()["job_id"]
+    status = job.json()
+    for _ in range(600):  # a bounded wait for the worker thread, not a timing assertion
+        status = world.client.get(f"/api/simulations/{job_id}", headers=headers).json()
+        if status["status"] in ("done", "failed"):
+            break
+        time.sleep(0.1)
+    assert status["status"] == "done", status
+    assert status["result"]["summary"]["recovery_ap_pct"] == summary["recovery_ap_pct"]
+    other = world.client.get(f"/api/simulations/{job_id}", headers=world.key_headers("B:read"))
+    assert other.status_code == 404
+    read_only = world.client.post(
+        "/api/patients/P-0001/simulations",
+        json=request | {"background": True},
+        headers=world.key_headers("A:read"),
+    )
+    assert read_only.status_code == 403
