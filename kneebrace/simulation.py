@@ -139,8 +139,9 @@ class ClosedLoop:
         """Advance one sample under these external conditions and reference."""
         if self._measured is None:
             # Before the first sample the sensor reads the knee with the brace still off.
-            ap0, ie0 = self.plant.solve_braced(flexion_deg, ap_force_n, ie_torque_nmm, 0.0, 0.0)
-            self._measured = (float(ap0), float(ie0))
+            self._measured = self.plant.step_braced(
+                flexion_deg, ap_force_n, ie_torque_nmm, 0.0, 0.0
+            )
         measured_ap, measured_ie = self._measured
         request = self.controller.step(
             flexion_deg=flexion_deg,
@@ -164,10 +165,10 @@ class ClosedLoop:
             np.array(commanded), np.array([float(lengths[0]), float(lengths[1])]), self.dt_s
         )
         delivered_m, delivered_l = float(output.force_n[0]), float(output.force_n[1])
-        ap, ie = self.plant.solve_braced(
-            flexion_deg, ap_force_n, ie_torque_nmm, delivered_m, delivered_l
+        ap, ie = self.plant.step_braced(
+            flexion_deg, ap_force_n, ie_torque_nmm, delivered_m, delivered_l, start=self._measured
         )
-        self._measured = (float(ap), float(ie))
+        self._measured = (ap, ie)
         self._delivered = (delivered_m, delivered_l)
         return StepResult(
             request=request,
