@@ -7,7 +7,7 @@ change of the engine's call is a change of this module only.
 from __future__ import annotations
 
 import importlib
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -80,7 +80,10 @@ def _engine_inputs(profile: ProfileData, request: SimulationRequest, blobs: ds.B
         gait = normative_gait(body_weight_kg=profile.body_weight_kg, duration_s=request.duration_s)
     c = profile.controller
     geometry = BraceGeometry()  # the one named placement, "default"
-    plant = KneeBracePlant(intact=intact, deficient=deficient, brace=as_brace_model(geometry))
+    # cast: kneebrace.geometry.GeometricBrace satisfies plant.BraceModel at run time; their
+    # static types disagree (LoadDerivatives vs BraceLoadDerivatives) until the engine unifies them.
+    brace = cast(Any, as_brace_model(geometry))
+    plant = KneeBracePlant(intact=intact, deficient=deficient, brace=brace)
     settings = EngineSettings(
         priority_r=c.r,
         gamma_ap_n_per_mm=c.gamma_ap,
