@@ -5,12 +5,11 @@ samples at the control rate, change the clinician's settings between samples, fo
 ILC signal, draw the PAMs. :func:`build_stepper` builds one from :mod:`kneebrace` parts.
 
 Which :mod:`kneebrace` parts exist is decided here and nowhere else. The plant is always
-:class:`kneebrace.plant.KneeBracePlant` (thesis Ch. 3). While ``kneebrace.laxity``,
-``kneebrace.geometry``, ``kneebrace.gait`` and ``kneebrace.control`` are still being written, the
-pieces they will provide come from :mod:`app.dashboard.reduced`: a piecewise-linear fit of the
-cadaver data, a straight-pull brace, a smooth normative gait and the thesis controller
-(Eq. 4.1-4.5, Appendix E). Swapping in a real module is a change to :func:`_knee_models`,
-:func:`_brace`, :func:`_gait` or :class:`ClosedLoopStepper` only.
+:class:`kneebrace.plant.KneeBracePlant` (thesis Ch. 3). Laxity (``kneebrace.laxity``), data
+checks (``kneebrace.datasets``) and brace geometry (``kneebrace.geometry``) are the real
+modules; the gait cycle and the batch controller (Eq. 4.1-4.5, Appendix E) still come from
+:mod:`app.dashboard.reduced`. Swapping in a real module is a change to
+:func:`_knee_models`, :func:`_gait` or :class:`ClosedLoopStepper` only.
 """
 
 from __future__ import annotations
@@ -21,9 +20,13 @@ from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
+import pandas as pd
 
 from app.dashboard import reduced
 from kneebrace.conventions import DEFAULT_BODY_WEIGHT_KG, PAM_MAX_FORCE_N
+from kneebrace.datasets import LaxityData, load_default_laxity
+from kneebrace.geometry import BraceGeometry, as_brace_model, pam_endpoints_mm, tibia_pose
+from kneebrace.laxity import KneeLaxityModel, default_knee_models
 from kneebrace.plant import KneeBracePlant, LaxityModel
 
 Array = npt.NDArray[np.float64]
@@ -122,22 +125,26 @@ class LiveStepper(Protocol):
         self, flexion_deg: float, ap_displacement_mm: float, ie_rotation_deg: float
     ) -> tuple[Array, Array]: ...
 
+    def tibia_pose(
+        self, flexion_deg: float, ap_displacement_mm: float, ie_rotation_deg: float
+    ) -> tuple[Array, Array]: ...
+
 
 def _knee_models(
-    deficient_ap: reduced.LaxityTable | None, deficient_ie: reduced.LaxityTable | None
+    deficient_ap: pd.DataFrame | None, deficient_ie: pd.DataFrame | None
 ) -> tuple[LaxityModel, LaxityModel]:
-    intact = reduced.TableKnee(
-        reduced.default_table("intact", "ap"), reduced.default_table("intact", "ie")
+    """Cadaver C926B_R knees (``kneebrace.laxity``); an uploaded deficient AP or IE table is
+    refitted against the intact knee (Sec. 3.3.5-3.3.6)."""
+    models = default_knee_models()
+    if deficient_ap is None and deficient_ie is None:
+        return models["intact"], models["deficient"]
+    default = load_default_laxity("deficient")
+    data = LaxityData(
+        name="uploaded",
+        ap=deficient_ap if deficient_ap is not None else default.ap,
+        ie=deficient_ie if deficient_ie is not None else default.ie,
     )
-    deficient = reduced.TableKnee(
-        deficient_ap or reduced.default_table("deficient", "ap"),
-        deficient_ie or reduced.default_table("deficient", "ie"),
-    )
-    return intact, deficient
-
-
-def _brace() -> reduced.StraightPullBrace:
-    return reduced.StraightPullBrace()
+    return models["intact"], KneeLaxityModel.fit(data, reference=models["intact"])
 
 
 def _gait(body_weight_kg: float, gait: reduced.GaitCycle | None) -> reduced.GaitCycle:
@@ -159,20 +166,23 @@ class ClosedLoopStepper:
         self,
         settings: ControlSettings,
         *,
-        deficient_ap: reduced.LaxityTable | None = None,
-        deficient_ie: reduced.LaxityTable | None = None,
+        deficient_ap: pd.DataFrame | None = None,
+        deficient_ie: pd.DataFrame | None = None,
         gait: reduced.GaitCycle | None = None,
     ) -> None:
         intact, deficient = _knee_models(deficient_ap, deficient_ie)
-        self.brace = _brace()
-        self.plant = KneeBracePlant(intact=intact, deficient=deficient, brace=self.brace)
+        self.geometry = BraceGeometry(knee_side="left")  # the thesis models a left knee
+        self.plant = KneeBracePlant(
+            intact=intact,
+            deficient=deficient,
+            # GeometricBrace's frozen derivative fields vs the plant Protocol's plain attributes
+            brace=as_brace_model(self.geometry),  # type: ignore[arg-type]
+        )
         self._custom_gait = gait
         self.settings = settings
         self.gait = _gait(settings.body_weight_kg, gait)
         self.cycle_samples = int(round(self.gait.duration_s * self.sample_rate_hz))
-        self.controller = reduced.ThesisControllerLite(
-            plant=self.plant, brace=self.brace, cycle_samples=self.cycle_samples
-        )
+        self.controller = reduced.ThesisControllerLite(cycle_samples=self.cycle_samples)
         self.reset()
 
     def configure(self, settings: ControlSettings) -> None:
@@ -239,14 +249,31 @@ class ClosedLoopStepper:
     def pam_endpoints_mm(
         self, flexion_deg: float, ap_displacement_mm: float, ie_rotation_deg: float
     ) -> tuple[Array, Array]:
-        return self.brace.pam_endpoints_mm(flexion_deg, ap_displacement_mm, ie_rotation_deg)
+        """[femur end, tibia end] (2, 3) of the medial and lateral PAM, body frame, mm, from the
+        same :class:`BraceGeometry` the plant uses."""
+        ends = pam_endpoints_mm(
+            self.geometry, flexion_deg, ap_displacement_mm, ie_rotation_deg, frame="body"
+        )
+        return (
+            np.stack([ends.medial_femur_mm, ends.medial_tibia_mm]),
+            np.stack([ends.lateral_femur_mm, ends.lateral_tibia_mm]),
+        )
+
+    def tibia_pose(
+        self, flexion_deg: float, ap_displacement_mm: float, ie_rotation_deg: float
+    ) -> tuple[Array, Array]:
+        """(3x3 rotation, origin in mm) of the tibia in the body frame (``kneebrace.geometry``)."""
+        pose = tibia_pose(
+            self.geometry, flexion_deg, ap_displacement_mm, ie_rotation_deg, frame="body"
+        )
+        return pose.rotation, pose.origin_mm
 
 
 def build_stepper(
     settings: ControlSettings,
     *,
-    deficient_ap: reduced.LaxityTable | None = None,
-    deficient_ie: reduced.LaxityTable | None = None,
+    deficient_ap: pd.DataFrame | None = None,
+    deficient_ie: pd.DataFrame | None = None,
     gait: reduced.GaitCycle | None = None,
 ) -> LiveStepper:
     """The live closed loop for one dashboard session."""

@@ -18,7 +18,7 @@ import httpx
 import msgspec
 import websockets
 from fastapi import APIRouter, Request, WebSocket
-from fastapi.responses import RedirectResponse, Response
+from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from starlette.requests import HTTPConnection
 from starlette.websockets import WebSocketDisconnect
 
@@ -34,6 +34,20 @@ MAX_CLIENT_MESSAGE_BYTES = 2 * 1024 * 1024
 #: viser messages a browser may never trigger (the share tunnel; see manager._disable_share).
 BLOCKED_CLIENT_MESSAGES = frozenset({"ShareUrlRequest", "ShareUrlDisconnect"})
 _decoder = msgspec.msgpack.Decoder()
+
+#: Shown instead of the dashboard to a browser without a session; posts to the REST login.
+SIGN_IN_PAGE = """<!doctype html><html lang="en"><head><meta charset="utf-8">
+<title>kneebrace: sign in</title></head><body style="font-family:sans-serif;margin:4em">
+<h1>kneebrace dashboard</h1><form id="f"><p><label>User <input id="u" autocomplete="username">
+</label></p><p><label>Password <input id="p" type="password" autocomplete="current-password">
+</label></p><p><button type="submit">Sign in</button></p><p id="e" role="alert"></p></form>
+<script>document.getElementById("f").onsubmit=async(ev)=>{ev.preventDefault();
+const r=await fetch("/api/auth/login",{method:"POST",headers:{"content-type":"application/json"},
+body:JSON.stringify({username:document.getElementById("u").value,
+password:document.getElementById("p").value})});
+if(r.ok){location.reload();}else{
+document.getElementById("e").textContent="Sign-in failed ("+r.status+")";}};
+</script></body></html>"""
 
 
 def client_message_allowed(raw: bytes) -> bool:
@@ -69,7 +83,7 @@ def build_router(
     async def viser_http(path: str, request: Request) -> Response:
         principal = await principal_provider(request)
         if principal is None:
-            return RedirectResponse(f"/login?next=/viser/{path}", status_code=303)
+            return HTMLResponse(SIGN_IN_PAGE, status_code=401)
         if ".." in path.split("/"):
             return Response(status_code=404)
         accept = "gzip" if "gzip" in request.headers.get("accept-encoding", "") else "identity"

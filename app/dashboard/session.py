@@ -14,10 +14,11 @@ import threading
 import zipfile
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
+import pandas as pd
 
 from app.dashboard import reduced
 from app.dashboard.engine import (
@@ -28,6 +29,7 @@ from app.dashboard.engine import (
     build_stepper,
 )
 from kneebrace.conventions import DEFAULT_BODY_WEIGHT_KG
+from kneebrace.datasets import read_laxity_csv
 from kneebrace.errors import DataProblem, KneebraceDataError
 
 Array = npt.NDArray[np.float64]
@@ -126,8 +128,9 @@ class DashboardSession:
         self.speed = 1.0
         self.magnification = 5.0
         self.paused = False
-        self.deficient_ap: reduced.LaxityTable | None = None
-        self.deficient_ie: reduced.LaxityTable | None = None
+        self.deficient_ap: pd.DataFrame | None = None
+        self.deficient_ie: pd.DataFrame | None = None
+        self.laxity_files = {"ap": "acl_deficient_ap.csv", "ie": "acl_deficient_ie.csv"}
         self.gait: reduced.GaitCycle | None = None
         self.messages: deque[str] = deque(maxlen=20)
         self.stepper: LiveStepper = build_stepper(self.control)
@@ -271,10 +274,7 @@ class DashboardSession:
                 "cycle": int(latest.cycle[-1]) if latest is not None else 0,
                 "settings": self.settings_dict(),
                 "gait": self.gait.name if self.gait is not None else "normative level walking",
-                "laxity_source": {
-                    "ap": self.deficient_ap.source if self.deficient_ap else "acl_deficient_ap.csv",
-                    "ie": self.deficient_ie.source if self.deficient_ie else "acl_deficient_ie.csv",
-                },
+                "laxity_source": dict(self.laxity_files),
                 "latest_recovery": _finite_or_none(rec[-1]) if rec else None,
                 "forces": None,
             }
@@ -289,21 +289,27 @@ class DashboardSession:
     def upload_laxity(self, file_name: str, content: bytes) -> list[DataProblem]:
         """Replace the ACL deficient knee's AP or IE curves with an uploaded CSV.
 
-        Returns the problems found; on any problem nothing changes. The learned ILC signal is
-        kept (same gait cycle length).
+        The header decides AP (``flexion_deg,ap_force_n,ap_displacement_mm``) or IE
+        (``flexion_deg,ie_torque_nmm,ie_rotation_deg``); checks are ``kneebrace.datasets``'s and
+        the refit is ``kneebrace.laxity``'s (against the intact knee). Returns the problems
+        found; on any problem nothing changes. The learned ILC signal is kept.
         """
         problems = _size_problem(file_name, content)
         if problems:
             return problems
+        header = content[:200].decode("utf-8-sig", errors="replace").splitlines()[:1]
+        dof: Literal["ap", "ie"] = "ie" if header and "ie_torque_nmm" in header[0] else "ap"
         try:
-            table = reduced.read_laxity_table(content, file_name=file_name)
+            table = read_laxity_csv(content, file_name=file_name, dof=dof)
+            ap = table if dof == "ap" else self.deficient_ap
+            ie = table if dof == "ie" else self.deficient_ie
+            with self._lock:
+                self._rebuild(deficient_ap=ap, deficient_ie=ie, gait=self.gait)
         except KneebraceDataError as error:
             return error.problems
         with self._lock:
-            ap = table if table.dof == "ap" else self.deficient_ap
-            ie = table if table.dof == "ie" else self.deficient_ie
-            self._rebuild(deficient_ap=ap, deficient_ie=ie, gait=self.gait)
-            self.messages.append(f"deficient {table.dof.upper()} laxity from {file_name}")
+            self.laxity_files[dof] = file_name
+            self.messages.append(f"deficient {dof.upper()} laxity from {file_name}")
         return []
 
     def upload_gait(self, file_name: str, content: bytes) -> list[DataProblem]:
@@ -329,8 +335,8 @@ class DashboardSession:
     def _rebuild(
         self,
         *,
-        deficient_ap: reduced.LaxityTable | None,
-        deficient_ie: reduced.LaxityTable | None,
+        deficient_ap: pd.DataFrame | None,
+        deficient_ie: pd.DataFrame | None,
         gait: reduced.GaitCycle | None,
     ) -> None:
         old = self.stepper

@@ -22,6 +22,7 @@ import viser
 import viser.transforms as vtf
 import viser.uplot as uplot
 
+from app.dashboard.engine import LiveStepper
 from app.dashboard.session import SLIDERS, DashboardSession
 from kneebrace.errors import DataProblem
 
@@ -45,15 +46,16 @@ def force_colour(force_n: float, f_max_n: float) -> tuple[int, int, int]:
     return (int(40 + 215 * w), int(90 * (1 - w) + 40), int(230 * (1 - w) + 25))
 
 
-def tibia_pose(
-    flexion_deg: float, ap_mm: float, ie_deg: float, magnification: float
+def pose_for_scene(
+    stepper: LiveStepper, flexion_deg: float, ap_mm: float, ie_deg: float, magnification: float
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """(wxyz, position in m) of the tibia: flexion about +y, AP along the flexed x and internal
-    rotation about -z, with AP and IE magnified for visibility."""
-    flex = vtf.SO3.from_y_radians(np.radians(flexion_deg))
-    rot = flex @ vtf.SO3.from_z_radians(-np.radians(ie_deg * magnification))
-    position = flex.apply(np.array([ap_mm * magnification * MM, 0.0, 0.0]))
-    return np.asarray(rot.wxyz, np.float64), np.asarray(position, np.float64)
+    """(wxyz, position in m) of the tibia from the brace geometry's own pose (flexion about the
+    medio-lateral axis, AP along the flexed tibia, IE about its long axis), AP and IE magnified."""
+    rotation, origin_mm = stepper.tibia_pose(
+        flexion_deg, ap_mm * magnification, ie_deg * magnification
+    )
+    wxyz = vtf.SO3.from_matrix(np.asarray(rotation)).wxyz
+    return np.asarray(wxyz, np.float64), np.asarray(origin_mm, np.float64) * MM
 
 
 def problems_markdown(problems: list[DataProblem]) -> str:
@@ -92,18 +94,20 @@ class DashboardView:
         scene.add_mesh_simple("/knee/femur", femur_v, femur_f, color=(225, 215, 190))
         self.tibia = scene.add_frame("/knee/tibia", show_axes=False)
         scene.add_mesh_simple("/knee/tibia/bone", tibia_v, tibia_f, color=(225, 215, 190))
+        medial, _ = self.session.stepper.pam_endpoints_mm(0.0, 0.0, 0.0)
+        thigh_z, shank_z = float(medial[0, 2]) * MM, float(medial[1, 2]) * MM
         scene.add_box(
             "/knee/tibia/cuff",
             color=(70, 70, 80),
             dimensions=(0.11, 0.11, 0.04),
-            position=(0.0, 0.0, -0.09),
+            position=(0.0, 0.0, shank_z),
             opacity=0.5,
         )
         scene.add_box(
             "/knee/thigh_cuff",
             color=(70, 70, 80),
             dimensions=(0.12, 0.12, 0.04),
-            position=(0.0, 0.0, 0.11),
+            position=(0.0, 0.0, thigh_z + 0.03),
             opacity=0.5,
         )
         self.ghost = scene.add_frame("/knee/ghost", show_axes=False)
@@ -263,11 +267,19 @@ class DashboardView:
         flexion = float(batch.flexion_deg[-1])
         mag = s.magnification
         with self.client.atomic():
-            self.tibia.wxyz, self.tibia.position = tibia_pose(
-                flexion, float(batch.braced_ap_mm[-1]), float(batch.braced_ie_deg[-1]), mag
+            self.tibia.wxyz, self.tibia.position = pose_for_scene(
+                s.stepper,
+                flexion,
+                float(batch.braced_ap_mm[-1]),
+                float(batch.braced_ie_deg[-1]),
+                mag,
             )
-            self.ghost.wxyz, self.ghost.position = tibia_pose(
-                flexion, float(batch.intact_ap_mm[-1]), float(batch.intact_ie_deg[-1]), mag
+            self.ghost.wxyz, self.ghost.position = pose_for_scene(
+                s.stepper,
+                flexion,
+                float(batch.intact_ap_mm[-1]),
+                float(batch.intact_ie_deg[-1]),
+                mag,
             )
             # PAMs from the geometry the physics uses, at the drawn (magnified) pose.
             medial, lateral = s.stepper.pam_endpoints_mm(
