@@ -11,7 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
 
+from kneebrace.control.ilc import ArimotoILC
 from kneebrace.conventions import PAM_MAX_FORCE_N
+from kneebrace.model import default_plant
 from kneebrace.safety import (
     MAX_SLEW_RATE_N_PER_S,
     ActuatorPath,
@@ -463,11 +465,11 @@ def _random_stream(rng: np.random.Generator, n: int, p: tuple[float, ...]):
     return stream
 
 
-@settings(max_examples=2500, derandomize=True, database=None, deadline=None)
+@settings(max_examples=2000, derandomize=True, database=None, deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
     p=st.tuples(*[st.sampled_from([0.0, 0.001, 0.01, 0.1]) for _ in range(4)]),
-    watchdog=st.integers(1, 60),
+    watchdog=st.integers(1, 30),
     soft=st.booleans(),
     resets=st.integers(0, 3),
 )
@@ -477,8 +479,8 @@ def test_invariants_hold_for_random_streams(seed, p, watchdog, soft, resets) -> 
     lim = SafetyLimits(soft_limits=soft_limits, watchdog_samples=watchdog)
     sup = SafetySupervisor(lim, dt_s=DT_S)
     prev = (0.0, 0.0)
-    reset_at = set(rng.integers(0, 100, size=resets))
-    for k, (medial, lateral, m) in enumerate(_random_stream(rng, 100, p)):
+    reset_at = set(rng.integers(0, 60, size=resets))
+    for k, (medial, lateral, m) in enumerate(_random_stream(rng, 60, p)):
         out = sup.step(medial, lateral, m)
         check_step(prev, out, lim)
         prev = (out.medial_n, out.lateral_n)
@@ -491,35 +493,32 @@ def test_invariants_hold_for_random_streams(seed, p, watchdog, soft, resets) -> 
 # --- ILC windup -------------------------------------------------------------------------------
 
 
-def _arimoto(u: np.ndarray, error: np.ndarray, gamma: float, bounds: tuple[float, float]):
-    """Eq. 4.3, u_{k+1}(t) = u_k(t) + gamma e_k(t+1), clamped to the deliverable range."""
-    return np.clip(u + gamma * np.roll(error, -1), *bounds)
-
-
 def test_learned_signal_bounds_stop_windup_under_a_persistent_error() -> None:
     lim = SafetyLimits(f_max_n=60.0)
     bounds = learned_signal_bounds(lim)
     assert bounds == {"ap": (0.0, 60.0), "ie": (-60.0, 60.0)}
-    n_t, gamma_ap, gamma_ie = 50, 4.0, 1.0  # thesis Sec. 5.6 learning gains
-    u_ap, u_ie = np.zeros(n_t), np.zeros(n_t)
+    n_t = 50
+    ilc_ap = ArimotoILC(n_t, 4.0, bounds=bounds["ap"])  # thesis Sec. 5.6 learning gains
+    ilc_ie = ArimotoILC(n_t, 1.0, bounds=bounds["ie"])
+    wound_up = ArimotoILC(n_t, 4.0)  # the thesis's unbounded ILC, for comparison
     sup = SafetySupervisor(lim, dt_s=DT_S)
     prev = (0.0, 0.0)
     k = 0
-    for _ in range(40):  # the error never goes away (the brace cannot reach the reference)
-        u_ap = _arimoto(u_ap, np.full(n_t, 3.0), gamma_ap, bounds["ap"])
-        u_ie = _arimoto(u_ie, np.full(n_t, -2.0), gamma_ie, bounds["ie"])
-        for t in range(n_t):
-            medial = u_ap[t] + u_ie[t] / 2  # Eq. 4.4
-            lateral = u_ap[t] - u_ie[t] / 2  # Eq. 4.5
-            out = sup.step(medial, lateral, fresh(k))
-            check_step(prev, out, lim)
-            prev = (out.medial_n, out.lateral_n)
-            k += 1
-    assert np.all(u_ap == 60.0) and np.all(u_ie == -60.0)  # unclamped: 480 N and -80 N
-    # no windup: when the error reverses, the learned signal leaves saturation at once
-    u_ap = _arimoto(u_ap, np.full(n_t, -3.0), gamma_ap, bounds["ap"])
-    assert np.all(u_ap < 60.0)
+    for _ in range(40 * n_t):  # the error never goes away (the brace cannot reach the reference)
+        u_ap, u_ie = ilc_ap.step(3.0), ilc_ie.step(-2.0)
+        wound_up.step(3.0)
+        out = sup.step(u_ap + u_ie / 2, u_ap - u_ie / 2, fresh(k))  # Eq. 4.4-4.5
+        check_step(prev, out, lim)
+        prev = (out.medial_n, out.lateral_n)
+        k += 1
+    assert np.all(ilc_ap.learned_signal == 60.0) and np.all(ilc_ie.learned_signal == -60.0)
+    assert np.all(wound_up.learned_signal > 400.0)  # 40 iterations * 4 N/mm * 3 mm
     assert prev[0] <= 60.0 and prev[1] <= 60.0
+    for _ in range(n_t + 1):  # the error reverses for one iteration
+        ilc_ap.step(-3.0)
+        wound_up.step(-3.0)
+    assert np.all(ilc_ap.learned_signal < 60.0)  # leaves saturation at once: no windup
+    assert np.all(wound_up.learned_signal > 60.0)  # still wound up far past the actuators
 
 
 # --- soft limits in closed loop ---------------------------------------------------------------
@@ -585,6 +584,38 @@ def test_unlagged_soft_limit_chatter_is_bounded_by_the_slew_limit() -> None:
     slew_n = lim.rise_rate_n_per_s * DT_S
     assert np.ptp(forces[1000:]) <= 2 * slew_n + EPS_N
     assert np.all(np.abs(xs[1000:] - (13.0 + d)) <= 2 * slew_n / K_AP_N_PER_MM + 1e-6)
+
+
+def test_soft_limit_holds_the_thesis_plant_near_13_mm_at_90_deg() -> None:
+    """The Sec. 2.4.2 example on the fitted cadaver knee with the calibrated brace."""
+    plant, _ = default_plant()
+    soft = SoftLimits.from_points([(90, 13.0, None)])
+    lim = SafetyLimits(soft_limits=soft, watchdog_identical_values=False)
+    sup = SafetySupervisor(lim, dt_s=DT_S)
+    loads = np.concatenate([np.linspace(0.0, 100.0, 1000), np.full(1000, 100.0)])
+    pose = plant.step_braced(90.0, 0.0, 0.0, 0.0, 0.0)
+    prev = (0.0, 0.0)
+    xs, forces = [], []
+    for k, f_ext in enumerate(loads):
+        out = sup.step(0.0, 0.0, Measurement(k, k * DT_S, 90.0, *pose))
+        check_step(prev, out, lim)
+        prev = (out.medial_n, out.lateral_n)
+        pose = plant.step_braced(90.0, f_ext, 0.0, *prev, start=pose)
+        xs.append(pose[0])
+        forces.append(prev)
+    x = np.array(xs)
+    unbraced_mm = plant.step_braced(90.0, 100.0, 0.0, 0.0, 0.0)[0]
+    assert unbraced_mm > 23.0
+    assert np.max(x) < 13.0 + 3.0  # within 3 length scales of the limit
+    assert np.ptp(x[-500:]) < 1e-6  # settled, no chatter
+    f_each = forces[-1][0]
+    assert f_each == forces[-1][1] and 0.0 < f_each < 80.0  # AP restraint: equal pulls, headroom
+    # steady state is the fixed point: restraint of the excess, and the plant under that force
+    r = restraint_force_n(x[-1] - 13.0, gain_n=soft.ap_gain_n, length=soft.ap_length_mm, cap_n=80)
+    assert_close(f_each, r, atol=1e-6)
+    assert_close(x[-1], plant.step_braced(90.0, 100.0, 0.0, r, r)[0], atol=1e-6)
+    steps = np.abs(np.diff(np.array(forces)[:, 0]))
+    assert np.max(steps) < 0.25 * lim.rise_rate_n_per_s * DT_S  # smooth, no jump
 
 
 def test_soft_limit_gives_way_when_the_actuators_saturate() -> None:

@@ -204,7 +204,7 @@ def _setting(near: st.SearchStrategy[object]) -> st.SearchStrategy[object]:
     return st.integers(0, 4).flatmap(lambda i: _JUNK if i == 0 else near)
 
 
-@settings(max_examples=3000, derandomize=True, database=None, deadline=None)
+@settings(max_examples=3500, derandomize=True, database=None, deadline=None)
 @given(
     values=st.fixed_dictionaries(
         {},
