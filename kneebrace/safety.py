@@ -250,7 +250,38 @@ class SafetyLimits:
         return self.watchdog_samples * dt_s + self.f_max_n / self.fault_ramp_rate_n_per_s
 
     def as_dict(self) -> dict[str, object]:
+        """Plain dict (soft limits as a nested dict of tuples); inverse of :meth:`from_dict`."""
         return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, object]) -> SafetyLimits:
+        """Validated limits from a plain mapping such as :meth:`as_dict` output or JSON.
+
+        ``soft_limits`` may be a mapping of :class:`SoftLimits` fields (lists accepted for the
+        table columns) or ``None``. Unknown fields and invalid values raise ValueError.
+
+        >>> lim = SafetyLimits(f_max_n=50.0, soft_limits=SoftLimits.from_points([(90, 13, None)]))
+        >>> SafetyLimits.from_dict(lim.as_dict()) == lim
+        True
+        """
+        return _limits_from(cls(), values)
+
+
+def _limits_from(base: SafetyLimits, values: Mapping[str, object]) -> SafetyLimits:
+    """``base`` with the fields in ``values`` replaced (validated); ValueError if invalid."""
+    names = {f.name for f in dataclasses.fields(SafetyLimits)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ValueError(f"unknown settings {unknown}")
+    changes = dict(values)
+    soft = changes.get("soft_limits")
+    if isinstance(soft, Mapping):
+        soft_names = {f.name for f in dataclasses.fields(SoftLimits)}
+        if set(soft) - soft_names:
+            raise ValueError(f"unknown soft-limit settings {sorted(set(soft) - soft_names)}")
+        table = {k: (tuple(v) if isinstance(v, list | tuple) else v) for k, v in soft.items()}
+        changes["soft_limits"] = SoftLimits(**table)  # type: ignore[arg-type]
+    return dataclasses.replace(base, **changes)  # type: ignore[arg-type]
 
 
 def learned_signal_bounds(limits: SafetyLimits) -> dict[str, tuple[float, float]]:
@@ -545,7 +576,7 @@ class SafetySupervisor:
             if isinstance(new_limits, SafetyLimits):
                 limits = dataclasses.replace(new_limits)  # re-validates
             elif isinstance(new_limits, Mapping):
-                limits = dataclasses.replace(self._limits, **new_limits)  # type: ignore[arg-type]
+                limits = _limits_from(self._limits, new_limits)
             else:
                 raise ValueError(f"expected SafetyLimits or a mapping, got {new_limits!r}")
         except (ValueError, TypeError) as exc:

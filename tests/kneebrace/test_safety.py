@@ -152,6 +152,20 @@ def test_soft_limit_interpolation_stays_between_neighbouring_points(table, flexi
         assert lo - 1e-9 <= value <= hi + 1e-9
 
 
+def test_limits_round_trip_through_json() -> None:
+    soft = SoftLimits.from_points([(0, 6.0, 8.0), (90, 13.0, 20.0)], ap_gain_n=10.0)
+    lim = SafetyLimits(f_max_n=55.0, watchdog_samples=20, soft_limits=soft)
+    assert SafetyLimits.from_dict(json.loads(json.dumps(lim.as_dict()))) == lim
+    sup = SafetySupervisor(SafetyLimits(), dt_s=DT_S)
+    sup.update_limits({"soft_limits": {"flexion_deg": [90.0], "max_anterior_ap_mm": [12.0]}})
+    assert sup.limits.soft_limits == SoftLimits.from_points([(90, 12.0, None)])
+    for bad in ({"soft_limits": {"flexion_deg": [90.0], "gain": 1.0}}, {"f_max": 50.0}):
+        with pytest.raises(ValueError):
+            sup.update_limits(bad)
+    with pytest.raises(ValueError):
+        SafetyLimits.from_dict({"soft_limits": {"flexion_deg": [math.nan]}})
+
+
 # --- restraint shape --------------------------------------------------------------------------
 
 
