@@ -28,6 +28,8 @@ from kneebrace.errors import DataProblem
 
 MESH_DIR = Path(__file__).resolve().parents[2] / "assets" / "meshes"
 MM = 1e-3  # scene units per mm
+#: x axes are seconds or cycle numbers, not dates.
+NUMERIC_X: dict[str, uplot.Scale] = {"x": uplot.Scale(time=False)}
 #: Plots are refreshed every n-th push (scene every push).
 PLOT_EVERY = 3
 
@@ -89,6 +91,8 @@ class DashboardView:
     def _build_scene(self) -> None:
         scene = self.client.scene
         scene.set_up_direction("+z")
+        self.client.camera.position = (0.45, -0.45, 0.12)
+        self.client.camera.look_at = (0.0, 0.0, -0.05)
         femur_v, femur_f = load_mesh("femur")
         tibia_v, tibia_f = load_mesh("tibia")
         scene.add_mesh_simple("/knee/femur", femur_v, femur_f, color=(225, 215, 190))
@@ -175,8 +179,12 @@ class DashboardView:
             )
             empty = (np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))
             self.plots = {
-                "ap": gui.add_uplot(empty, series, title="AP motion [mm]", aspect=2.0),
-                "ie": gui.add_uplot(empty, series, title="IE motion [deg]", aspect=2.0),
+                "ap": gui.add_uplot(
+                    empty, series, title="AP motion [mm]", aspect=2.0, scales=NUMERIC_X
+                ),
+                "ie": gui.add_uplot(
+                    empty, series, title="IE motion [deg]", aspect=2.0, scales=NUMERIC_X
+                ),
                 "pam": gui.add_uplot(
                     empty[:3],
                     (
@@ -186,6 +194,7 @@ class DashboardView:
                     ),
                     title="PAM forces [N]",
                     aspect=2.0,
+                    scales=NUMERIC_X,
                 ),
                 "recovery": gui.add_uplot(
                     empty[:3],
@@ -196,6 +205,7 @@ class DashboardView:
                     ),
                     title="Recovery per cycle [%] (Eq. 5.1)",
                     aspect=2.0,
+                    scales=NUMERIC_X,
                 ),
             }
         with gui.add_folder("Output"):
@@ -254,7 +264,7 @@ class DashboardView:
     def _export(self) -> None:
         data = self.session.export_report()
         self.client.send_file_download(
-            f"kneebrace_report_{self.session.patient.patient_code}.zip", data
+            f"kneebrace_report_{self.session.patient.patient_code}.zip", data, save_immediately=True
         )
         self.output_status.content = f"Report exported ({len(data) // 1000} kB)."
 
