@@ -77,12 +77,20 @@ class LaxityModel(Protocol):
 
 
 class LoadDerivatives(Protocol):
-    ap_force_n: Array
-    ie_torque_nmm: Array
-    dap_dap_n_per_mm: Array
-    dap_die_n_per_deg: Array
-    die_dap_nmm_per_mm: Array
-    die_die_nmm_per_deg: Array
+    """Brace loads and pose derivatives (:class:`kneebrace.geometry.BraceLoadDerivatives`)."""
+
+    @property
+    def ap_force_n(self) -> Array: ...
+    @property
+    def ie_torque_nmm(self) -> Array: ...
+    @property
+    def dap_dap_n_per_mm(self) -> Array: ...
+    @property
+    def dap_die_n_per_deg(self) -> Array: ...
+    @property
+    def die_dap_nmm_per_mm(self) -> Array: ...
+    @property
+    def die_die_nmm_per_deg(self) -> Array: ...
 
 
 class BraceModel(Protocol):

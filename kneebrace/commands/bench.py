@@ -22,15 +22,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     plant, geometry = default_plant()
-    result = run_benchmark(
-        plant, geometry, naive_samples=args.naive_samples, repeats=args.repeats
-    ).as_dict()
+    result = run_benchmark(plant, geometry, naive_samples=args.naive_samples, repeats=args.repeats)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json.dumps(result.as_dict(), indent=2))
     else:
         print(
-            f"12 s gait at 1 kHz, 3 knees: {result['gait_12s_1khz_s'] * 1e3:.1f} ms "
-            f"(naive brentq: {result['naive_baseline_s']:.1f} s, speedup {result['speedup']:.0f}x, "
-            f"peak memory {result['peak_memory_mib']:.1f} MiB)"
+            f"12 s gait at 1 kHz, 3 knees: {result.gait_12s_1khz_s * 1e3:.1f} ms "
+            f"(naive brentq: {result.naive_baseline_s:.1f} s, speedup {result.speedup:.0f}x, "
+            f"peak memory {result.peak_memory_mib:.1f} MiB)"
         )
     return 0

@@ -135,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         s = result.summary
         oracle = s["oracle"]
+        assert isinstance(oracle, dict)
         print(
             f"recovery over the last 2 s: AP {s['recovery_ap_pct']:.1f} %, "
             f"IE {s['recovery_ie_pct']:.1f} % "

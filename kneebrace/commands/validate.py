@@ -6,6 +6,7 @@ import argparse
 import json
 
 from kneebrace.calibration import TARGET_RMSE, inverse_plant_rmse
+from kneebrace.laxity import default_knee_models
 from kneebrace.laxity_report import format_laxity_table, laxity_validation
 from kneebrace.model import default_plant
 
@@ -17,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def validation_report() -> dict[str, object]:
     """The whole ``kneebrace validate --json`` object (computed, nothing stored)."""
     plant, _ = default_plant()
-    report = laxity_validation({"intact": plant.intact, "deficient": plant.deficient})
+    report = laxity_validation(default_knee_models())
     rmse = inverse_plant_rmse(plant)
     units = {"ap": "mm", "ie": "deg"}
     report["brace_calibration"] = {

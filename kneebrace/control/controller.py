@@ -174,24 +174,23 @@ class ThesisController:
             holds its last value).
         """
         s = self._settings
-        have_measurement = measured_ap_mm is not None and measured_ie_deg is not None
         error_ap = error_ie = None
-        if have_measurement and self._previous_reference is not None:
-            prev_ap, prev_ie = self._previous_reference
-            error_ap = ap_learning_error_mm(measured_ap_mm, prev_ap)
-            error_ie = ie_learning_error_deg(measured_ie_deg, prev_ie)
-        learned_ap = self.ilc_ap.step(error_ap)
-        learned_ie = self.ilc_ie.step(error_ie)
-        if have_measurement:
+        if measured_ap_mm is not None and measured_ie_deg is not None:
+            if self._previous_reference is not None:
+                prev_ap, prev_ie = self._previous_reference
+                error_ap = ap_learning_error_mm(measured_ap_mm, prev_ap)
+                error_ie = ie_learning_error_deg(measured_ie_deg, prev_ie)
             ff_ap, ff_ie = self.feedforward.step(
                 flexion_deg=flexion_deg,
                 reference_ap_mm=reference_ap_mm,
                 reference_ie_deg=reference_ie_deg,
-                measured_ap_mm=float(measured_ap_mm),  # type: ignore[arg-type]
-                measured_ie_deg=float(measured_ie_deg),  # type: ignore[arg-type]
+                measured_ap_mm=measured_ap_mm,
+                measured_ie_deg=measured_ie_deg,
             )
         else:
             ff_ap, ff_ie = self.feedforward.last_output()
+        learned_ap = self.ilc_ap.step(error_ap)
+        learned_ie = self.ilc_ie.step(error_ie)
         self._previous_reference = (reference_ap_mm, reference_ie_deg)
         medial_star, lateral_star = split_components(ff_ap + learned_ap, ff_ie + learned_ie)
         medial, lateral, state = actuator_saturation_handler(
