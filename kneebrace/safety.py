@@ -424,7 +424,9 @@ class SafetySupervisor:
     dt_s:
         Sample period, s, in (0, 0.1].
     log_size:
-        Number of events kept in the fault log (oldest dropped first), in [1, 100000].
+        Events kept in the log, in [1, 100000], oldest dropped first. Faults and info events and
+        limit events are kept in two logs of this size, so frequent limit events can never push
+        a fault out.
 
     Examples
     --------
@@ -443,7 +445,13 @@ class SafetySupervisor:
         _check_range("log_size", log_size, 1, 100_000)
         self._limits = limits
         self._dt_s = float(dt_s)
-        self._log: collections.deque[SafetyEvent] = collections.deque(maxlen=int(log_size))
+        self._log: collections.deque[tuple[int, SafetyEvent]] = collections.deque(
+            maxlen=int(log_size)
+        )  # faults and info events
+        self._limit_log: collections.deque[tuple[int, SafetyEvent]] = collections.deque(
+            maxlen=int(log_size)
+        )
+        self._n_events = 0
         self._k = 0  # index of the next sample
         self._out = (0.0, 0.0)
         self._fault: FaultState | None = None
@@ -591,7 +599,8 @@ class SafetySupervisor:
 
     def fault_log(self) -> list[dict[str, object]]:
         """Logged events, oldest first, as JSON-safe dicts (for the dashboard and REST API)."""
-        return [event.as_dict() for event in self._log]
+        merged = sorted([*self._log, *self._limit_log], key=lambda item: item[0])
+        return [event.as_dict() for _, event in merged]
 
     def status(self) -> dict[str, object]:
         """Current state as a JSON-safe dict."""
@@ -620,7 +629,9 @@ class SafetySupervisor:
         self, kind: str, severity: str, detail: str, values: Mapping[str, object]
     ) -> SafetyEvent:
         event = SafetyEvent(self._now(), self._k, kind, severity, detail, dict(values))
-        self._log.append(event)
+        log = self._limit_log if severity == "limit" or kind.endswith("_end") else self._log
+        log.append((self._n_events, event))
+        self._n_events += 1
         self._pending.append(event)
         return event
 

@@ -694,9 +694,16 @@ def test_status_and_log_are_json_safe_after_faults() -> None:
         sup.update_limits({"f_max_n": math.nan})
     for _ in range(1, 60):
         sup.step(1.0, 1.0, None)
+    assert sup.status()["fault"]["kind"] == "non_finite_command"  # type: ignore[index]
+    sup.step(0.0, 0.0, fresh(60))
+    assert sup.reset()
+    for k in range(61, 261):  # a chattering command: many limit events
+        sup.step(0.0 if k % 2 else 1e3, 0.0, fresh(k))
     log = sup.fault_log()
-    assert len(log) == 4  # bounded
+    assert len(log) == 8  # bounded: 4 faults/info + 4 limit events
+    assert sum(e["severity"] == "fault" for e in log) == 2  # not pushed out by limit events
     text = json.dumps({"status": sup.status(), "log": log}, allow_nan=False)
     assert "non_finite" in text
-    assert sup.fault is not None
-    assert sup.fault.kind == "non_finite_command"  # the first fault is kept
+    kinds = [(str(e["kind"]), e["severity"]) for e in log]
+    kept = [k for k, sev in kinds if sev != "limit" and not k.endswith("_end")]
+    assert kept == ["non_finite_measurement", "settings_rejected", "non_finite_settings", "reset"]

@@ -187,7 +187,7 @@ class SupervisorMachine(RuleBasedStateMachine):
         status = self.sup.status()
         assert (status["medial_n"], status["lateral_n"]) == self.prev
         assert status["stale_samples"] == self.stale
-        assert len(self.sup.fault_log()) <= 1000
+        assert len(self.sup.fault_log()) <= 2 * 1000  # two bounded logs (faults, limits)
 
 
 TestSupervisorMachine = SupervisorMachine.TestCase
