@@ -26,7 +26,9 @@ point and, for the unit loop gain of the static plant, is dead-beat at ``alpha =
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -75,6 +77,26 @@ class InversePlantTables:
             self.ie_rotation_deg, self.ie_force_component_n, ie_rotation_deg, flexion_deg
         )
 
+    @cached_property
+    def _lists(self) -> dict[str, tuple[list[float], list[list[float]], list[list[float]]]]:
+        angles = self.flexion_deg.tolist()
+        return {
+            "ap": (angles, self.ap_displacement_mm.tolist(), self.ap_force_component_n.tolist()),
+            "ie": (angles, self.ie_rotation_deg.tolist(), self.ie_force_component_n.tolist()),
+        }
+
+    def force_component_scalar(self, dof: str, value: float, flexion_deg: float) -> float:
+        """:meth:`f_ap` (``dof="ap"``) or :meth:`g_ie` (``"ie"``) for one sample, plain Python."""
+        angles, xs, ys = self._lists[dof]
+        if len(angles) == 1:
+            return _interp_scalar(value, xs[0], ys[0])
+        j = min(max(bisect.bisect_right(angles, flexion_deg) - 1, 0), len(angles) - 2)
+        w = min(max((flexion_deg - angles[j]) / (angles[j + 1] - angles[j]), 0.0), 1.0)
+        low = _interp_scalar(value, xs[j], ys[j])
+        return (
+            low if w == 0.0 else (1.0 - w) * low + w * _interp_scalar(value, xs[j + 1], ys[j + 1])
+        )
+
     def _evaluate(
         self, xs: Array, ys: Array, value: npt.ArrayLike, flexion_deg: npt.ArrayLike
     ) -> Array:
@@ -93,6 +115,12 @@ class InversePlantTables:
             high = _interp_linear_extrapolate(value_arr[sel], xs[j + 1], ys[j + 1])
             out[sel] = (1.0 - weight[sel]) * low + weight[sel] * high
         return out
+
+
+def _interp_scalar(x: float, xp: list[float], fp: list[float]) -> float:
+    """:func:`_interp_linear_extrapolate` for one value (the tables are increasing in ``xp``)."""
+    k = min(max(bisect.bisect_right(xp, x) - 1, 0), len(xp) - 2)
+    return fp[k] + (fp[k + 1] - fp[k]) * (x - xp[k]) / (xp[k + 1] - xp[k])
 
 
 def _interp_linear_extrapolate(x: Array, xp: Array, fp: Array) -> Array:
@@ -202,9 +230,12 @@ class InversePlantFeedforward:
         if not self.enabled:
             self._ap_n = self._ie_n = 0.0
             return 0.0, 0.0
-        f = self.tables.f_ap(np.array([reference_ap_mm, measured_ap_mm]), flexion_deg)
-        g = self.tables.g_ie(np.array([reference_ie_deg, measured_ie_deg]), flexion_deg)
+        force = self.tables.force_component_scalar
+        f_ap = force("ap", reference_ap_mm, flexion_deg) - force("ap", measured_ap_mm, flexion_deg)
+        f_ie = force("ie", reference_ie_deg, flexion_deg) - force(
+            "ie", measured_ie_deg, flexion_deg
+        )
         alpha = self.relaxation
-        self._ap_n = (1.0 - alpha) * self._ap_n + alpha * float(f[0] - f[1])
-        self._ie_n = (1.0 - alpha) * self._ie_n + alpha * float(g[0] - g[1])
+        self._ap_n = (1.0 - alpha) * self._ap_n + alpha * f_ap
+        self._ie_n = (1.0 - alpha) * self._ie_n + alpha * f_ie
         return self._ap_n, self._ie_n

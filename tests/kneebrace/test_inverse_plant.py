@@ -66,3 +66,17 @@ def test_disabled_feedforward_outputs_zero_and_bad_relaxation_is_refused() -> No
     assert out == (0.0, 0.0)
     with pytest.raises(ValueError, match="relaxation"):
         InversePlantFeedforward(identify_inverse_plant(PLANT), relaxation=0.0)
+
+
+def test_scalar_path_matches_the_tables_on_the_real_brace() -> None:
+    from kneebrace.model import default_plant
+
+    plant, _ = default_plant()
+    tables = identify_inverse_plant(plant)
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-15, 20, 300)
+    flexion = rng.uniform(0, 90, 300)
+    scalar_ap = [tables.force_component_scalar("ap", a, b) for a, b in zip(x, flexion, strict=True)]
+    scalar_ie = [tables.force_component_scalar("ie", a, b) for a, b in zip(x, flexion, strict=True)]
+    assert_close(scalar_ap, tables.f_ap(x, flexion), atol=1e-9)
+    assert_close(scalar_ie, tables.g_ie(x, flexion), atol=1e-9)
