@@ -221,14 +221,22 @@ class DashboardSession:
             return batch
 
     def history(self, *, last_samples: int | None = None) -> dict[str, Array]:
-        """Concatenated recent samples, field name -> array."""
+        """Concatenated recent samples (all kept, or only the last ``last_samples``)."""
         with self._lock:
-            if not self._history:
-                return {f.name: np.zeros(0) for f in dataclasses.fields(StepBatch)}
-            out = {
-                f.name: np.concatenate([getattr(b, f.name) for b in self._history])
-                for f in dataclasses.fields(StepBatch)
-            }
+            batches: list[StepBatch] = []
+            count = 0
+            for batch in reversed(self._history):
+                if last_samples is not None and count >= last_samples:
+                    break
+                batches.append(batch)
+                count += len(batch)
+        batches.reverse()
+        if not batches:
+            return {f.name: np.zeros(0) for f in dataclasses.fields(StepBatch)}
+        out = {
+            f.name: np.concatenate([getattr(b, f.name) for b in batches])
+            for f in dataclasses.fields(StepBatch)
+        }
         if last_samples is not None:
             out = {k: v[-last_samples:] for k, v in out.items()}
         return out

@@ -1,0 +1,148 @@
+"""Dashboard load benchmark: N browser-like tabs through the authenticated proxy.
+
+Starts the dashboard (``mount_dashboard``) on a FastAPI app under uvicorn, opens N websocket
+clients on ``/viser`` (they send the camera message a browser sends, then only receive), and lets
+every session's loop run for the given time: 1 kHz simulated control rate, 30 Hz pushes with the
+real scene, GUI and uPlot messages. Prints JSON with deadline misses per minute, push and sample
+rates (1000 samples/s = real time), bytes received per tab, and the process CPU share of the
+machine's two cores (clients included: they only receive).
+
+    .venv/bin/python benchmarks/dashboard_bench.py --sessions 5 --seconds 60
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import os
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import msgspec
+import uvicorn
+import viser
+import websockets
+from fastapi import FastAPI
+from viser import _messages
+
+from app.dashboard import mount_dashboard
+
+
+@dataclass(frozen=True)
+class BenchPrincipal:
+    clinic_id: int
+    display_name: str
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+async def _tab(url: str, origin: str, seconds: float, received: list[int]) -> None:
+    camera = _messages.ViewerCameraMessage(
+        wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.45, -0.45, 0.12), fov=1.0, near=0.01, far=100.0,
+        image_height=900, image_width=1400, look_at=(0.0, 0.0, -0.05), up_direction=(0.0, 0.0, 1.0),
+    )  # fmt: skip
+    async with websockets.connect(
+        url,
+        additional_headers={"Origin": origin, "Cookie": "bench=1"},
+        subprotocols=[websockets.Subprotocol(f"viser-v{viser.__version__}")],
+        max_size=None,
+    ) as ws:
+        await ws.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                raw = await asyncio.wait_for(ws.recv(), timeout=max(0.01, end - time.monotonic()))
+            except TimeoutError:
+                break
+            received[0] += len(raw)
+
+
+def run(sessions: int, seconds: float) -> dict[str, Any]:
+    port = _free_port()
+    origin = f"http://127.0.0.1:{port}"
+
+    async def principal(conn: Any) -> BenchPrincipal | None:
+        return BenchPrincipal(1, "bench") if conn.cookies.get("bench") == "1" else None
+
+    app = FastAPI()
+    manager = mount_dashboard(app, None, principal_provider=principal, origin_check=lambda c: True)
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    while not server.started:
+        time.sleep(0.05)
+    received = [[0] for _ in range(sessions)]
+
+    async def all_tabs() -> None:
+        await asyncio.gather(
+            *(_tab(f"ws://127.0.0.1:{port}/viser", origin, seconds + 3.0, r) for r in received)
+        )
+
+    cpu0, wall0 = os.times(), time.monotonic()
+    client_thread = threading.Thread(target=lambda: asyncio.run(all_tabs()))
+    client_thread.start()
+    time.sleep(seconds * 0.5)
+    mid = {s["session_id"]: s["loop"] for s in manager.sessions_for(BenchPrincipal(1, "bench"))}
+    time.sleep(seconds * 0.5)
+    cpu1, wall1 = os.times(), time.monotonic()
+    final = manager.sessions_for(BenchPrincipal(1, "bench"))
+    bytes_received = [r[0] for r in received]
+    client_thread.join()
+    server.should_exit = True
+    thread.join(5)
+    manager.close()
+    wall = wall1 - wall0
+    cpu = (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)
+    per_session = []
+    for state in final:
+        stats = state["loop"]
+        per_session.append(
+            {
+                "session_id": state["session_id"],
+                "simulated_time_s": round(state["time_s"], 2),
+                "deadline_misses": stats["deadline_misses"],
+                "deadline_misses_per_min": stats["deadline_misses"] / wall * 60.0,
+                "push_rate_hz": round(stats["push_rate_hz"], 2),
+                "simulated_per_wall": round(stats["samples"] / 1000.0 / wall, 3),
+                "loop_busy_fraction": round(stats["busy_fraction"], 3),
+                "halfway_push_rate_hz": round(
+                    mid.get(state["session_id"], {}).get("push_rate_hz", 0), 2
+                ),
+            }
+        )
+    return {
+        "sessions": sessions,
+        "seconds": round(wall, 2),
+        "cpu_share_of_2_cores": round(cpu / wall / 2.0, 3),
+        "deadline_misses_per_min_total": round(
+            sum(p["deadline_misses_per_min"] for p in per_session), 2
+        ),
+        "min_push_rate_hz": min((p["push_rate_hz"] for p in per_session), default=0.0),
+        "bytes_per_tab_per_s": [round(b / wall) for b in bytes_received],
+        "per_session": per_session,
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sessions", type=int, default=5)
+    parser.add_argument("--seconds", type=float, default=60.0)
+    args = parser.parse_args()
+    with contextlib.redirect_stdout(sys.stderr):  # viser prints its banner to stdout
+        result = run(args.sessions, args.seconds)
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
