@@ -323,10 +323,15 @@ class Measurement:
 
 
 def _json_number(value: object) -> object:
+    """A JSON-safe rendering: ints stay ints, finite reals become floats, the rest strings."""
+    if value is None or isinstance(value, bool | str):
+        return value
+    if isinstance(value, numbers.Integral):
+        return int(value)
     if _is_real(value):
-        v = float(value)  # type: ignore[arg-type]
-        return v if math.isfinite(v) else repr(v)
-    return None if value is None else repr(value)
+        f = float(value)  # type: ignore[arg-type]
+        return f if math.isfinite(f) else repr(f)  # 'nan', 'inf', '-inf'
+    return repr(value)
 
 
 @dataclass(frozen=True)
@@ -617,7 +622,9 @@ class SafetySupervisor:
             "watchdog_bound_s": self._limits.watchdog_bound_s(self._dt_s),
             "inputs_valid": self._inputs_valid,
             "active_limits": sorted(self._active),
-            "last_measurement": None if held is None else dataclasses.asdict(held),
+            "last_measurement": None
+            if held is None
+            else {k: _json_number(v) for k, v in dataclasses.asdict(held).items()},
             "limits": self._limits.as_dict(),
         }
 
@@ -657,7 +664,7 @@ class SafetySupervisor:
         if not (_is_real(medial) and _is_real(lateral)):
             self._latch("invalid_command", "command is not a real scalar", values)
             return False
-        if not (math.isfinite(medial) and math.isfinite(lateral)):  # type: ignore[arg-type]
+        if not (_finite_real(medial) and _finite_real(lateral)):
             self._latch("non_finite_command", "controller command is NaN or inf", values)
             return False
         return True
@@ -764,7 +771,13 @@ class SafetySupervisor:
 
 
 def _finite_real(value: object) -> bool:
-    return _is_real(value) and math.isfinite(value)  # type: ignore[arg-type]
+    """A real, non-bool number whose float is finite (huge ints overflow: not finite)."""
+    if not _is_real(value):
+        return False
+    try:
+        return math.isfinite(float(value))  # type: ignore[arg-type]
+    except (OverflowError, ValueError):
+        return False
 
 
 def _non_finite_fields(settings: object) -> list[str]:

@@ -235,8 +235,14 @@ def test_commands_inside_the_limits_pass_unaltered() -> None:
         ("command", math.inf),
         ("command", -math.inf),
         ("command", "40"),
+        ("command", 10**400),  # a Python int too large for a float
+        ("command", np.array([1.0, 2.0])),
         ("measurement", math.nan),
         ("measurement", math.inf),
+        ("measurement", 10**400),
+        ("measurement", "2.0"),
+        ("sequence", 10**400),
+        ("sequence", 1.5),
     ],
 )
 def test_non_finite_input_ramps_to_zero_and_latches(source: str, bad: object) -> None:
@@ -246,6 +252,8 @@ def test_non_finite_input_ramps_to_zero_and_latches(source: str, bad: object) ->
     k = 100
     if source == "command":
         out = sup.step(bad, 20.0, fresh(k))  # type: ignore[arg-type]
+    elif source == "sequence":
+        out = sup.step(60.0, 20.0, Measurement(bad, k * DT_S, 30.0, 2.5, 1.0))  # type: ignore[arg-type]
     else:
         out = sup.step(60.0, 20.0, Measurement(k, k * DT_S, 30.0, bad, 1.0))  # type: ignore[arg-type]
     check_step(prev, out, lim)
@@ -408,9 +416,11 @@ _command = st.one_of(
     st.floats(allow_nan=False, allow_infinity=False, min_value=-1e3, max_value=1e3),
     st.floats(min_value=-200.0, max_value=200.0),
     st.sampled_from([math.nan, math.inf, -math.inf, 1e308, -1e308, 0.0, 80.0]),
+    st.sampled_from([10**400, -(10**400), 3, True, None, "1", np.float32(np.nan)]),
 )
 _reading = st.one_of(
-    st.floats(-40.0, 40.0), st.sampled_from([math.nan, math.inf, -math.inf, None, 13.0])
+    st.floats(-40.0, 40.0),
+    st.sampled_from([math.nan, math.inf, -math.inf, None, 13.0, 10**400, "2", np.float32(1)]),
 )
 _sensor = st.one_of(
     st.none(),

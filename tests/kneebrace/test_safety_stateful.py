@@ -24,8 +24,17 @@ _NON_FINITE = st.sampled_from([math.nan, math.inf, -math.inf])
 _COMMAND = st.one_of(
     st.floats(-100.0, 200.0),
     st.floats(allow_nan=False, allow_infinity=False),  # huge and tiny magnitudes
-    st.sampled_from([0.0, PAM_MAX_FORCE_N, -0.0, 1e300]),
+    st.sampled_from([0.0, PAM_MAX_FORCE_N, -0.0, 1e300, 10**400, -(10**400)]),
 )
+
+
+def _finite(value: float) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an int too large for a float
+        return False
+
+
 _SETTING = st.one_of(
     st.floats(-10.0, 10_000.0), _NON_FINITE, st.sampled_from([0.0, 80.0, 80.0001, 1280.0])
 )
@@ -90,7 +99,7 @@ class SupervisorMachine(RuleBasedStateMachine):
         out = self.sup.step(medial, lateral, m)
         assert isinstance(out, SupervisedCommand)
         check_step(self.prev, out, limits)
-        cmd_finite = math.isfinite(medial) and math.isfinite(lateral)
+        cmd_finite = _finite(medial) and _finite(lateral)
         self.stale = 0 if fresh and finite else self.stale + (1 if finite else 0)
         self.inputs_valid = cmd_finite and fresh and finite
         if not (cmd_finite and finite) or self.stale >= limits.watchdog_samples or was_faulted:
