@@ -19,6 +19,7 @@ dashboard:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -32,7 +33,7 @@ from kneebrace.control.inverse_plant import InversePlantTables, identify_inverse
 from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG
 from kneebrace.gait import GaitProfile, estimate_stride_time_s
 from kneebrace.geometry import BraceGeometry, pam_lengths_mm
-from kneebrace.metrics import recovery_over_window, recovery_per_cycle
+from kneebrace.metrics import recovery_over_window, recovery_pct
 from kneebrace.oracle import oracle_forces
 from kneebrace.plant import KneeBracePlant, check_operating_range
 from kneebrace.safety import (
@@ -62,6 +63,25 @@ def simulation_safety_limits(f_max_n: float) -> SafetyLimits:
         fault_ramp_rate_n_per_s=MAX_SLEW_RATE_N_PER_S,
         watchdog_identical_values=False,
     )
+
+
+Sensor = Callable[[int, float, float], tuple[float | None, float | None]]
+
+
+def _perfect_sensor(sequence: int, ap_mm: float, ie_deg: float) -> tuple[float, float]:
+    return ap_mm, ie_deg
+
+
+_NAN = float("nan")
+_FAILED_REQUEST = ControllerOutput(
+    f_medial_n=_NAN,
+    f_lateral_n=_NAN,
+    saturation_state=-1,
+    feedforward_ap_n=_NAN,
+    feedforward_ie_n=_NAN,
+    learned_ap_n=_NAN,
+    learned_ie_n=_NAN,
+)
 
 
 @dataclass(frozen=True)
@@ -117,13 +137,17 @@ class ClosedLoop:
         self.actuators = actuators
         self.dt_s = dt_s
         self._sequence = 0
-        self._measured: tuple[float, float] | None = None
+        self._pose: tuple[float, float] | None = None
         self._delivered = (0.0, 0.0)
+        #: What the sensors report, given the sample number and the true pose (mm, deg); replace
+        #: it to inject noise, dropouts (None) or NaN. The default reports the pose exactly.
+        self.sensor: Sensor = _perfect_sensor
+        self.last_controller_error: str | None = None
 
     def reset(self) -> None:
         """Back to an unactuated knee: forget the measurement and the actuator state."""
         self._sequence = 0
-        self._measured = None
+        self._pose = None
         self._delivered = (0.0, 0.0)
         self.actuators = PamActuators(self.actuators.limits, self.actuators.model)
 
@@ -136,20 +160,35 @@ class ClosedLoop:
         reference_ap_mm: float,
         reference_ie_deg: float,
     ) -> StepResult:
-        """Advance one sample under these external conditions and reference."""
-        if self._measured is None:
-            # Before the first sample the sensor reads the knee with the brace still off.
-            self._measured = self.plant.step_braced(
-                flexion_deg, ap_force_n, ie_torque_nmm, 0.0, 0.0
-            )
-        measured_ap, measured_ie = self._measured
-        request = self.controller.step(
-            flexion_deg=flexion_deg,
-            reference_ap_mm=reference_ap_mm,
-            reference_ie_deg=reference_ie_deg,
-            measured_ap_mm=measured_ap,
-            measured_ie_deg=measured_ie,
+        """Advance one sample under these external conditions and reference.
+
+        Bad sensor data never reaches an actuator as a NaN: a non-finite or missing reading is
+        withheld from the controller (which then holds and does not learn) and handed to the
+        supervisor, which latches a fault and ramps both PAMs to zero. A controller that fails
+        outright is treated as a non-finite request, with the same outcome.
+        """
+        if self._pose is None:
+            # Before the first sample the knee sits with the brace still off.
+            self._pose = self.plant.step_braced(flexion_deg, ap_force_n, ie_torque_nmm, 0.0, 0.0)
+        reading = self.sensor(self._sequence, *self._pose)
+        measured_ap, measured_ie = reading
+        valid = (
+            measured_ap is not None
+            and measured_ie is not None
+            and math.isfinite(measured_ap)
+            and math.isfinite(measured_ie)
         )
+        try:
+            request = self.controller.step(
+                flexion_deg=flexion_deg,
+                reference_ap_mm=reference_ap_mm,
+                reference_ie_deg=reference_ie_deg,
+                measured_ap_mm=measured_ap if valid else None,
+                measured_ie_deg=measured_ie if valid else None,
+            )
+        except (ValueError, ArithmeticError) as error:
+            self.last_controller_error = str(error)
+            request = _FAILED_REQUEST
         measurement = Measurement(
             sequence=self._sequence,
             time_s=self._sequence * self.dt_s,
@@ -160,15 +199,15 @@ class ClosedLoop:
         self._sequence += 1
         command = self.supervisor.step(request.f_medial_n, request.f_lateral_n, measurement)
         commanded = forces_from_supervised(command)
-        lengths = pam_lengths_mm(self.geometry, flexion_deg, measured_ap, measured_ie)
+        lengths = pam_lengths_mm(self.geometry, flexion_deg, *self._pose)
         output = self.actuators.step(
             np.array(commanded), np.array([float(lengths[0]), float(lengths[1])]), self.dt_s
         )
         delivered_m, delivered_l = float(output.force_n[0]), float(output.force_n[1])
         ap, ie = self.plant.step_braced(
-            flexion_deg, ap_force_n, ie_torque_nmm, delivered_m, delivered_l, start=self._measured
+            flexion_deg, ap_force_n, ie_torque_nmm, delivered_m, delivered_l, start=self._pose
         )
-        self._measured = (ap, ie)
+        self._pose = (ap, ie)
         self._delivered = (delivered_m, delivered_l)
         return StepResult(
             request=request,
@@ -400,25 +439,13 @@ def summarize(
         series["deficient_ie_deg"].to_numpy(),
     )
     cycles = series["cycle"].to_numpy()
-    per_ap = recovery_per_cycle(
-        cycles,
-        series["braced_ap_mm"].to_numpy(),
-        series["intact_ap_mm"].to_numpy(),
-        series["deficient_ap_mm"].to_numpy(),
-    )
-    per_ie = recovery_per_cycle(
-        cycles,
-        series["braced_ie_deg"].to_numpy(),
-        series["intact_ie_deg"].to_numpy(),
-        series["deficient_ie_deg"].to_numpy(),
-    )
     per_cycle = [
         {
-            "cycle": int(a["cycle"]),
-            "recovery_ap_pct": float(a["recovery_pct"]),
-            "recovery_ie_pct": float(b["recovery_pct"]),
+            "cycle": int(cycle),
+            "recovery_ap_pct": _cycle_recovery(series, cycles == cycle, "ap_mm"),
+            "recovery_ie_pct": _cycle_recovery(series, cycles == cycle, "ie_deg"),
         }
-        for a, b in zip(per_ap, per_ie, strict=True)
+        for cycle in np.unique(cycles)
     ]
     return {
         "recovery_ap_pct": rec["recovery_ap_pct"],
@@ -441,6 +468,19 @@ def summarize(
             "anti_windup": controller_settings.anti_windup,
         },
     }
+
+
+def _cycle_recovery(series: pd.DataFrame, mask: npt.NDArray[np.bool_], suffix: str) -> float | None:
+    """Eq. 5.1 over one cycle; None where the injury does not show (a partial last cycle)."""
+    try:
+        return recovery_pct(
+            series[f"braced_{suffix}"].to_numpy(),
+            series[f"intact_{suffix}"].to_numpy(),
+            series[f"deficient_{suffix}"].to_numpy(),
+            mask=mask,
+        )
+    except ValueError:
+        return None
 
 
 def compute_oracle(

@@ -1,0 +1,120 @@
+"""The thesis's Chapter-5 findings as claims checked on our model (short runs), and the oracle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kneebrace.control.controller import ControllerSettings
+from kneebrace.experiments import Run, check_claims, experiment_plan, ilc_alternation, run_plan
+
+DURATION_S = 6.6  # six strides of 1.1 s: enough for the trends, short enough for CI
+
+ILC = ControllerSettings(inverse_plant=False)
+FULL = ControllerSettings(inverse_plant=True)
+
+
+@pytest.fixture(scope="module")
+def results():
+    plan = [
+        Run("ilc_r1", 30.0, ILC.replace(priority_r=1.0)),
+        Run("ilc_r0", 30.0, ILC.replace(priority_r=0.0)),
+        Run("ip_r1", 30.0, FULL.replace(priority_r=1.0)),
+        Run("ip_r0", 30.0, FULL.replace(priority_r=0.0)),
+        Run("ip_r1_slew1", 30.0, FULL.replace(priority_r=1.0), slew_rate_nmax_per_s=1.0),
+        Run("ilc_r0_gie8", 30.0, ILC.replace(priority_r=0.0, gamma_ie_n_per_deg=8.0)),
+        Run("gait_r1", "gait", FULL.replace(priority_r=1.0)),
+    ]
+    return run_plan(plan, duration_s=DURATION_S, workers=1, progress=None)
+
+
+def _rec(result, dof, first=False):
+    source = result.summary["first_window"] if first else result.summary
+    return source[f"recovery_{dof}_pct"]
+
+
+def _oracle(result, dof):
+    return result.summary["oracle"][f"recovery_{dof}_pct"]
+
+
+def test_learning_raises_recovery_from_the_first_to_the_last_window(results) -> None:
+    for key in ("ilc_r1", "ip_r1", "gait_r1"):
+        assert _rec(results[key], "ap") > _rec(results[key], "ap", first=True) + 10.0, key
+
+
+def test_ap_priority_gives_more_ap_and_less_ie_recovery_than_ie_priority(results) -> None:
+    assert _rec(results["ilc_r1"], "ap") > _rec(results["ilc_r0"], "ap")
+    assert _rec(results["ilc_r1"], "ie") < _rec(results["ilc_r0"], "ie")
+    assert _rec(results["ip_r1"], "ap") > _rec(results["ip_r0"], "ap")
+    assert _rec(results["ip_r1"], "ie") < _rec(results["ip_r0"], "ie")
+
+
+def test_inverse_plant_gives_a_head_start(results) -> None:
+    # Thesis Sec. 5.4: the feedforward acts from t = 0, so the first window recovers more.
+    assert _rec(results["ip_r1"], "ap", first=True) > _rec(results["ilc_r1"], "ap", first=True)
+
+
+def test_slower_pams_lower_ap_recovery(results) -> None:
+    assert _rec(results["ip_r1_slew1"], "ap") < _rec(results["ip_r1"], "ap") - 10.0
+
+
+def test_no_controller_beats_the_oracle_in_its_priority(results) -> None:
+    for key, result in results.items():
+        r = result.summary["settings"]["priority_r"]
+        if r == 1.0:
+            assert _rec(result, "ap") <= _oracle(result, "ap") + 0.5, key
+        if r == 0.0:
+            assert _rec(result, "ie") <= _oracle(result, "ie") + 0.5, key
+
+
+def test_gamma_ie_8_converges_on_the_static_plant(results) -> None:
+    # The thesis saw oscillation above gamma_IE = 2; on our static plant gamma * b stays below 2
+    # (see docs/controller.md), so the learning converges instead: IE recovery rises cycle on
+    # cycle and the learned signal does not zig-zag.
+    result = results["ilc_r0_gie8"]
+    per_cycle = [c["recovery_ie_pct"] for c in result.summary["per_cycle"]][:-1]  # full cycles
+    assert per_cycle[-1] > per_cycle[1]
+    assert result.chatter["ilc_ie_alternating_pct"] < 5.0
+
+
+def test_claim_checks_read_the_same_numbers() -> None:
+    from kneebrace.experiments import RunResult
+
+    def fake(ap, ie, first_ap=0.0, chatter=0.0):
+        return RunResult(
+            key="x",
+            summary={
+                "recovery_ap_pct": ap,
+                "recovery_ie_pct": ie,
+                "first_window": {"recovery_ap_pct": first_ap, "recovery_ie_pct": 0.0},
+                "oracle": {"recovery_ap_pct": 100.0, "recovery_ie_pct": 100.0},
+            },
+            seconds=0.0,
+            chatter={"ie_excess_step_deg": chatter},
+        )
+
+    plan_keys = [run.key for run in experiment_plan()]
+    results = {key: fake(50.0, 20.0) for key in plan_keys}
+    results["ilc_only_r1"] = fake(70.0, 10.0, first_ap=5.0)
+    results["ilc_only_r0"] = fake(40.0, 50.0)
+    results["inverse_plant_r1"] = fake(80.0, 30.0, first_ap=20.0)
+    results["gait_r1"] = fake(60.0, 10.0, first_ap=30.0)
+    results["slew_1"] = fake(10.0, 0.0)
+    results["slew_16"] = fake(70.0, 0.0)
+    results["gamma_ie_8"] = fake(0.0, 0.0, chatter=1.0)
+    for g in (2, 4, 6):
+        results[f"gamma_ie_{g}"] = fake(0.0, 0.0, chatter=0.01)
+    claims = check_claims(results)
+    assert all(claim["holds"] for claim in claims.values())
+    results["inverse_plant_r1"] = fake(60.0, 30.0)
+    assert not check_claims(results)["inverse_plant_raises_final_recovery_at_r1"]["holds"]
+
+
+def test_ilc_alternation_flags_a_zig_zag_only() -> None:
+    stride = 10
+    steady = np.tile(np.linspace(0, 5, stride), 6)
+    assert not ilc_alternation(steady, stride).any()
+    growing = np.concatenate([np.linspace(0, 5, stride) + k for k in range(6)])
+    assert not ilc_alternation(growing, stride).any()
+    zigzag = np.concatenate([np.full(stride, 10.0 * (k % 2)) for k in range(6)])
+    assert ilc_alternation(zigzag, stride).all()
