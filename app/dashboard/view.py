@@ -26,7 +26,17 @@ from app.dashboard.engine import LiveStepper
 from app.dashboard.session import SLIDERS, DashboardSession
 from kneebrace.errors import DataProblem
 
-MESH_DIR = Path(__file__).resolve().parents[2] / "assets" / "meshes"
+
+def _mesh_dir() -> Path:
+    """``assets/meshes`` of the checkout, else of the working directory (an installed package,
+    e.g. the Docker image, runs from the repository root)."""
+    for root in (Path(__file__).resolve().parents[2], Path.cwd()):
+        if (root / "assets" / "meshes" / "tibia.stl").is_file():
+            return root / "assets" / "meshes"
+    raise FileNotFoundError("assets/meshes not found; run scripts/build_meshes.py")
+
+
+MESH_DIR = _mesh_dir()
 MM = 1e-3  # scene units per mm
 #: x axes are seconds or cycle numbers, not dates.
 NUMERIC_X: dict[str, uplot.Scale] = {"x": uplot.Scale(time=False)}
