@@ -33,6 +33,7 @@ import collections
 import dataclasses
 import math
 import numbers
+import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Final
@@ -471,6 +472,9 @@ class SafetySupervisor:
         self._faults_now: set[str] = set()
         self._pending: list[SafetyEvent] = []
         self._restraint_n = {"ap": 0.0, "ie": 0.0}  # lagged restraint states
+        # The control loop calls step() while the dashboard / REST API call update_limits(),
+        # reset(), status() and fault_log() from other threads: one lock serializes them.
+        self._lock = threading.RLock()
 
     # -- public API -----------------------------------------------------------------------
     @property
@@ -510,72 +514,74 @@ class SafetySupervisor:
         SupervisedCommand
             Forces to send to the PAMs, N, with the latched fault and this sample's events.
         """
-        lim = self._limits
-        cmd_ok = self._check_commands(command_medial_n, command_lateral_n)
-        meas_ok = self._check_measurement(measurement)
-        self._inputs_valid = cmd_ok and meas_ok and self._stale == 0
+        with self._lock:
+            lim = self._limits
+            cmd_ok = self._check_commands(command_medial_n, command_lateral_n)
+            meas_ok = self._check_measurement(measurement)
+            self._inputs_valid = cmd_ok and meas_ok and self._stale == 0
 
-        fall = lim.fall_rate_n_per_s * self._dt_s
-        prev_m, prev_l = self._out
-        # A lowered f_max_n is reached at the fall rate, never by a jump (slew wins).
-        upper_m = max(lim.f_max_n, prev_m - fall)
-        upper_l = max(lim.f_max_n, prev_l - fall)
-        self._set_active(
-            "f_max_ramp",
-            max(prev_m, prev_l) > lim.f_max_n,
-            f"ramping down to the lowered f_max_n = {lim.f_max_n:g} N",
-            {"medial_n": prev_m, "lateral_n": prev_l},
-        )
-        if self._fault is not None:
-            ramp = lim.fault_ramp_rate_n_per_s * self._dt_s
-            out_m = max(0.0, prev_m - ramp)
-            out_l = max(0.0, prev_l - ramp)
-        else:
-            target_m, target_l = self._targets(command_medial_n, command_lateral_n)
-            rise = lim.rise_rate_n_per_s * self._dt_s
-            out_m = prev_m + min(rise, max(-fall, target_m - prev_m))
-            out_l = prev_l + min(rise, max(-fall, target_l - prev_l))
+            fall = lim.fall_rate_n_per_s * self._dt_s
+            prev_m, prev_l = self._out
+            # A lowered f_max_n is reached at the fall rate, never by a jump (slew wins).
+            upper_m = max(lim.f_max_n, prev_m - fall)
+            upper_l = max(lim.f_max_n, prev_l - fall)
             self._set_active(
-                "slew_limited",
-                out_m != target_m or out_l != target_l,
-                "command changes faster than the slew limit",
-                {"target_medial_n": target_m, "target_lateral_n": target_l},
+                "f_max_ramp",
+                max(prev_m, prev_l) > lim.f_max_n,
+                f"ramping down to the lowered f_max_n = {lim.f_max_n:g} N",
+                {"medial_n": prev_m, "lateral_n": prev_l},
             )
-        out_m = min(max(out_m, 0.0), upper_m)
-        out_l = min(max(out_l, 0.0), upper_l)
-        self._out = (out_m, out_l)
-        events = tuple(self._pending)
-        self._pending.clear()
-        self._faults_prev, self._faults_now = self._faults_now, set()
-        k = self._k
-        self._k += 1
-        return SupervisedCommand(
-            medial_n=out_m,
-            lateral_n=out_l,
-            fault=self._fault,
-            events=events,
-            sample_index=k,
-            supervisor_id=id(self),
-            seal=_SEAL,
-        )
+            if self._fault is not None:
+                ramp = lim.fault_ramp_rate_n_per_s * self._dt_s
+                out_m = max(0.0, prev_m - ramp)
+                out_l = max(0.0, prev_l - ramp)
+            else:
+                target_m, target_l = self._targets(command_medial_n, command_lateral_n)
+                rise = lim.rise_rate_n_per_s * self._dt_s
+                out_m = prev_m + min(rise, max(-fall, target_m - prev_m))
+                out_l = prev_l + min(rise, max(-fall, target_l - prev_l))
+                self._set_active(
+                    "slew_limited",
+                    out_m != target_m or out_l != target_l,
+                    "command changes faster than the slew limit",
+                    {"target_medial_n": target_m, "target_lateral_n": target_l},
+                )
+            out_m = min(max(out_m, 0.0), upper_m)
+            out_l = min(max(out_l, 0.0), upper_l)
+            self._out = (out_m, out_l)
+            events = tuple(self._pending)
+            self._pending.clear()
+            self._faults_prev, self._faults_now = self._faults_now, set()
+            k = self._k
+            self._k += 1
+            return SupervisedCommand(
+                medial_n=out_m,
+                lateral_n=out_l,
+                fault=self._fault,
+                events=events,
+                sample_index=k,
+                supervisor_id=id(self),
+                seal=_SEAL,
+            )
 
     def reset(self) -> bool:
         """Clinician reset. Clears the latched fault only if the last sample's inputs were valid
         (finite commands, a fresh finite reading, watchdog clear); returns whether it cleared.
         Forces then rise again from where the fault ramp left them, within the slew limit."""
-        if self._fault is None:
+        with self._lock:
+            if self._fault is None:
+                return True
+            if not self._inputs_valid:
+                self._event(
+                    "reset_refused",
+                    "info",
+                    "inputs are not valid yet (need fresh finite sensor data and finite commands)",
+                    {"stale_samples": self._stale},
+                )
+                return False
+            self._event("reset", "info", f"fault {self._fault.kind!r} cleared by reset", {})
+            self._fault = None
             return True
-        if not self._inputs_valid:
-            self._event(
-                "reset_refused",
-                "info",
-                "inputs are not valid yet (need fresh finite sensor data and finite commands)",
-                {"stale_samples": self._stale},
-            )
-            return False
-        self._event("reset", "info", f"fault {self._fault.kind!r} cleared by reset", {})
-        self._fault = None
-        return True
 
     def update_limits(self, new_limits: SafetyLimits | Mapping[str, object]) -> SafetyLimits:
         """Apply new settings: a full :class:`SafetyLimits`, or a mapping of fields to change.
@@ -583,50 +589,55 @@ class SafetySupervisor:
         Invalid settings raise ValueError and leave the current limits in force (logged as
         ``settings_rejected``). Non-finite numbers additionally latch a ``non_finite_settings``
         fault (a NaN from any source ramps the PAMs down). Lowering ``f_max_n`` below the
-        present output ramps the cap down at the fall rate, so the slew limit still holds.
+        present output brings the output down to it at the fall rate, so the slew limit holds.
+        Safe to call from another thread than :meth:`step` (as are :meth:`reset`,
+        :meth:`status` and :meth:`fault_log`).
         """
-        try:
-            if isinstance(new_limits, SafetyLimits):
-                limits = dataclasses.replace(new_limits)  # re-validates
-            elif isinstance(new_limits, Mapping):
-                limits = _limits_from(self._limits, new_limits)
-            else:
-                raise ValueError(f"expected SafetyLimits or a mapping, got {new_limits!r}")
-        except (ValueError, TypeError) as exc:
-            bad = _non_finite_fields(new_limits)
-            self._event("settings_rejected", "info", str(exc), {"non_finite_fields": str(bad)})
-            if bad:
-                self._latch("non_finite_settings", f"non-finite settings {bad}: {exc}", {})
-            raise ValueError(f"settings rejected: {exc}") from exc
-        self._limits = limits
-        self._event("limits_updated", "info", "settings applied", {"f_max_n": limits.f_max_n})
-        return limits
+        with self._lock:
+            try:
+                if isinstance(new_limits, SafetyLimits):
+                    limits = dataclasses.replace(new_limits)  # re-validates
+                elif isinstance(new_limits, Mapping):
+                    limits = _limits_from(self._limits, new_limits)
+                else:
+                    raise ValueError(f"expected SafetyLimits or a mapping, got {new_limits!r}")
+            except (ValueError, TypeError) as exc:
+                bad = _non_finite_fields(new_limits)
+                self._event("settings_rejected", "info", str(exc), {"non_finite_fields": str(bad)})
+                if bad:
+                    self._latch("non_finite_settings", f"non-finite settings {bad}: {exc}", {})
+                raise ValueError(f"settings rejected: {exc}") from exc
+            self._limits = limits
+            self._event("limits_updated", "info", "settings applied", {"f_max_n": limits.f_max_n})
+            return limits
 
     def fault_log(self) -> list[dict[str, object]]:
         """Logged events, oldest first, as JSON-safe dicts (for the dashboard and REST API)."""
-        merged = sorted([*self._log, *self._limit_log], key=lambda item: item[0])
-        return [event.as_dict() for _, event in merged]
+        with self._lock:
+            merged = sorted([*self._log, *self._limit_log], key=lambda item: item[0])
+            return [event.as_dict() for _, event in merged]
 
     def status(self) -> dict[str, object]:
         """Current state as a JSON-safe dict."""
-        held = self._held
-        return {
-            "sample_index": self._k,
-            "time_s": self._k * self._dt_s,
-            "dt_s": self._dt_s,
-            "fault": None if self._fault is None else self._fault.as_dict(),
-            "medial_n": self._out[0],
-            "lateral_n": self._out[1],
-            "effective_f_max_n": max(self._limits.f_max_n, *self._out),
-            "stale_samples": self._stale,
-            "watchdog_bound_s": self._limits.watchdog_bound_s(self._dt_s),
-            "inputs_valid": self._inputs_valid,
-            "active_limits": sorted(self._active),
-            "last_measurement": None
-            if held is None
-            else {k: _json_number(v) for k, v in dataclasses.asdict(held).items()},
-            "limits": self._limits.as_dict(),
-        }
+        with self._lock:
+            held = self._held
+            return {
+                "sample_index": self._k,
+                "time_s": self._k * self._dt_s,
+                "dt_s": self._dt_s,
+                "fault": None if self._fault is None else self._fault.as_dict(),
+                "medial_n": self._out[0],
+                "lateral_n": self._out[1],
+                "effective_f_max_n": max(self._limits.f_max_n, *self._out),
+                "stale_samples": self._stale,
+                "watchdog_bound_s": self._limits.watchdog_bound_s(self._dt_s),
+                "inputs_valid": self._inputs_valid,
+                "active_limits": sorted(self._active),
+                "last_measurement": None
+                if held is None
+                else {k: _json_number(v) for k, v in dataclasses.asdict(held).items()},
+                "limits": self._limits.as_dict(),
+            }
 
     # -- internals ------------------------------------------------------------------------
     def _now(self) -> float:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -408,6 +409,51 @@ def test_lowering_f_max_ramps_down_at_the_fall_rate() -> None:
     raised = sup.update_limits(SafetyLimits(f_max_n=40.0))
     out = sup.step(80.0, 5.0, fresh(200))
     assert_close(out.medial_n, 20.0 + raised.rise_rate_n_per_s * DT_S)
+
+
+def test_settings_and_resets_from_another_thread_keep_the_invariants() -> None:
+    """The dashboard / REST API change settings, reset and read the log while the control loop
+    runs: nothing but the expected ValueError is raised and every output keeps the invariants
+    (against the loosest limits the other thread sets)."""
+    sup = SafetySupervisor(SafetyLimits(), dt_s=DT_S)
+    changes: list[dict[str, object]] = [
+        {"f_max_n": 30.0},
+        {"f_max_n": 80.0},
+        {"rise_rate_n_per_s": 5120.0},
+        {"f_max_n": -1},
+    ]
+    errors: list[BaseException] = []
+    done = threading.Event()
+
+    def clinician() -> None:
+        i = 0
+        while not done.is_set():
+            try:
+                try:
+                    sup.update_limits(changes[i % len(changes)])
+                except ValueError:
+                    pass  # the invalid change is refused
+                sup.reset()
+                json.dumps(sup.status(), allow_nan=False)
+                json.dumps(sup.fault_log(), allow_nan=False)
+            except Exception as exc:  # reported to the main thread
+                errors.append(exc)
+            i += 1
+
+    worker = threading.Thread(target=clinician)
+    worker.start()
+    prev = (0.0, 0.0)
+    try:
+        for k in range(3000):
+            out = sup.step(1e3 if k % 200 < 100 else 0.0, 40.0, None if k % 97 == 0 else fresh(k))
+            loosest = SafetyLimits(rise_rate_n_per_s=5120.0, fall_rate_n_per_s=1280.0)
+            check_step(prev, out, loosest)
+            prev = (out.medial_n, out.lateral_n)
+    finally:
+        done.set()
+        worker.join()
+    assert not errors
+    assert sup.fault is None
 
 
 # --- property: invariants over random input sequences -----------------------------------------
