@@ -6,26 +6,18 @@ change of the engine's call is a change of this module only.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
 from app.schemas import ProfileData, SimulationRequest, UploadedGait
 from app.services import datasets as ds
-from app.services.errors import InvalidData, Unavailable
+from app.services.errors import InvalidData
 from kneebrace.conventions import PAM_MAX_FORCE_N
 from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
 
 #: Longest series returned to a client; longer ones are decimated evenly.
 MAX_SERIES_POINTS = 2000
-
-
-def _simulate() -> Any:
-    try:
-        return importlib.import_module("kneebrace.simulation").simulate
-    except (ImportError, AttributeError):
-        raise Unavailable("kneebrace.simulation is not available in this build") from None
 
 
 def _jsonable(value: Any) -> Any:
@@ -67,8 +59,7 @@ def _engine_inputs(profile: ProfileData, request: SimulationRequest, blobs: ds.B
 
     from kneebrace.actuators import PamLimits
     from kneebrace.control.controller import ControllerSettings as EngineSettings
-    from kneebrace.geometry import BraceGeometry, as_brace_model
-    from kneebrace.plant import KneeBracePlant
+    from kneebrace.model import build_plant, default_geometry
     from kneebrace.simulation import simulation_safety_limits
 
     intact, deficient = ds.fitted_knees(profile, blobs)
@@ -79,11 +70,8 @@ def _engine_inputs(profile: ProfileData, request: SimulationRequest, blobs: ds.B
 
         gait = normative_gait(body_weight_kg=profile.body_weight_kg, duration_s=request.duration_s)
     c = profile.controller
-    geometry = BraceGeometry()  # the one named placement, "default"
-    # cast: kneebrace.geometry.GeometricBrace satisfies plant.BraceModel at run time; their
-    # static types disagree (LoadDerivatives vs BraceLoadDerivatives) until the engine unifies them.
-    brace = cast(Any, as_brace_model(geometry))
-    plant = KneeBracePlant(intact=intact, deficient=deficient, brace=brace)
+    geometry = default_geometry()  # the one named placement, "default"
+    plant = build_plant(intact=intact, deficient=deficient, geometry=geometry)
     settings = EngineSettings(
         priority_r=c.r,
         gamma_ap_n_per_mm=c.gamma_ap,
@@ -109,7 +97,7 @@ def _engine_inputs(profile: ProfileData, request: SimulationRequest, blobs: ds.B
         "settings": settings,
         "pam_limits": pam_limits,
         "safety_limits": safety,
-        "with_oracle": False,
+        "with_oracle": True,  # the oracle bound is reported beside every simulation
     }
 
 
@@ -117,7 +105,8 @@ def run_simulation(
     profile: ProfileData, request: SimulationRequest, blobs: ds.BlobLookup
 ) -> dict[str, Any]:
     """Run the thesis controller on the profile's knee, gait and settings (thesis Ch. 5)."""
-    simulate = _simulate()
+    from kneebrace.simulation import simulate
+
     try:
         result = simulate(**_engine_inputs(profile, request, blobs))
     except KneebraceDataError as exc:
