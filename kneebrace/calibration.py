@@ -13,13 +13,24 @@ positions differ with the laxity fit, see ``docs/model.md``): AP displacement ch
 sweep and IE rotation change for the IE sweep, at 0/30/60/90 deg. One geometry serves all
 angles (the thesis switched PAM placement between discrete angles, Sec. 3.4.2; a real brace
 cannot during gait). Residuals are scaled by the targets (0.3 mm, 1 deg) so both DOFs count.
+
+With the deficient knee's internal branch held fixed (the ratio-g fit of ``docs/laxity.md``) one
+geometry misses the IE target at 30/60 deg: App. J needs much more internal rotation at small
+internal torque than that curve has, and nothing else constrains the branch between zero and the
+single FE point per angle. :func:`calibrate` therefore fits the six geometry parameters jointly
+with an :class:`~kneebrace.laxity.ExtraLaxityShape` (2 numbers) of the deficient IE branch at
+30/60/90 deg, which still passes through every FE point exactly; the result is committed as
+:func:`default_brace_geometry` and :data:`kneebrace.laxity.CALIBRATED_EXTRA_LAXITY_SHAPES`.
+See ``docs/calibration.md`` for the method, bounds and results.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
+from typing import Final
 
 import numpy as np
 import numpy.typing as npt
@@ -27,6 +38,14 @@ import pandas as pd
 from scipy.optimize import least_squares
 
 from kneebrace.geometry import BraceGeometry, as_brace_model
+from kneebrace.laxity import (
+    CALIBRATED_EXTRA_LAXITY_SHAPES,
+    EXTRA_LAXITY_MIN_COMPLIANCE_RATIO,
+    ExtraLaxityShape,
+    KneeLaxityModel,
+    default_knee_models,
+    extra_laxity_compliance,
+)
 from kneebrace.plant import KneeBracePlant, LaxityModel
 
 Array = npt.NDArray[np.float64]
@@ -34,6 +53,28 @@ Array = npt.NDArray[np.float64]
 #: Calibration targets per angle (issue acceptance): AP RMSE <= 0.3 mm, IE RMSE <= 1 deg.
 TARGET_RMSE = {"ap": 0.3, "ie": 1.0}
 CALIBRATION_FLEXION_DEG = (0.0, 30.0, 60.0, 90.0)
+UNITS: Final = {"ap": "mm", "ie": "deg"}
+
+#: Deficient IE angles whose extra-laxity shape is calibrated (0 deg: the knee is nearly rigid in
+#: IE and already within 0.1 deg, so it keeps the ratio g).
+SHAPED_IE_FLEXION_DEG: Final = (30.0, 60.0, 90.0)
+
+#: The calibrated attachment points (mm, :meth:`BraceGeometry.parameters` order), the result of
+#: :func:`calibrate` with its default starts; ``tests/kneebrace/test_calibration.py`` checks that
+#: they are a local optimum of :func:`calibration_residuals`.
+CALIBRATED_GEOMETRY_MM: Final = (
+    15.237566265650086,
+    30.23225751482291,
+    34.21318491118467,
+    45.32293301892425,
+    40.00000000000001,
+    52.017877989855826,
+)
+
+
+def default_brace_geometry() -> BraceGeometry:
+    """The calibrated default brace placement (mirror-symmetric, one geometry for 0-90 deg)."""
+    return BraceGeometry.from_parameters(CALIBRATED_GEOMETRY_MM)
 
 
 @dataclass(frozen=True)
@@ -163,3 +204,238 @@ def calibrate_brace(
         max_nfev=max_nfev,
     )
     return BraceGeometry.from_parameters(fit.x, knee_side=start.knee_side)
+
+
+def _unit_of(dof: str) -> str:
+    return UNITS[dof]
+
+
+def default_calibrated_plant() -> KneeBracePlant:
+    """The cadaver knees (jointly calibrated deficient fit) with :func:`default_brace_geometry`."""
+    models = default_knee_models()
+    return _plant(models["intact"], models["deficient"], default_brace_geometry())
+
+
+def brace_calibration_report(
+    plant: KneeBracePlant | None = None,
+) -> dict[str, dict[str, dict[str, float | str]]]:
+    """The ``brace_calibration`` part of ``kneebrace validate --json``, computed now.
+
+    Parameters
+    ----------
+    plant:
+        The plant to sweep like App. J (no external load); default
+        :func:`default_calibrated_plant`.
+
+    Returns
+    -------
+    dict
+        ``{"ap"|"ie": {"0"|"30"|"60"|"90": {"rmse": float, "unit": "mm"|"deg"}}}``: RMSE of the
+        AP change (AP sweep, 0..80 N on both PAMs) and of the IE change (IE sweep, -80..80 N)
+        against App. J at each angle.
+    """
+    rmse = inverse_plant_rmse(default_calibrated_plant() if plant is None else plant)
+    return {
+        dof: {angle: {"rmse": value, "unit": _unit_of(dof)} for angle, value in per_angle.items()}
+        for dof, per_angle in rmse.items()
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# Joint calibration: geometry + deficient IE extra-laxity shapes
+# --------------------------------------------------------------------------------------------
+
+#: Weight of the feasibility penalty (compliance below the floor or above the cap), per unit of
+#: relative violation; large, so the optimum is feasible.
+_PENALTY_WEIGHT: Final = 100.0
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """Outcome of :func:`calibrate`.
+
+    Attributes
+    ----------
+    geometry:
+        The calibrated brace.
+    shapes:
+        Calibrated :class:`ExtraLaxityShape` of the deficient IE branch per angle (deg).
+    cost:
+        Half the sum of squared scaled residuals (AP / 0.3 mm, IE / 1 deg, penalties).
+    rmse:
+        Per-angle RMSE like :func:`inverse_plant_rmse` (mm, deg).
+    nfev:
+        Residual evaluations over all starts.
+    """
+
+    geometry: BraceGeometry
+    shapes: Mapping[float, ExtraLaxityShape]
+    cost: float
+    rmse: dict[str, dict[str, float]]
+    nfev: int
+
+
+def calibration_vector(geometry: BraceGeometry, shapes: Mapping[float, ExtraLaxityShape]) -> Array:
+    """Geometry parameters (mm) then ``peak_load_fraction`` per shaped angle (the peak ratio is
+    held at 1: with ``EXTRA_LAXITY_MIN_COMPLIANCE_RATIO = 1`` a taper is infeasible)."""
+    tail = [shapes[angle].peak_load_fraction for angle in SHAPED_IE_FLEXION_DEG]
+    return np.concatenate([geometry.parameters(), tail])
+
+
+def _from_vector(vector: Array) -> tuple[BraceGeometry, dict[float, ExtraLaxityShape]]:
+    n = len(BraceGeometry.parameter_names())
+    geometry = BraceGeometry.from_parameters(vector[:n])
+    shapes = {
+        angle: ExtraLaxityShape(peak_load_fraction=float(vector[n + j]))
+        for j, angle in enumerate(SHAPED_IE_FLEXION_DEG)
+    }
+    return geometry, shapes
+
+
+def _vector_bounds() -> tuple[Array, Array]:
+    low, high = BraceGeometry.parameter_bounds()
+    f_low, f_high = ExtraLaxityShape.BOUNDS["peak_load_fraction"]
+    k = len(SHAPED_IE_FLEXION_DEG)
+    return np.concatenate([low, [f_low] * k]), np.concatenate([high, [f_high] * k])
+
+
+def _shape_penalty(ratio_fit: KneeLaxityModel, shapes: Mapping[float, ExtraLaxityShape]) -> Array:
+    """Relative violation of [floor x intact, 1/min stiffness] per shaped angle (0 if feasible)."""
+    reference = ratio_fit.reference
+    assert reference is not None
+    angles = reference.flexion_deg_by_dof["ie"]
+    cap = 1.0 / ratio_fit.min_stiffness.for_dof("ie")
+    out = []
+    for angle in SHAPED_IE_FLEXION_DEG:
+        base = reference.curves["ie"][angles.index(angle)]
+        loads, disps, _ = ratio_fit.data.block("ie", angle)
+        end = float(loads.max())
+        comp = extra_laxity_compliance(
+            base,
+            shapes[angle],
+            end_load=end,
+            end_displacement=float(np.mean(disps[loads == end])),
+        )
+        low = EXTRA_LAXITY_MIN_COMPLIANCE_RATIO * base.compliance
+        below = np.max(np.maximum(low - comp, 0.0) / base.compliance)
+        above = np.max(np.maximum(comp - cap, 0.0) / cap)
+        out.append(float(below + above))
+    return np.asarray(out)
+
+
+def calibration_residuals(
+    vector: npt.ArrayLike,
+    *,
+    intact: KneeLaxityModel | None = None,
+    deficient_ratio_fit: KneeLaxityModel | None = None,
+    data: InversePlantData | None = None,
+) -> Array:
+    """Scaled residuals of the joint calibration at ``vector`` (see :func:`calibration_vector`).
+
+    AP change errors / 0.3 mm, IE change errors / 1 deg (App. J rows), then one feasibility
+    penalty per shaped angle. An infeasible geometry (lines shorter than 40 mm) or a sweep that
+    does not converge gives residuals of 1e3.
+    """
+    data = data or load_inverse_plant_data()
+    if intact is None or deficient_ratio_fit is None:
+        models = default_knee_models(deficient_fit="ratio")
+        intact, deficient_ratio_fit = models["intact"], models["deficient"]
+    values = np.asarray(vector, dtype=float)
+    n = len(data.ap) + len(data.ie) + len(SHAPED_IE_FLEXION_DEG)
+    try:
+        geometry, shapes = _from_vector(values)
+    except ValueError:
+        return np.full(n, 1e3)
+    try:
+        penalty = _shape_penalty(deficient_ratio_fit, shapes)
+        # Sweep the nearest feasible knee: the ratio fit at the angles whose shape is infeasible.
+        feasible = {
+            angle: shape
+            for (angle, shape), p in zip(shapes.items(), penalty, strict=True)
+            if p == 0
+        }
+        deficient = deficient_ratio_fit.with_extra_laxity_shapes({"ie": feasible})
+        ap_change, ie_change = sweep_changes(_plant(intact, deficient, geometry), data)
+    except (ValueError, RuntimeError):
+        return np.full(n, 1e3)
+    return np.concatenate(
+        [
+            (ap_change - data.ap.ap_change_mm.to_numpy()) / TARGET_RMSE["ap"],
+            (ie_change - data.ie.ie_change_deg.to_numpy()) / TARGET_RMSE["ie"],
+            _PENALTY_WEIGHT * penalty,
+        ]
+    )
+
+
+def default_starts() -> tuple[Array, ...]:
+    """Deterministic starting vectors of :func:`calibrate`: the committed defaults, the
+    uncalibrated :class:`BraceGeometry` and a few seeded feasible draws."""
+    low, high = _vector_bounds()
+    start_shapes = {a: ExtraLaxityShape(peak_load_fraction=0.3) for a in SHAPED_IE_FLEXION_DEG}
+    starts = [
+        calibration_vector(default_brace_geometry(), CALIBRATED_EXTRA_LAXITY_SHAPES["ie"]),
+        calibration_vector(BraceGeometry(), start_shapes),
+    ]
+    rng = np.random.default_rng(20210)
+    while len(starts) < 6:
+        v = rng.uniform(low, high)
+        try:
+            _from_vector(v)
+        except ValueError:
+            continue
+        starts.append(v)
+    return tuple(starts)
+
+
+def calibrate(
+    *,
+    starts: Sequence[npt.ArrayLike] | None = None,
+    max_nfev: int = 300,
+) -> CalibrationResult:
+    """Joint least-squares calibration of the brace geometry and the deficient IE shapes.
+
+    Bounded trust-region least squares (``scipy.optimize.least_squares``, ``trf``) of
+    :func:`calibration_residuals` from each start; the lowest cost wins. The problem has several
+    local minima (the line-length limit cuts the geometry space), hence several starts.
+
+    Parameters
+    ----------
+    starts:
+        Starting vectors (:func:`calibration_vector` layout); default :func:`default_starts`.
+    max_nfev:
+        Cap on residual evaluations per start.
+
+    Returns
+    -------
+    CalibrationResult
+    """
+    models = default_knee_models(deficient_fit="ratio")
+    intact, ratio_fit = models["intact"], models["deficient"]
+    data = load_inverse_plant_data()
+    low, high = _vector_bounds()
+    best = None
+    nfev = 0
+    for start in default_starts() if starts is None else starts:
+        x0 = np.clip(np.asarray(start, dtype=float), low, high)
+        fit = least_squares(
+            calibration_residuals,
+            x0,
+            bounds=(low, high),
+            x_scale=(high - low) / 10.0,
+            diff_step=1e-4,
+            max_nfev=max_nfev,
+            kwargs={"intact": intact, "deficient_ratio_fit": ratio_fit, "data": data},
+        )
+        nfev += fit.nfev
+        if best is None or fit.cost < best.cost:
+            best = fit
+    assert best is not None
+    geometry, shapes = _from_vector(best.x)
+    deficient = ratio_fit.with_extra_laxity_shapes({"ie": shapes})
+    return CalibrationResult(
+        geometry=geometry,
+        shapes=shapes,
+        cost=float(best.cost),
+        rmse=inverse_plant_rmse(_plant(intact, deficient, geometry), data),
+        nfev=nfev,
+    )

@@ -33,7 +33,8 @@ import functools
 from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field, replace
 from functools import cached_property
-from typing import Final, Literal
+from types import MappingProxyType
+from typing import ClassVar, Final, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -91,6 +92,54 @@ class MinStiffness:
     def for_dof(self, dof: str) -> float:
         """Minimum stiffness of ``"ap"`` (N/mm) or ``"ie"`` (N*mm/deg)."""
         return self.ap_n_per_mm if dof == "ap" else self.ie_nmm_per_deg
+
+
+#: Smallest compliance of a shaped deficient curve relative to the intact one at the same load
+#: (see :class:`ExtraLaxityShape`). 1: cutting the ACL never stiffens the knee, and the extra
+#: compliance is >= 0, which keeps the ``"load"`` mode blend (intact surface + extra laxity)
+#: monotone next to the very stiff IE curve at 0 deg. A taper (``peak_ratio > 1``) needs a
+#: lower floor; 0.25 was tried and broke load-mode monotonicity between 0 and 30 deg.
+EXTRA_LAXITY_MIN_COMPLIANCE_RATIO: Final = 1.0
+
+
+@dataclass(frozen=True)
+class ExtraLaxityShape:
+    """Profile of the deficient knee's extra laxity at one angle (alternative to the ratio g).
+
+    The extra laxity e(F) = x_def(F) - x_int(F) on the anterior/internal branch (F > 0) rises
+    with a smoothstep from 0 at F = 0 to ``peak_ratio * e_end`` at F_p = ``peak_load_fraction *
+    F_end``, falls with a smoothstep to ``e_end`` at F_end (the largest injured data load, the FE
+    point of Sec. 3.3.5.1 / 3.3.6.1) and stays ``e_end`` beyond, so the injured curve runs
+    parallel to the intact one outside the data. ``e_end`` is solved so that the curve passes
+    through the FE point exactly; e >= 0 everywhere, so the injured knee is never less lax. The
+    compliance (piecewise linear on the intact knots) is continuous, equals the intact one at
+    zero load and must stay within [``EXTRA_LAXITY_MIN_COMPLIANCE_RATIO`` * intact,
+    1 / min stiffness]. The shape between zero and the FE point is not measured (one FE point
+    per angle); ``kneebrace.calibration`` sets it from the thesis's inverse-plant sweeps (App. J).
+
+    Attributes
+    ----------
+    peak_load_fraction:
+        F_p / F_end, dimensionless, in [0.05, 1].
+    peak_ratio:
+        e(F_p) / e_end, dimensionless, in [1, 5]; 1 means the extra laxity is all reached by F_p
+        and constant after.
+    """
+
+    peak_load_fraction: float
+    peak_ratio: float = 1.0
+
+    BOUNDS: ClassVar[Mapping[str, tuple[float, float]]] = MappingProxyType(
+        {"peak_load_fraction": (0.05, 1.0), "peak_ratio": (1.0, 5.0)}
+    )
+
+    def __post_init__(self) -> None:
+        for name, (low, high) in self.BOUNDS.items():
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and np.isfinite(value) and low <= value <= high):
+                raise ValueError(
+                    f"{name} must be a finite number in [{low:g}, {high:g}], got {value!r}"
+                )
 
 
 @dataclass(frozen=True, eq=False)
@@ -593,6 +642,7 @@ class KneeLaxityModel:
         min_stiffness: MinStiffness = MinStiffness(),  # noqa: B008 (frozen, immutable)
         linear_fits: Collection[tuple[str, float]] = THESIS_LINEAR_FITS,
         smoothing: float = DEFAULT_SMOOTHING,
+        extra_laxity_shapes: Mapping[str, Mapping[float, ExtraLaxityShape]] | None = None,
     ) -> KneeLaxityModel:
         """Fit one knee.
 
@@ -614,12 +664,20 @@ class KneeLaxityModel:
             the thesis). Ignored for an injured knee (it follows its reference's shape).
         smoothing:
             Curvature penalty weight, see :func:`fit_monotone_curve`.
+        extra_laxity_shapes:
+            Injured knee only: per DoF and angle, an :class:`ExtraLaxityShape` replacing the
+            ratio-g extra laxity there (default ``None``: the ratio g at every angle). See
+            :meth:`with_extra_laxity_shapes`.
 
         Raises
         ------
         KneebraceDataError
             If an injured knee has flexion angles its reference lacks.
+        ValueError
+            If ``extra_laxity_shapes`` is given without ``reference`` or is infeasible.
         """
+        if extra_laxity_shapes is not None and reference is None:
+            raise ValueError("extra_laxity_shapes needs a reference (intact) knee")
         curves: dict[str, tuple[MonotoneCurve, ...]] = {}
         angles: dict[str, tuple[float, ...]] = {}
         ratios: dict[str, tuple[float, ...]] = {}
@@ -656,7 +714,7 @@ class KneeLaxityModel:
                     base.angles, base.knots, own.disp - base.disp, own.comp - base.comp
                 )
         own_tables = {dof: _Tables.from_curves(angles[dof], curves[dof]) for dof in curves}
-        return cls(
+        model = cls(
             data=data,
             interpolation=interpolation,
             min_stiffness=min_stiffness,
@@ -667,6 +725,75 @@ class KneeLaxityModel:
             _own=own_tables,
             _extra=extra,
         )
+        return (
+            model
+            if not extra_laxity_shapes
+            else model.with_extra_laxity_shapes(extra_laxity_shapes)
+        )
+
+    def with_extra_laxity_shapes(
+        self, shapes: Mapping[str, Mapping[float, ExtraLaxityShape]]
+    ) -> KneeLaxityModel:
+        """This injured knee with the extra laxity at some angles given by a profile (no refit of
+        the other angles).
+
+        At each ``(dof, angle)`` of ``shapes`` the anterior/internal branch becomes the reference
+        curve plus the :class:`ExtraLaxityShape` profile through the injured point at the largest
+        load (the FE point); F <= 0 stays the reference's bit for bit. ``extra_laxity_ratio``
+        there reports the mean compliance ratio over [0, F_end], (x(F_end) - x(0)) divided by the
+        reference's. Used by :mod:`kneebrace.calibration`, cheap (no least squares).
+
+        Raises
+        ------
+        ValueError
+            If this knee has no reference, a DoF/angle is unknown or has no injured data with
+            F > 0, or a profile is infeasible (see :func:`_shaped_extra_laxity_curve`).
+        """
+        reference = self.reference
+        if reference is None:
+            raise ValueError("extra-laxity shapes apply to an injured knee (fitted with reference)")
+        curves, ratios = dict(self.curves), dict(self.extra_laxity_ratio)
+        for dof, per_angle in shapes.items():
+            if dof not in ("ap", "ie"):
+                raise ValueError(f"dof must be 'ap' or 'ie', got {dof!r}")
+            angles = reference.flexion_deg_by_dof[dof]
+            dof_curves, dof_ratios = list(curves[dof]), list(ratios[dof])
+            for angle, shape in per_angle.items():
+                if angle not in angles or angle not in self.data.flexion_angles_deg(dof):
+                    raise ValueError(f"no {dof.upper()} data at {angle:g} deg for a shape")
+                loads, disps, _ = self.data.block(dof, angle)
+                if not np.any(loads > 0):
+                    raise ValueError(
+                        f"no {dof.upper()} injured data with load > 0 at {angle:g} deg"
+                    )
+                end_load = float(loads.max())
+                end_disp = float(np.mean(disps[loads == end_load]))
+                j = angles.index(angle)
+                base = reference.curves[dof][j]
+                curve = _shaped_extra_laxity_curve(
+                    base, shape, end_load, end_disp, self.min_stiffness.for_dof(dof)
+                )
+                dof_curves[j] = curve
+                k = int(np.flatnonzero(base.knots_load == end_load)[0])
+                zero = int(np.flatnonzero(base.knots_load == 0.0)[0])
+                dof_ratios[j] = float(
+                    (curve.displacement[k] - curve.displacement[zero])
+                    / (base.displacement[k] - base.displacement[zero])
+                )
+            curves[dof], ratios[dof] = tuple(dof_curves), tuple(dof_ratios)
+        own = {
+            dof: _Tables.from_curves(self.flexion_deg_by_dof[dof], curves[dof]) for dof in curves
+        }
+        extra = {
+            dof: _Tables(
+                reference._own[dof].angles,
+                reference._own[dof].knots,
+                own[dof].disp - reference._own[dof].disp,
+                own[dof].comp - reference._own[dof].comp,
+            )
+            for dof in curves
+        }
+        return replace(self, curves=curves, extra_laxity_ratio=ratios, _own=own, _extra=extra)
 
     @property
     def fitted_flexion_deg(self) -> tuple[float, ...]:
@@ -946,17 +1073,147 @@ def _extra_laxity_curve(
     return MonotoneCurve(knots.copy(), comp, disp)
 
 
+def _smoothstep_slope(u: np.ndarray) -> np.ndarray:
+    """d/du of the smoothstep 3u^2 - 2u^3 on [0, 1] (zero outside)."""
+    inside = (u > 0.0) & (u < 1.0)
+    return np.where(inside, 6.0 * u * (1.0 - u), 0.0)
+
+
+def extra_laxity_compliance(
+    reference: MonotoneCurve,
+    shape: ExtraLaxityShape,
+    *,
+    end_load: float,
+    end_displacement: float,
+) -> np.ndarray:
+    """Knot compliances of the injured curve with extra-laxity profile ``shape`` (unchecked).
+
+    Parameters
+    ----------
+    reference:
+        The intact curve at this angle.
+    shape:
+        The profile, see :class:`ExtraLaxityShape`.
+    end_load:
+        Load of the FE point (N or N*mm), > 0 and a knot of ``reference``.
+    end_displacement:
+        Displacement of the FE point (mm or deg), above the reference curve.
+
+    Returns
+    -------
+    numpy.ndarray
+        dx/dF at ``reference.knots_load`` (mm/N or deg/(N*mm)); equal to the reference for
+        F <= 0. Not checked against the bounds :func:`_shaped_extra_laxity_curve` enforces (an
+        optimiser uses this to penalise infeasible shapes smoothly).
+    """
+    knots = reference.knots_load
+    zero = int(np.flatnonzero(knots == 0.0)[0])
+    ends = np.flatnonzero(knots == end_load)
+    if end_load <= 0 or ends.size != 1:
+        raise ValueError(f"end load {end_load:g} must be a positive knot of the reference curve")
+    end = int(ends[0])
+    gap = end_displacement - reference.displacement[end]
+    if not gap > 0:
+        raise ValueError("the injured data point must lie above the reference curve")
+    peak = shape.peak_load_fraction * end_load
+    # de/dF per unit e_end at the knots (the compliance is piecewise linear on them).
+    slope = shape.peak_ratio * _smoothstep_slope(knots / peak) / peak
+    if peak < end_load:
+        width = end_load - peak
+        slope -= (shape.peak_ratio - 1.0) * _smoothstep_slope((knots - peak) / width) / width
+    slope[: zero + 1] = 0.0
+    unit = 0.5 * np.sum(
+        np.diff(knots[zero : end + 1]) * (slope[zero:end] + slope[zero + 1 : end + 1])
+    )
+    if not unit > 0:
+        raise ValueError(f"extra-laxity shape {shape} is narrower than the load knot grid")
+    return np.asarray(reference.compliance + (gap / unit) * slope, dtype=float)
+
+
+def _shaped_extra_laxity_curve(
+    reference: MonotoneCurve,
+    shape: ExtraLaxityShape,
+    end_load: float,
+    end_displacement: float,
+    min_stiffness: float,
+) -> MonotoneCurve:
+    """The reference curve plus the extra-laxity profile ``shape`` through the FE point
+    (``end_load``, ``end_displacement``); tables for F <= 0 are copied bit for bit.
+
+    Raises
+    ------
+    ValueError
+        If the profile needs a compliance outside [EXTRA_LAXITY_MIN_COMPLIANCE_RATIO * intact,
+        1 / min_stiffness] (or as :func:`extra_laxity_compliance`).
+    """
+    comp = extra_laxity_compliance(
+        reference, shape, end_load=end_load, end_displacement=end_displacement
+    )
+    low = EXTRA_LAXITY_MIN_COMPLIANCE_RATIO * reference.compliance
+    if np.any(comp < low * (1.0 - 1e-12)) or np.any(comp > (1.0 + 1e-12) / min_stiffness):
+        raise ValueError(
+            f"extra-laxity shape {shape} needs a compliance outside "
+            f"[{EXTRA_LAXITY_MIN_COMPLIANCE_RATIO:g} x intact, 1 / min stiffness]"
+        )
+    knots = reference.knots_load
+    zero = int(np.flatnonzero(knots == 0.0)[0])
+    comp[: zero + 1] = reference.compliance[: zero + 1]
+    disp = reference.displacement.copy()
+    steps = 0.5 * np.diff(knots[zero:]) * (comp[zero:-1] + comp[zero + 1 :])
+    disp[zero + 1 :] = disp[zero] + np.cumsum(steps)
+    return MonotoneCurve(knots.copy(), comp, disp)
+
+
+#: Calibrated extra-laxity profiles of the cadaver C926B_R deficient knee (IE at 30/60/90 deg),
+#: the result of :func:`kneebrace.calibration.calibrate` (joint with the brace geometry, against
+#: the thesis's App. J sweeps; see ``docs/calibration.md``). Other DoFs/angles keep the ratio g.
+CALIBRATED_EXTRA_LAXITY_SHAPES: Final[Mapping[str, Mapping[float, ExtraLaxityShape]]] = (
+    MappingProxyType(
+        {
+            "ie": MappingProxyType(
+                {
+                    30.0: ExtraLaxityShape(peak_load_fraction=0.10946091065495893),
+                    60.0: ExtraLaxityShape(peak_load_fraction=0.09946483179519564),
+                    90.0: ExtraLaxityShape(peak_load_fraction=0.9999998398813537),
+                }
+            )
+        }
+    )
+)
+
+DeficientFit = Literal["calibrated", "ratio"]
+
+
 @functools.cache
-def _default_models() -> tuple[KneeLaxityModel, KneeLaxityModel]:
-    intact = KneeLaxityModel.fit(load_default_laxity("intact"))
-    deficient = KneeLaxityModel.fit(load_default_laxity("deficient"), reference=intact)
+def _default_intact() -> KneeLaxityModel:
+    return KneeLaxityModel.fit(load_default_laxity("intact"))
+
+
+@functools.cache
+def _default_models(deficient_fit: DeficientFit) -> tuple[KneeLaxityModel, KneeLaxityModel]:
+    intact = _default_intact()
+    shapes = CALIBRATED_EXTRA_LAXITY_SHAPES if deficient_fit == "calibrated" else None
+    deficient = KneeLaxityModel.fit(
+        load_default_laxity("deficient"), reference=intact, extra_laxity_shapes=shapes
+    )
     return intact, deficient
 
 
 def default_knee_models(
-    *, interpolation: Interpolation = "displacement"
+    *, interpolation: Interpolation = "displacement", deficient_fit: DeficientFit = "calibrated"
 ) -> dict[str, KneeLaxityModel]:
     """The cadaver C926B_R knees, ``{"intact": ..., "deficient": ...}`` (fitted once, cached).
+
+    Parameters
+    ----------
+    interpolation:
+        Across flexion, see :class:`KneeLaxityModel`.
+    deficient_fit:
+        ``"calibrated"`` (default): the internal branch at 30/60/90 deg has the extra-laxity
+        profile :data:`CALIBRATED_EXTRA_LAXITY_SHAPES` (calibrated jointly with the brace
+        against App. J, ``docs/calibration.md``); ``"ratio"``: the ratio-g fit at every angle
+        (``docs/laxity.md``, closest to the thesis's augmented-data fit). Both pass through
+        every FE point and equal the intact knee for F <= 0.
 
     Examples
     --------
@@ -965,7 +1222,9 @@ def default_knee_models(
     ...     models["intact"].ap_displacement_mm(-100.0, 30.0))
     True
     """
-    intact, deficient = _default_models()
+    if deficient_fit not in ("calibrated", "ratio"):
+        raise ValueError(f"deficient_fit must be 'calibrated' or 'ratio', got {deficient_fit!r}")
+    intact, deficient = _default_models(deficient_fit)
     if interpolation != "displacement":
         intact, deficient = (
             intact.with_interpolation(interpolation),
