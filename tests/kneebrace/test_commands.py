@@ -1,0 +1,46 @@
+"""The science commands' output contracts (validate, bench) and the naive baseline's agreement."""
+
+from __future__ import annotations
+
+import json
+
+from kneebrace.benchmark import run_benchmark
+from kneebrace.cli import main
+from kneebrace.model import default_plant
+
+
+def test_validate_json_has_the_documented_shape(capsys) -> None:
+    assert main(["validate", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    angles = {"0", "30", "60", "90"}
+    for knee in ("intact", "deficient"):
+        for dof, unit, load_unit in (("ap", "mm", "N"), ("ie", "deg", "N*mm")):
+            entries = report["laxity"][knee][dof]
+            assert set(entries) == angles
+            for entry in entries.values():
+                assert entry["unit"] == unit and entry["load_unit"] == load_unit
+                assert entry["rmse"] >= 0 and entry["fit_rmse_load"] >= 0
+    for dof in ("ap", "ie"):
+        assert set(report["interpolated"][dof]) == {"15", "45", "75"}
+        assert all(v["between_neighbours"] for v in report["interpolated"][dof].values())
+        assert set(report["brace_calibration"][dof]) == angles
+    # Thesis Table 3.3: intact RMSE no worse than the thesis at every angle.
+    thesis = {"ap": [0.34, 0.69, 0.64, 0.39], "ie": [0.06, 1.35, 1.06, 1.16]}
+    for dof, limits in thesis.items():
+        for angle, limit in zip(("0", "30", "60", "90"), limits, strict=True):
+            assert report["laxity"]["intact"][dof][angle]["rmse"] <= limit
+
+
+def test_validate_table_names_the_thesis_values(capsys) -> None:
+    assert main(["validate"]) == 0
+    text = capsys.readouterr().out
+    assert "thesis" in text and "brace calibration" in text
+
+
+def test_benchmark_agrees_with_the_naive_baseline() -> None:
+    plant, geometry = default_plant()
+    result = run_benchmark(plant, geometry, duration_s=1.1, naive_samples=12, repeats=1)
+    assert result.samples == 1101
+    assert result.max_abs_difference_mm < 1e-6
+    assert result.gait_12s_1khz_s > 0 and result.naive_baseline_s > 0
+    assert set(result.as_dict()) >= {"gait_12s_1khz_s", "naive_baseline_s", "speedup"}
