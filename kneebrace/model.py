@@ -10,6 +10,7 @@ from __future__ import annotations
 from functools import cache
 from pathlib import Path
 
+from kneebrace.calibration import default_brace_geometry
 from kneebrace.datasets import LaxityData, read_laxity_data
 from kneebrace.errors import DataProblem, KneebraceDataError
 from kneebrace.geometry import BraceGeometry, as_brace_model
@@ -18,8 +19,8 @@ from kneebrace.plant import KneeBracePlant
 
 
 def default_geometry() -> BraceGeometry:
-    """The default brace placement (see ``docs/calibration.md``)."""
-    return BraceGeometry()
+    """The default brace placement, calibrated against thesis App. J (``docs/calibration.md``)."""
+    return default_brace_geometry()
 
 
 def build_plant(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from kneebrace.calibration import TARGET_RMSE, inverse_plant_rmse
+from kneebrace.calibration import TARGET_RMSE, brace_calibration_report
 from kneebrace.laxity import default_knee_models
 from kneebrace.laxity_report import format_laxity_table, laxity_validation
 from kneebrace.model import default_plant
@@ -19,12 +19,7 @@ def validation_report() -> dict[str, object]:
     """The whole ``kneebrace validate --json`` object (computed, nothing stored)."""
     plant, _ = default_plant()
     report = laxity_validation(default_knee_models())
-    rmse = inverse_plant_rmse(plant)
-    units = {"ap": "mm", "ie": "deg"}
-    report["brace_calibration"] = {
-        dof: {angle: {"rmse": value, "unit": units[dof]} for angle, value in per_angle.items()}
-        for dof, per_angle in rmse.items()
-    }
+    report["brace_calibration"] = brace_calibration_report(plant)
     return report
 
 

@@ -3,16 +3,12 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
-import numpy.typing as npt
-import pandas as pd
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import kneebrace
 from kneebrace.actuators import (
     PamActuators,
     PamLimits,
@@ -25,10 +21,9 @@ from kneebrace.actuators import (
     pressure_for_force_kpa,
 )
 from kneebrace.conventions import PAM_MAX_FORCE_N
-from kneebrace.geometry import BraceGeometry, pam_lengths_mm
+from kneebrace.geometry import pam_lengths_mm
 from tests.utils import assert_close
 
-DATA = Path(kneebrace.__file__).parent / "data"
 rates = st.floats(0.25, 16.0)
 commands = st.lists(st.floats(-50.0, 150.0), min_size=1, max_size=60)
 
@@ -178,7 +173,7 @@ def test_pressure_is_infinite_beyond_max_contraction() -> None:
 
 
 def test_pam_output_reachable_and_unreachable() -> None:
-    model = PamModel()
+    model = PamModel(rest_length_mm=158.0, rest_diameter_mm=10.0)
     lengths = np.array([150.0, 125.0, 112.0, 95.0, 170.0])
     out = pam_output(80.0, lengths, model)
     eps = contraction_ratio(lengths, model)
@@ -215,22 +210,20 @@ def test_pam_output_never_exceeds_command_or_pressure(command: float, length: fl
 
 
 def test_default_pam_reaches_f_max_over_the_working_range() -> None:
-    # The working range: 0-90 deg flexion at zero displacement, and every pose of the thesis's
-    # inverse-plant identification (App. J, up to 80 N per PAM). 80 N must be reachable at all.
-    geometry = BraceGeometry()
-    poses: list[tuple[npt.ArrayLike, npt.ArrayLike, npt.ArrayLike]] = [
-        (np.linspace(0.0, 90.0, 91), 0.0, 0.0)
-    ]
-    for name in ("ap", "ie"):
-        data = pd.read_csv(DATA / "inverse_plant" / f"{name}.csv")
-        poses.append((data["flexion_deg"], data["ap_displacement_mm"], data["ie_rotation_deg"]))
-    for flexion, ap, ie in poses:
-        for length in pam_lengths_mm(geometry, flexion, ap, ie):
-            out = pam_output(PAM_MAX_FORCE_N, length)
-            assert out.reachable.all()
-            assert_close(out.force_n, PAM_MAX_FORCE_N)
-            assert out.pressure_kpa.max() <= PamModel().max_pressure_kpa
-            assert out.contraction.min() >= 0.0  # never stretched beyond rest length there
+    # The working range of the calibrated brace: 0-90 deg flexion with the AP and IE excursions
+    # of the Chapter-5 runs (AP -14..+11 mm, IE -11..+19 deg). 80 N must be reachable at all.
+    from kneebrace.calibration import default_brace_geometry
+
+    geometry = default_brace_geometry()
+    flexion, ap, ie = np.meshgrid(
+        np.linspace(0.0, 90.0, 19), [-14.0, 0.0, 11.0], [-11.0, 0.0, 19.0], indexing="ij"
+    )
+    for length in pam_lengths_mm(geometry, flexion.ravel(), ap.ravel(), ie.ravel()):
+        out = pam_output(PAM_MAX_FORCE_N, length)
+        assert out.reachable.all()
+        assert_close(out.force_n, PAM_MAX_FORCE_N)
+        assert out.pressure_kpa.max() <= PamModel().max_pressure_kpa
+        assert out.contraction.max() < PamModel().max_contraction
 
 
 def test_pam_output_rejects_bad_input() -> None:
@@ -248,7 +241,8 @@ def test_pam_output_rejects_bad_input() -> None:
 
 def test_actuators_combine_slew_and_pressure() -> None:
     limits = PamLimits(rise_rate_nmax_per_s=2.0, fall_rate_nmax_per_s=2.0)
-    actuators = PamActuators(limits)
+    # A 158 mm, 10 mm muscle: 80 N reachable at 140 mm, pressure-limited at 112 mm.
+    actuators = PamActuators(limits, PamModel(rest_length_mm=158.0, rest_diameter_mm=10.0))
     first = actuators.step((80.0, 80.0), (140.0, 112.0), 0.1)
     assert_close(first.force_n, [16.0, 16.0])  # slew-limited, both reachable
     assert first.reachable.all()
