@@ -5,10 +5,11 @@ from __future__ import annotations
 import json
 import math
 import threading
+from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
 
@@ -32,6 +33,14 @@ from tests.utils import assert_close
 
 DT_S = 0.001
 EPS_N = 1e-9
+#: Reproducible in CI (fixed examples, no example database). The too_slow health check is off
+#: because the team's 2 shared cores are often loaded; it says nothing about correctness.
+CI_SETTINGS: dict[str, Any] = {
+    "derandomize": True,
+    "database": None,
+    "deadline": None,
+    "suppress_health_check": [HealthCheck.too_slow],
+}
 
 
 def fresh(k: int, *, ap_mm: float = 2.0, ie_deg: float = 1.0, flexion_deg: float = 30.0):
@@ -128,7 +137,7 @@ def test_soft_limit_table_interpolates_linearly_and_holds_ends() -> None:
         SoftLimits.from_points([(30, 7.0, None), (90, None, None)])
 
 
-@settings(max_examples=1500, derandomize=True, database=None, deadline=None)
+@settings(max_examples=1500, **CI_SETTINGS)
 @given(
     table=st.lists(
         st.tuples(st.floats(0, 90), st.floats(-30, 50), st.floats(-45, 60)),
@@ -183,7 +192,7 @@ def test_restraint_is_c1_at_the_limit_and_matches_its_formula() -> None:
     assert restraint_force_n(1e9, **kw) == 80.0
 
 
-@settings(max_examples=2000, derandomize=True, database=None, deadline=None)
+@settings(max_examples=2000, **CI_SETTINGS)
 @given(
     d=st.floats(-10, 10),
     step=st.floats(0, 1e-3),
@@ -474,7 +483,7 @@ _sensor = st.one_of(
 )
 
 
-@settings(max_examples=600, derandomize=True, database=None, deadline=None)
+@settings(max_examples=600, **CI_SETTINGS)
 @given(
     steps=st.lists(st.tuples(_command, _command, _sensor, st.booleans()), max_size=60),
     soft=st.booleans(),
@@ -535,7 +544,7 @@ def _random_stream(rng: np.random.Generator, n: int, p: tuple[float, ...]):
     return stream
 
 
-@settings(max_examples=2000, derandomize=True, database=None, deadline=None)
+@settings(max_examples=2000, **CI_SETTINGS)
 @given(
     seed=st.integers(0, 2**32 - 1),
     p=st.tuples(*[st.sampled_from([0.0, 0.001, 0.01, 0.1]) for _ in range(4)]),

@@ -18,7 +18,7 @@ from kneebrace.safety import (
     SoftLimits,
     SupervisedCommand,
 )
-from tests.kneebrace.test_safety import DT_S, check_step
+from tests.kneebrace.test_safety import CI_SETTINGS, DT_S, check_step
 
 _NON_FINITE = st.sampled_from([math.nan, math.inf, -math.inf])
 _COMMAND = st.one_of(
@@ -200,9 +200,7 @@ class SupervisorMachine(RuleBasedStateMachine):
 
 
 TestSupervisorMachine = SupervisorMachine.TestCase
-TestSupervisorMachine.settings = settings(
-    max_examples=400, stateful_step_count=30, derandomize=True, database=None, deadline=None
-)
+TestSupervisorMachine.settings = settings(max_examples=400, stateful_step_count=30, **CI_SETTINGS)
 
 
 _JUNK = st.one_of(st.floats(), st.sampled_from([True, None, "80", 1e400, -1]))
@@ -213,7 +211,7 @@ def _setting(near: st.SearchStrategy[object]) -> st.SearchStrategy[object]:
     return st.integers(0, 4).flatmap(lambda i: _JUNK if i == 0 else near)
 
 
-@settings(max_examples=3500, derandomize=True, database=None, deadline=None)
+@settings(max_examples=3500, **CI_SETTINGS)
 @given(
     values=st.fixed_dictionaries(
         {},
