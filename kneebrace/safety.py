@@ -49,7 +49,8 @@ MIN_SLEW_RATE_N_PER_S: Final = 1.0 * PAM_MAX_FORCE_N
 #: Longest allowed watchdog timeout, in samples.
 MAX_WATCHDOG_SAMPLES: Final = 1000
 
-_FAULT_KINDS: Final = (
+#: Every fault kind the supervisor can latch (see ``docs/safety.md``).
+FAULT_KINDS: Final = (
     "non_finite_command",
     "invalid_command",
     "non_finite_measurement",

@@ -11,6 +11,7 @@ from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, pr
 
 from kneebrace.conventions import PAM_MAX_FORCE_N
 from kneebrace.safety import (
+    FAULT_KINDS,
     MAX_SLEW_RATE_N_PER_S,
     Measurement,
     SafetyLimits,
@@ -196,6 +197,9 @@ class SupervisorMachine(RuleBasedStateMachine):
         status = self.sup.status()
         assert (status["medial_n"], status["lateral_n"]) == self.prev
         assert status["stale_samples"] == self.stale
+        assert self.sup.fault is None or self.sup.fault.kind in FAULT_KINDS
+        kinds = {e["kind"] for e in self.sup.fault_log() if e["severity"] == "fault"}
+        assert kinds <= set(FAULT_KINDS)
         assert len(self.sup.fault_log()) <= 2 * 1000  # two bounded logs (faults, limits)
 
 
