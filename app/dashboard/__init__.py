@@ -90,6 +90,16 @@ def mount_dashboard(
             """Live dashboard sessions of the caller's clinic."""
             return JSONResponse(manager.sessions_for(await _principal(request)))
 
+    if "/api/dashboard/sessions/{session_id}/faults" not in existing:
+
+        @app.get("/api/dashboard/sessions/{session_id}/faults", tags=["dashboard"])
+        async def dashboard_faults(session_id: str, request: Request) -> JSONResponse:
+            """Safety supervisor fault log of one live session, plus the session's errors."""
+            faults = manager.fault_log(await _principal(request), session_id)
+            if faults is None:
+                raise HTTPException(status_code=404, detail="no such session")
+            return JSONResponse(faults)
+
     @app.get("/api/dashboard/sessions/{session_id}/report.zip", tags=["dashboard"])
     async def dashboard_report(session_id: str, request: Request) -> Response:
         """Report of one live session: CSV time series, PNG plots, JSON summary."""

@@ -1,9 +1,9 @@
 """The real-time loop of one session: step at 1 kHz (simulated), push to the browser at ~30 Hz.
 
-Each tick advances ``speed * 1000 / push_rate_hz`` samples (about 33 at 1x) in one batch and then
-calls ``push``. A tick that finishes after the next tick's deadline is a deadline miss; the loop
-then re-synchronises instead of bursting to catch up, so simulated time slips rather than the
-browser freezing.
+Each tick advances ``speed * 1000 / push_rate_hz`` samples (about 33 at 1x), one
+``kneebrace.simulation.ClosedLoop.step`` each, and then calls ``push``. A tick that finishes
+after the next tick's deadline is a deadline miss; the loop then re-synchronises instead of
+bursting to catch up, so simulated time slips rather than the browser freezing.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ class SessionLoop:
         session = self.session
         n = 0
         if not session.paused:
-            rate = session.stepper.sample_rate_hz
+            rate = session.engine.sample_rate_hz
             self._owed_samples += session.speed * rate * self.period_s
             n = int(self._owed_samples)
             self._owed_samples -= n
@@ -104,6 +104,7 @@ class SessionLoop:
                     continue
                 self._stop.wait(max(0.0, deadline - end))
                 deadline += self.period_s
-        except BaseException as error:  # surfaced in the session state, never silently lost
+        except BaseException as error:  # surfaced in the fault log, never silently lost
             self.error = error
+            self.session.record_error("loop_stopped", repr(error))
             raise

@@ -15,14 +15,16 @@ import secrets
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import viser
 
+from app.dashboard.engine import KneeSide
 from app.dashboard.loop import SessionLoop
 from app.dashboard.session import DashboardSession, PatientContext
 from app.dashboard.view import DashboardView
+from kneebrace.safety import SoftLimits
 
 log = logging.getLogger("kneebrace.dashboard")
 
@@ -63,7 +65,6 @@ class _Entry:
     view: DashboardView | None = None
     loop: SessionLoop | None = None
     etag: str | None = None
-    faults: list[dict[str, Any]] = field(default_factory=list)
 
 
 #: Profile key <-> session setting name (the profile schema calls r plain ``r``).
@@ -71,13 +72,39 @@ _PROFILE_NAMES = {"r": "priority_r"}
 
 
 def patient_from_profile(code: str, profile: dict[str, Any]) -> PatientContext:
-    """A :class:`PatientContext` from a profile document (``app.schemas.ProfileData``)."""
+    """A :class:`PatientContext` from a profile document (``app.schemas.ProfileData``): knee
+    side, body weight, controller settings and the soft-limit table as
+    :class:`kneebrace.safety.SoftLimits` (refused tables run without soft limits, logged)."""
     data = profile.get("profile", profile)
     controller = dict(data.get("controller") or {})
     settings = {str(_PROFILE_NAMES.get(k, k)): v for k, v in controller.items()}
     settings = {k: v for k, v in settings.items() if not isinstance(v, list | dict)}
     weight = float(data.get("body_weight_kg") or PatientContext().body_weight_kg)
-    return PatientContext(patient_code=code, body_weight_kg=weight, settings=settings)
+    side: KneeSide = "left" if data.get("knee_side") == "left" else "right"
+    rows = tuple(dict(r) for r in controller.get("soft_limits") or [] if isinstance(r, dict))
+    soft: SoftLimits | None = None
+    if rows:
+        try:
+            soft = SoftLimits.from_points(
+                [
+                    (
+                        float(r["flexion_deg"]),
+                        r.get("max_anterior_ap_mm"),
+                        r.get("max_internal_ie_deg"),
+                    )
+                    for r in rows
+                ]
+            )
+        except (KeyError, TypeError, ValueError):
+            log.exception("patient %s: soft-limit table refused", code)
+    return PatientContext(
+        patient_code=code,
+        body_weight_kg=weight,
+        settings=settings,
+        knee_side=side,
+        soft_limits=soft,
+        soft_limit_rows=rows,
+    )
 
 
 class DashboardManager:
@@ -210,11 +237,13 @@ class DashboardManager:
             "inverse_plant": settings["inverse_plant"],
             "f_max_n": settings["f_max_n"],
             "slew_rate_n_per_s": settings["slew_rate_n_per_s"],
+            # save_settings replaces the whole controller block: keep the clinician's table
+            "soft_limits": list(entry.session.patient.soft_limit_rows),
         }
         try:
             entry.etag = source.save_settings(entry.principal, code, payload, entry.etag or "")
         except Exception as error:  # shown to the clinician; the session keeps running
-            entry.faults.append({"time": time.time(), "event": "save failed", "detail": str(error)})
+            entry.session.record_error("save_failed", str(error))
             return f"Not saved: {error}"
         return f"Saved to **{code}**."
 
@@ -249,14 +278,10 @@ class DashboardManager:
         return None
 
     def fault_log(self, principal: Any, session_id: str) -> list[dict[str, Any]] | None:
-        for cid, entry in self._visible(principal):
-            if str(cid) == session_id:
-                loop_error = entry.loop.error if entry.loop is not None else None
-                extra = (
-                    [{"event": "loop stopped", "detail": repr(loop_error)}] if loop_error else []
-                )
-                return list(entry.faults) + extra
-        return None
+        """The session's safety supervisor log plus its own errors (a stopped loop, a failed
+        save, a refused setting), or None if the principal's clinic has no such session."""
+        session = self.session_for(principal, session_id)
+        return None if session is None else session.fault_log()
 
     def close(self) -> None:
         with self._lock:

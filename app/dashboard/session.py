@@ -20,17 +20,21 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-from app.dashboard import reduced
 from app.dashboard.engine import (
     SETTING_RANGES,
     ControlSettings,
-    LiveStepper,
+    GaitCycle,
+    KneeSide,
+    LiveEngine,
     StepBatch,
-    build_stepper,
+    normative_cycle,
+    uploaded_cycle,
 )
 from kneebrace.conventions import DEFAULT_BODY_WEIGHT_KG
-from kneebrace.datasets import read_laxity_csv
-from kneebrace.errors import DataProblem, KneebraceDataError
+from kneebrace.datasets import LaxityData, load_default_laxity, read_laxity_csv
+from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
+from kneebrace.gait import normative_max_body_weight_kg
+from kneebrace.safety import SoftLimits
 
 Array = npt.NDArray[np.float64]
 
@@ -49,8 +53,8 @@ class SliderSpec:
 #: Every numeric setting, in GUI order. The range is the one the server enforces.
 SLIDERS: dict[str, SliderSpec] = {
     "priority_r": SliderSpec("AP-IE priority r", 0.0, 1.0, 0.05, ""),
-    "gamma_ap": SliderSpec("gamma AP", 0.0, 10.0, 0.1, "N/mm"),
-    "gamma_ie": SliderSpec("gamma IE", 0.0, 10.0, 0.1, "N/deg"),
+    "gamma_ap": SliderSpec("gamma AP", 0.0, 20.0, 0.1, "N/mm"),
+    "gamma_ie": SliderSpec("gamma IE", 0.0, 20.0, 0.1, "N/deg"),
     "slew_rate_n_per_s": SliderSpec("PAM slew rate", 80.0, 5120.0, 10.0, "N/s"),
     "f_max_n": SliderSpec("max PAM force", 1.0, 80.0, 1.0, "N"),
     "body_weight_kg": SliderSpec("body weight", 30.0, 200.0, 0.5, "kg"),
@@ -65,6 +69,10 @@ PLOT_DECIMATION = 10
 MAX_UPLOAD_BYTES = 1_000_000
 
 
+class SettingRefused(ValueError):
+    """A setting the session cannot apply; the message is shown to the clinician."""
+
+
 @dataclass(frozen=True)
 class PatientContext:
     """The patient a session simulates (from the profile store or the built-in demo).
@@ -74,14 +82,28 @@ class PatientContext:
     patient_code:
         Opaque code of the patient (never a name).
     body_weight_kg:
-        Body weight, kg, 30-200.
+        Body weight, kg (the profile allows 20-300; the dashboard runs 30-200 and within the
+        gait's operating range).
     settings:
         Saved controller settings, or the thesis defaults.
+    knee_side:
+        ``"right"`` (default: cadaver C926B_R) or ``"left"``; mirrors the 3D drawing.
+    soft_limits:
+        The profile's soft-limit table as the supervisor's :class:`SoftLimits`, or None.
+    soft_limit_rows:
+        The same table as profile rows (``app.schemas.SoftLimitRow`` dicts), saved back as is.
     """
 
     patient_code: str = "DEMO"
     body_weight_kg: float = DEFAULT_BODY_WEIGHT_KG
     settings: dict[str, Any] = field(default_factory=dict)
+    knee_side: KneeSide = "right"
+    soft_limits: SoftLimits | None = None
+    soft_limit_rows: tuple[dict[str, Any], ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.knee_side not in ("left", "right"):
+            raise ValueError(f"knee_side must be 'left' or 'right', got {self.knee_side!r}")
 
 
 @dataclass
@@ -117,32 +139,55 @@ class CycleRecovery:
 
 
 class DashboardSession:
-    """Settings + live stepper + history of one browser tab."""
+    """Settings + live engine + history of one browser tab."""
 
     def __init__(self, patient: PatientContext, *, owner: str = "") -> None:
         self.patient = patient
         self.owner = owner
         self._lock = threading.RLock()
+        self.messages: deque[str] = deque(maxlen=20)
+        #: The session's own errors (refused settings, failed saves, a stopped loop), shown
+        #: with the supervisor's fault log.
+        self.errors: deque[dict[str, Any]] = deque(maxlen=200)
+        self._archived_log: list[dict[str, Any]] = []
         saved = {k: v for k, v in patient.settings.items() if k in SLIDERS or k == "inverse_plant"}
-        self.control = ControlSettings(body_weight_kg=float(patient.body_weight_kg))
+        weight = float(np.clip(patient.body_weight_kg, *SETTING_RANGES["body_weight_kg"]))
+        limit = normative_max_body_weight_kg()
+        if weight > limit:
+            self._error(
+                "body_weight_refused",
+                f"profile body weight {patient.body_weight_kg:g} kg: the normative gait loads "
+                f"fit up to {limit:.1f} kg (thesis Sec. 3.7); running at {limit:.1f} kg",
+            )
+            weight = float(np.floor(limit * 10.0) / 10.0)
+        self.control = ControlSettings(body_weight_kg=weight)
         self.speed = 1.0
         self.magnification = 5.0
         self.paused = False
         self.deficient_ap: pd.DataFrame | None = None
         self.deficient_ie: pd.DataFrame | None = None
         self.laxity_files = {"ap": "acl_deficient_ap.csv", "ie": "acl_deficient_ie.csv"}
-        self.gait: reduced.GaitCycle | None = None
-        self.messages: deque[str] = deque(maxlen=20)
-        self.stepper: LiveStepper = build_stepper(self.control)
+        self.uploaded_gait: GaitCycle | None = None
+        self.engine = LiveEngine(
+            self.control, knee_side=patient.knee_side, soft_limits=patient.soft_limits
+        )
         for name, value in saved.items():
-            self.set_value(name, value)
+            try:
+                self.set_value(name, value)
+            except ValueError as error:
+                self._error("setting_refused", f"saved {name}: {error}")
         self._clear_history()
+
+    @property
+    def gait(self) -> str:
+        return self.engine.gait.name
 
     # ----------------------------------------------------------------- settings
     def set_value(self, name: str, raw: object) -> float | bool:
         """Validate and clamp one setting from the browser and apply it at the next sample.
 
-        Returns the value actually applied (the GUI writes it back to its control).
+        Returns the value actually applied (the GUI writes it back to its control). A value
+        that cannot be applied raises :class:`SettingRefused` (a ValueError) and changes nothing.
         """
         if name == "inverse_plant":
             if not isinstance(raw, bool):
@@ -169,8 +214,23 @@ class DashboardSession:
         return value
 
     def _configure(self, **changes: float | bool) -> None:
-        self.control = dataclasses.replace(self.control, **changes)  # type: ignore[arg-type]
-        self.stepper.configure(self.control)
+        new = dataclasses.replace(self.control, **changes)  # type: ignore[arg-type]
+        try:
+            self.engine.configure(new)
+        except (OperatingRangeError, KneebraceDataError) as error:
+            detail = str(error)
+            if "body_weight_kg" in changes:
+                detail = (
+                    f"body weight {changes['body_weight_kg']:g} kg refused (still "
+                    f"{self.control.body_weight_kg:g} kg): the gait loads would leave the "
+                    f"model's operating range (thesis Sec. 3.7). The normative gait's loads fit "
+                    f"up to {normative_max_body_weight_kg():.1f} kg."
+                )
+                self._error("setting_refused", f"{detail} ({error})")
+                raise SettingRefused(detail) from None
+            self._error("setting_refused", detail)
+            raise SettingRefused(detail) from None
+        self.control = new
 
     def settings_dict(self) -> dict[str, float | bool]:
         with self._lock:
@@ -186,17 +246,35 @@ class DashboardSession:
     def resume(self) -> None:
         self.paused = False
 
-    def reset(self) -> None:
-        """Back to t = 0 with no learned signal."""
+    def reset(self) -> bool:
+        """Back to t = 0: new controller, supervisor and PAMs, no learned signal.
+
+        Refused (False) while the supervisor holds a fault: a reset must not clear a fault
+        behind the clinician's back; :meth:`reset_fault` first.
+        """
         with self._lock:
-            self.stepper.reset()
+            if self.engine.supervisor.fault is not None:
+                self.messages.append("reset refused: clear the safety fault first")
+                return False
+            self._archived_log.extend(self._supervisor_log())
+            self.engine.reset()
             self._clear_history()
+            self.messages.append("simulation reset")
+            return True
 
     def reset_learning(self) -> None:
         """Forget the learned ILC signal; time and settings continue."""
         with self._lock:
-            self.stepper.reset_learning()
+            self.engine.reset_learning()
             self.messages.append("learning reset")
+
+    def reset_fault(self) -> bool:
+        """The clinician's fault reset (``SafetySupervisor.reset``); True if the fault cleared
+        (it clears only when the last sample's inputs were valid, ``docs/safety.md``)."""
+        with self._lock:
+            cleared = self.engine.reset_fault()
+            self.messages.append("fault cleared" if cleared else "fault not cleared")
+            return cleared
 
     def _clear_history(self) -> None:
         self._history: deque[StepBatch] = deque()
@@ -204,11 +282,32 @@ class DashboardSession:
         self.latest: StepBatch | None = None
         self.cycles: list[CycleRecovery] = []
 
+    # ------------------------------------------------------------------- safety
+    def _error(self, kind: str, detail: str) -> None:
+        engine = getattr(self, "engine", None)
+        time_s = engine.sample_index * engine.dt_s if engine is not None else 0.0
+        self.errors.append({"time_s": time_s, "kind": kind, "severity": "error", "detail": detail})
+
+    def record_error(self, kind: str, detail: str) -> None:
+        """Log an error of the dashboard around the session (failed save, stopped loop)."""
+        with self._lock:
+            self._error(kind, detail)
+
+    def _supervisor_log(self) -> list[dict[str, Any]]:
+        return [dict(e, source="supervisor") for e in self.engine.supervisor.fault_log()]
+
+    def fault_log(self) -> list[dict[str, Any]]:
+        """The supervisor's log (``SafetySupervisor.fault_log``, earlier runs of this session
+        first) followed by the session's own errors; JSON-safe dicts."""
+        with self._lock:
+            own = [dict(e, source="session") for e in self.errors]
+            return [*self._archived_log, *self._supervisor_log(), *own]
+
     # ------------------------------------------------------------------ stepping
     def advance(self, n_samples: int) -> StepBatch:
         """Step plant and controller ``n_samples`` samples (1 ms each) with the current settings."""
         with self._lock:
-            batch = self.stepper.step(n_samples)
+            batch = self.engine.step(n_samples)
             self.latest = batch
             self._history.append(batch)
             self._history_samples += len(batch)
@@ -253,7 +352,7 @@ class DashboardSession:
 
     def plot_data(self) -> dict[str, tuple[Array, ...]]:
         """uPlot data tuples (x first) for the four live plots."""
-        samples = 2 * self.stepper.cycle_samples
+        samples = 2 * self.engine.cycle_samples
         h = self.history(last_samples=samples)
         d = slice(None, None, PLOT_DECIMATION)
         t = h["time_s"][d]
@@ -275,16 +374,20 @@ class DashboardSession:
         with self._lock:
             latest = self.latest
             rec = self.recovery_table()
+            fault = self.engine.supervisor.fault
             state: dict[str, Any] = {
                 "patient_code": self.patient.patient_code,
+                "knee_side": self.patient.knee_side,
                 "paused": self.paused,
                 "time_s": float(latest.time_s[-1]) if latest is not None else 0.0,
                 "cycle": int(latest.cycle[-1]) if latest is not None else 0,
                 "settings": self.settings_dict(),
-                "gait": self.gait.name if self.gait is not None else "normative level walking",
+                "gait": self.gait,
                 "laxity_source": dict(self.laxity_files),
                 "latest_recovery": _finite_or_none(rec[-1]) if rec else None,
                 "forces": None,
+                "fault": None if fault is None else fault.as_dict(),
+                "soft_limits": list(self.patient.soft_limit_rows),
             }
             if latest is not None:
                 state["forces"] = {
@@ -299,8 +402,8 @@ class DashboardSession:
 
         The header decides AP (``flexion_deg,ap_force_n,ap_displacement_mm``) or IE
         (``flexion_deg,ie_torque_nmm,ie_rotation_deg``); checks are ``kneebrace.datasets``'s and
-        the refit is ``kneebrace.laxity``'s (against the intact knee). Returns the problems
-        found; on any problem nothing changes. The learned ILC signal is kept.
+        the refit is ``kneebrace.model.fit_knee_pair``'s (against the intact knee). Returns the
+        problems found; on any problem nothing changes. The learned ILC signal is kept.
         """
         problems = _size_problem(file_name, content)
         if problems:
@@ -311,11 +414,20 @@ class DashboardSession:
             table = read_laxity_csv(content, file_name=file_name, dof=dof)
             ap = table if dof == "ap" else self.deficient_ap
             ie = table if dof == "ie" else self.deficient_ie
+            default = load_default_laxity("deficient")
+            data = LaxityData(
+                name=f"uploaded ({file_name})",
+                ap=ap if ap is not None else default.ap,
+                ie=ie if ie is not None else default.ie,
+            )
             with self._lock:
-                self._rebuild(deficient_ap=ap, deficient_ie=ie, gait=self.gait)
+                self.engine.set_plant(data)
         except KneebraceDataError as error:
             return error.problems
+        except (OperatingRangeError, ValueError, RuntimeError) as error:
+            return [DataProblem(f"cannot fit this knee: {error}", file=file_name)]
         with self._lock:
+            self.deficient_ap, self.deficient_ie = ap, ie
             self.laxity_files[dof] = file_name
             self.messages.append(f"deficient {dof.upper()} laxity from {file_name}")
         return []
@@ -326,37 +438,32 @@ class DashboardSession:
         if problems:
             return problems
         try:
-            gait = reduced.read_gait_cycle(
+            gait = uploaded_cycle(
                 content, file_name=file_name, body_weight_kg=self.control.body_weight_kg
             )
+            with self._lock:
+                self.engine.set_gait(gait)
         except KneebraceDataError as error:
             return error.problems
+        except (OperatingRangeError, ValueError) as error:
+            return [DataProblem(str(error), file=file_name)]
         with self._lock:
-            self._rebuild(deficient_ap=self.deficient_ap, deficient_ie=self.deficient_ie, gait=gait)
+            self.uploaded_gait = gait
             self.messages.append(f"gait from {file_name}")
         return []
 
-    def use_default_gait(self) -> None:
-        with self._lock:
-            self._rebuild(deficient_ap=self.deficient_ap, deficient_ie=self.deficient_ie, gait=None)
+    def use_uploaded_gait(self) -> list[DataProblem]:
+        """Back to the last uploaded gait (re-read at the current body weight)."""
+        if self.uploaded_gait is None:
+            return [DataProblem("upload a gait CSV first")]
+        gait = self.uploaded_gait
+        assert gait.source is not None
+        return self.upload_gait(gait.name, gait.source)
 
-    def _rebuild(
-        self,
-        *,
-        deficient_ap: pd.DataFrame | None,
-        deficient_ie: pd.DataFrame | None,
-        gait: reduced.GaitCycle | None,
-    ) -> None:
-        old = self.stepper
-        new = build_stepper(
-            self.control, deficient_ap=deficient_ap, deficient_ie=deficient_ie, gait=gait
-        )
-        if new.cycle_samples == old.cycle_samples:
-            _carry_learning(old, new)
-        else:
-            self._clear_history()
-        self.stepper = new
-        self.deficient_ap, self.deficient_ie, self.gait = deficient_ap, deficient_ie, gait
+    def use_default_gait(self) -> None:
+        """Back to the normative gait (at the current body weight, which always fits it)."""
+        with self._lock:
+            self.engine.set_gait(normative_cycle(self.control.body_weight_kg))
 
     # -------------------------------------------------------------------- output
     def profile_settings(self) -> dict[str, float | bool]:
@@ -376,21 +483,12 @@ class DashboardSession:
     def summary(self) -> dict[str, Any]:
         state = self.state_dict()
         state["recovery_per_cycle"] = [_finite_or_none(r) for r in self.recovery_table()]
-        state["equations"] = "recovery: thesis Eq. 5.1; controller: Eq. 4.1-4.5, Appendix E"
+        state["equations"] = (
+            "recovery: thesis Eq. 5.1; controller: kneebrace.control.controller.ThesisController "
+            "(Eq. 4.1-4.5, Appendix E); every force through kneebrace.safety.SafetySupervisor"
+        )
+        state["fault_log"] = self.fault_log()
         return state
-
-
-def _carry_learning(old: LiveStepper, new: LiveStepper) -> None:
-    """Keep the learned ILC signal and the time when the plant is rebuilt."""
-    old_controller = getattr(old, "controller", None)
-    new_controller = getattr(new, "controller", None)
-    if old_controller is not None and new_controller is not None:
-        new_controller.u_ap_n[:] = old_controller.u_ap_n
-        new_controller.u_ie_n[:] = old_controller.u_ie_n
-        new_controller.f_medial_n = old_controller.f_medial_n
-        new_controller.f_lateral_n = old_controller.f_lateral_n
-    if hasattr(old, "sample_index") and hasattr(new, "sample_index"):
-        new.sample_index = old.sample_index
 
 
 def _size_problem(file_name: str, content: bytes) -> list[DataProblem]:

@@ -4,8 +4,10 @@ Everything is built on the client's own handles (``client.scene``, ``client.gui`
 never sees another tab's patient. Handlers only call session methods; values written back to the
 controls are the clamped values the server applied.
 
-Scene frame (viser units are metres): origin at the joint centre, +x anterior, +y lateral (left
-knee), +z superior; the same frame as :class:`app.dashboard.reduced.StraightPullBrace`.
+Scene frame (viser units are metres): the ``body`` frame of :mod:`kneebrace.geometry`, origin at
+the joint centre, +x anterior, +y towards the subject's left, +z proximal. The tibia pose and the
+PAM lines come from the session's :class:`~kneebrace.geometry.BraceGeometry` (the one the plant
+uses), mirrored for a left knee by the geometry itself.
 """
 
 from __future__ import annotations
@@ -22,8 +24,8 @@ import viser
 import viser.transforms as vtf
 import viser.uplot as uplot
 
-from app.dashboard.engine import LiveStepper
-from app.dashboard.session import SLIDERS, DashboardSession
+from app.dashboard.engine import NORMATIVE_GAIT_NAME, LiveEngine
+from app.dashboard.session import SLIDERS, DashboardSession, SettingRefused
 from kneebrace.errors import DataProblem
 
 
@@ -59,11 +61,11 @@ def force_colour(force_n: float, f_max_n: float) -> tuple[int, int, int]:
 
 
 def pose_for_scene(
-    stepper: LiveStepper, flexion_deg: float, ap_mm: float, ie_deg: float, magnification: float
+    engine: LiveEngine, flexion_deg: float, ap_mm: float, ie_deg: float, magnification: float
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """(wxyz, position in m) of the tibia from the brace geometry's own pose (flexion about the
     medio-lateral axis, AP along the flexed tibia, IE about its long axis), AP and IE magnified."""
-    rotation, origin_mm = stepper.tibia_pose(
+    rotation, origin_mm = engine.tibia_pose(
         flexion_deg, ap_mm * magnification, ie_deg * magnification
     )
     wxyz = vtf.SO3.from_matrix(np.asarray(rotation)).wxyz
@@ -108,7 +110,7 @@ class DashboardView:
         scene.add_mesh_simple("/knee/femur", femur_v, femur_f, color=(225, 215, 190))
         self.tibia = scene.add_frame("/knee/tibia", show_axes=False)
         scene.add_mesh_simple("/knee/tibia/bone", tibia_v, tibia_f, color=(225, 215, 190))
-        medial, _ = self.session.stepper.pam_endpoints_mm(0.0, 0.0, 0.0)
+        medial, _ = self.session.engine.pam_endpoints_mm(0.0, 0.0, 0.0)
         thigh_z, shank_z = float(medial[0, 2]) * MM, float(medial[1, 2]) * MM
         scene.add_box(
             "/knee/tibia/cuff",
@@ -141,11 +143,12 @@ class DashboardView:
         s = self.session
         settings = s.settings_dict()
         self.status = gui.add_markdown("starting ...")
+        self.notice = gui.add_markdown("")
         self.sliders: dict[str, Any] = {}
         with gui.add_folder("Run"):
             self.pause_button = gui.add_button("Pause")
             self.pause_button.on_click(lambda _: self._toggle_pause())
-            gui.add_button("Reset simulation").on_click(lambda _: s.reset())
+            gui.add_button("Reset simulation").on_click(lambda _: self._reset())
             for name in ("speed", "magnification"):
                 self._add_slider(name, settings[name])
         with gui.add_folder("Controller"):
@@ -158,6 +161,9 @@ class DashboardView:
                 self.session.set_value("inverse_plant", bool(self.inverse_plant.value))
 
             gui.add_button("Reset learning").on_click(lambda _: s.reset_learning())
+        with gui.add_folder("Safety"):
+            self.fault_text = gui.add_markdown("no fault")
+            gui.add_button("Reset fault").on_click(lambda _: self._reset_fault())
         with gui.add_folder("Patient"):
             self.patient_dropdown = gui.add_dropdown(
                 "patient", patients, initial_value=s.patient.patient_code
@@ -171,8 +177,8 @@ class DashboardView:
             laxity.on_upload(lambda _: self._upload(s.upload_laxity, laxity.value))
             self.gait = gui.add_dropdown(
                 "gait",
-                ("normative level walking", "uploaded"),
-                initial_value="normative level walking",
+                (NORMATIVE_GAIT_NAME, "uploaded"),
+                initial_value=NORMATIVE_GAIT_NAME,
             )
             self.gait.on_update(lambda _: self._choose_gait())
             gait_upload = gui.add_upload_button("Upload gait CSV", mime_type="text/csv")
@@ -233,12 +239,31 @@ class DashboardView:
         def _(_: Any) -> None:
             try:
                 applied = self.session.set_value(name, handle.value)
+            except SettingRefused as refused:
+                self.notice.content = f"**Not applied:** {refused}"
+                applied = self.session.settings_dict()[name]
             except ValueError:
                 applied = self.session.settings_dict()[name]
             if applied != handle.value:
                 handle.value = applied  # type: ignore[misc]
 
     # ---------------------------------------------------------------- handlers
+    def _reset(self) -> None:
+        if self.session.reset():
+            self.notice.content = ""
+        else:
+            self.notice.content = "**Reset refused:** clear the safety fault first (Reset fault)."
+
+    def _reset_fault(self) -> None:
+        if self.session.reset_fault():
+            self.notice.content = "Safety supervisor: no fault latched (cleared)."
+        else:
+            self.notice.content = (
+                "**Fault not cleared:** the supervisor clears it only once the sensor data and "
+                "commands of the last sample are valid again."
+            )
+        self._render_faults()
+
     def _toggle_pause(self) -> None:
         if self.session.paused:
             self.session.resume()
@@ -259,11 +284,16 @@ class DashboardView:
                 self.gait.value = "uploaded"  # type: ignore[misc]
 
     def _choose_gait(self) -> None:
-        if self.gait.value == "normative level walking":
-            self.session.use_default_gait()
-        elif self.session.gait is None:
-            self.upload_status.content = "Upload a gait CSV first."
-            self.gait.value = "normative level walking"  # type: ignore[misc]
+        if self.gait.value == NORMATIVE_GAIT_NAME:
+            if self.session.gait != NORMATIVE_GAIT_NAME:
+                self.session.use_default_gait()
+            return
+        if self.session.gait != NORMATIVE_GAIT_NAME:
+            return  # the upload that set this value is running
+        problems = self.session.use_uploaded_gait()
+        if problems:
+            self.upload_status.content = problems_markdown(problems)
+            self.gait.value = NORMATIVE_GAIT_NAME  # type: ignore[misc]
 
     def _save(self) -> None:
         if self.on_save is None:
@@ -288,21 +318,21 @@ class DashboardView:
         mag = s.magnification
         with self.client.atomic():
             self.tibia.wxyz, self.tibia.position = pose_for_scene(
-                s.stepper,
+                s.engine,
                 flexion,
                 float(batch.braced_ap_mm[-1]),
                 float(batch.braced_ie_deg[-1]),
                 mag,
             )
             self.ghost.wxyz, self.ghost.position = pose_for_scene(
-                s.stepper,
+                s.engine,
                 flexion,
                 float(batch.intact_ap_mm[-1]),
                 float(batch.intact_ie_deg[-1]),
                 mag,
             )
             # PAMs from the geometry the physics uses, at the drawn (magnified) pose.
-            medial, lateral = s.stepper.pam_endpoints_mm(
+            medial, lateral = s.engine.pam_endpoints_mm(
                 flexion, float(batch.braced_ap_mm[-1]) * mag, float(batch.braced_ie_deg[-1]) * mag
             )
             f_max = s.control.f_max_n
@@ -333,12 +363,31 @@ class DashboardView:
             else "after the first cycle"
         )
         forces = state["forces"] or {"f_medial_n": 0.0, "f_lateral_n": 0.0}
+        fault = state["fault"]
+        fault_text = f"  \n**SAFETY FAULT** {fault['kind']}: PAMs ramped to 0 N" if fault else ""
+        if self._pushes % (10 * PLOT_EVERY) == 0 or fault is not None:
+            self._render_faults()
         self.status.content = (
             f"**{state['patient_code']}** · t = {state['time_s']:.1f} s · cycle {state['cycle']}"
             f"{' · paused' if state['paused'] else ''}  \n"
             f"recovery (Eq. 5.1): {rec_text}  \n"
             f"PAM medial {forces['f_medial_n']:.1f} N, lateral {forces['f_lateral_n']:.1f} N"
+            f"{fault_text}"
         )
+
+    def _render_faults(self) -> None:
+        s = self.session
+        fault = s.engine.supervisor.fault
+        head = (
+            f"**Fault latched:** {fault.kind} at t = {fault.time_s:.3f} s ({fault.detail})"
+            if fault is not None
+            else "No fault latched."
+        )
+        events = [e for e in s.fault_log() if e["severity"] in ("fault", "error", "info")][-6:]
+        lines = [f"- {e['time_s']:.2f} s {e['kind']}: {e['detail']}" for e in events]
+        text = head + ("\n" + "\n".join(lines) if lines else "")
+        if text != self.fault_text.content:
+            self.fault_text.content = text
 
 
 def _fmt(value: float | None) -> str:

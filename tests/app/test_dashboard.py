@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import io
 import json
 import socket
@@ -15,12 +16,9 @@ from pathlib import Path
 import msgspec
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from app.dashboard.loop import SessionLoop
-from app.dashboard.reduced import saturation_handler
-from app.dashboard.session import SLIDERS, DashboardSession, PatientContext
+from app.dashboard.session import SLIDERS, DashboardSession, PatientContext, SettingRefused
 from tests.utils import assert_close
 
 REPO = Path(__file__).resolve().parents[2]
@@ -28,34 +26,6 @@ REPO = Path(__file__).resolve().parents[2]
 
 def _session(**settings: float | bool) -> DashboardSession:
     return DashboardSession(PatientContext(settings=dict(settings)))
-
-
-# ------------------------------------------------------------------ saturation handler
-forces = st.floats(-200.0, 300.0, allow_nan=False)
-
-
-@settings(max_examples=200, deadline=None)
-@given(m=forces, lat=forces, r=st.floats(0.0, 1.0), f_max=st.floats(1.0, 80.0))
-def test_saturation_outputs_stay_in_range_and_pass_feasible_commands(
-    m: float, lat: float, r: float, f_max: float
-) -> None:
-    out_m, out_l = saturation_handler(np.array([m]), np.array([lat]), r, 0.0, f_max)
-    assert 0.0 <= out_m[0] <= f_max and 0.0 <= out_l[0] <= f_max
-    if 0.0 <= m <= f_max and 0.0 <= lat <= f_max:
-        assert_close([out_m[0], out_l[0]], [m, lat])
-
-
-@settings(max_examples=200, deadline=None)
-@given(m=forces, lat=forces, f_max=st.floats(1.0, 80.0))
-def test_saturation_keeps_average_at_r1_and_difference_at_r0_when_possible(
-    m: float, lat: float, f_max: float
-) -> None:
-    ap_m, ap_l = saturation_handler(np.array([m]), np.array([lat]), 1.0, 0.0, f_max)
-    if 0.0 <= (m + lat) / 2 <= f_max:
-        assert_close((ap_m + ap_l) / 2, (m + lat) / 2, atol=1e-9)
-    ie_m, ie_l = saturation_handler(np.array([m]), np.array([lat]), 0.0, 0.0, f_max)
-    if abs(m - lat) <= f_max:
-        assert_close(ie_m - ie_l, m - lat, atol=1e-9)
 
 
 # ------------------------------------------------------------------------- settings
@@ -79,7 +49,8 @@ def test_browser_values_are_clamped_and_validated() -> None:
 
 def test_saved_profile_settings_are_applied_clamped() -> None:
     session = _session(gamma_ap=25.0, priority_r=0.25, inverse_plant=False)
-    assert session.control.gamma_ap == 10.0
+    assert session.control.gamma_ap == 20.0
+    assert session.engine.controller.settings.gamma_ap_n_per_mm == 20.0
     assert session.control.priority_r == 0.25
     assert session.control.inverse_plant is False
 
@@ -110,28 +81,231 @@ def test_gain_controls_learning_and_reset_learning_forgets() -> None:
     assert frozen.latest is not None
     assert_close(frozen.latest.f_medial_n, 0.0)
     assert_close(frozen.latest.braced_ap_mm, frozen.latest.deficient_ap_mm, atol=1e-6)
-    controller = learning.stepper.controller  # type: ignore[attr-defined]
-    assert np.abs(controller.u_ap_n).max() > 1.0
-    learned = controller.u_ap_n.copy()
+    assert_close(frozen.engine.controller.ilc_ap.learned_signal, 0.0)
+    controller = learning.engine.controller
+    assert np.abs(controller.ilc_ap.learned_signal).max() > 1.0
+    learned = controller.ilc_ap.learned_signal.copy()
     learning.set_value("gamma_ap", 2.0)  # a setting change keeps the learned signal
-    assert_close(learning.stepper.controller.u_ap_n, learned)  # type: ignore[attr-defined]
+    assert learning.engine.controller is controller and controller.ilc_ap.gamma == 2.0
+    assert_close(controller.ilc_ap.learned_signal, learned)
     learning.reset_learning()
-    assert_close(learning.stepper.controller.u_ap_n, 0.0)  # type: ignore[attr-defined]
+    assert_close(controller.ilc_ap.learned_signal, 0.0)
+    # The ILC's iteration stays one gait cycle: its phase follows the gait after the reset.
+    assert controller.ilc_ap.phase == controller.ilc_ie.phase == learning.engine.phase != 0
+
+
+def test_session_steps_exactly_like_kneebrace_simulate() -> None:
+    # Same plant, gait, controller, supervisor and PAMs as kneebrace.simulation.simulate at the
+    # thesis's ideal-actuator setting (the supervisor's 5120 N/s ceiling).
+    from kneebrace.control.controller import ControllerSettings
+    from kneebrace.gait import normative_gait
+    from kneebrace.model import default_plant
+    from kneebrace.simulation import simulate
+
+    session = _session(slew_rate_n_per_s=5120.0)
+    batch = session.advance(2201)
+    plant, geometry = default_plant()
+    result = simulate(
+        plant=plant,
+        geometry=geometry,
+        gait=normative_gait(duration_s=2.2),
+        flexion="gait",
+        settings=ControllerSettings(anti_windup=True),
+        with_oracle=False,
+    )
+    series = result.series
+    first = slice(0, session.engine.cycle_samples)  # bit-identical gait samples
+    assert_close(batch.braced_ap_mm[first], series["braced_ap_mm"].to_numpy()[first], atol=1e-9)
+    assert_close(batch.braced_ie_deg[first], series["braced_ie_deg"].to_numpy()[first], atol=1e-9)
+    assert_close(batch.f_medial_n[first], series["medial_n"].to_numpy()[first], atol=1e-9)
+    assert_close(batch.f_lateral_n[first], series["lateral_n"].to_numpy()[first], atol=1e-9)
+    # The next cycle repeats the first cycle's loads, equal to the long profile's to ~1e-12; the
+    # Appendix E state machine switches on some of those, hence the looser bound.
+    assert_close(batch.braced_ap_mm, series["braced_ap_mm"].to_numpy(), atol=0.02)
+    assert_close(batch.intact_ap_mm, series["intact_ap_mm"].to_numpy(), atol=1e-9)
 
 
 def test_learning_raises_ap_recovery_over_cycles() -> None:
-    session = _session()
-    cycle_samples = session.stepper.cycle_samples
-    for _ in range(5):
-        session.advance(cycle_samples)
-    session.advance(1)
-    table = session.recovery_table()
+    learning, fixed = _session(), _session(gamma_ap=0.0, gamma_ie=0.0)
+    cycle_samples = learning.engine.cycle_samples
+    for session in (learning, fixed):
+        for _ in range(5):
+            session.advance(cycle_samples)
+        session.advance(1)
+    table = learning.recovery_table()
+    baseline = fixed.recovery_table()
     assert [row["cycle"] for row in table] == [0, 1, 2, 3, 4]
-    assert table[-1]["ap_recovery_pct"] > table[0]["ap_recovery_pct"] + 20.0
-    state = session.state_dict()
+    ap = [row["ap_recovery_pct"] for row in table]
+    # The inverse plant alone gives a fixed recovery every cycle; the ILC adds to it (Eq. 4.3).
+    assert_close([row["ap_recovery_pct"] for row in baseline[1:]], baseline[1]["ap_recovery_pct"])
+    assert all(b > a for a, b in zip(ap, ap[1:], strict=False))
+    assert ap[-1] > baseline[-1]["ap_recovery_pct"] + 10.0
+    state = learning.state_dict()
     assert state["cycle"] == 5
     assert state["latest_recovery"]["cycle"] == 4
     json.dumps(state)
+
+
+# --------------------------------------------------------------------------- safety
+def test_every_force_of_the_session_passes_the_supervisor(monkeypatch: pytest.MonkeyPatch) -> None:
+    from kneebrace.safety import UnsupervisedCommandError
+
+    session = _session()
+    supervisor = session.engine.supervisor
+    sealed: list[tuple[float, float]] = []
+    original = supervisor.step
+
+    def recording(medial: object, lateral: object, measurement: object) -> object:
+        command = original(medial, lateral, measurement)  # type: ignore[arg-type]
+        sealed.append((command.medial_n, command.lateral_n))
+        return command
+
+    monkeypatch.setattr(supervisor, "step", recording)
+    batch = session.advance(300)
+    assert supervisor.sample_count == 300 == len(sealed)
+    # With the thesis's ideal-range PAMs the delivered force is the supervised one.
+    assert_close(np.array(sealed), np.column_stack([batch.f_medial_n, batch.f_lateral_n]))
+    assert batch.f_medial_n.max() > 1.0  # the controller is actually pulling
+
+    # A supervisor that hands raw numbers on (a bypass) is refused before any PAM moves.
+    monkeypatch.setattr(supervisor, "step", lambda m, lat, meas: (m, lat))
+    with pytest.raises(UnsupervisedCommandError):
+        session.advance(1)
+
+
+def _nan_sensor(sequence: int, ap_mm: float, ie_deg: float) -> tuple[float, float]:
+    return float("nan"), ie_deg
+
+
+def test_nan_sensor_latches_a_fault_ramps_to_zero_and_needs_a_valid_reset() -> None:
+    from kneebrace.simulation import _perfect_sensor
+
+    session = _session()
+    before = session.advance(500)
+    assert max(before.f_medial_n.max(), before.f_lateral_n.max()) > 1.0
+    session.engine.loop.sensor = _nan_sensor
+    batch = session.advance(200)  # 1280 N/s ramp: 80 N reach 0 within 62.5 ms
+    assert_close(batch.f_medial_n[-100:], 0.0)
+    assert_close(batch.f_lateral_n[-100:], 0.0)
+    state = session.state_dict()
+    assert state["fault"]["kind"] == "non_finite_measurement"
+    kinds = [e["kind"] for e in session.fault_log() if e["severity"] == "fault"]
+    assert kinds == ["non_finite_measurement"]  # logged once, not every sample
+    json.dumps(session.fault_log(), allow_nan=False)
+    assert not session.reset()  # a simulation reset must not clear the fault
+    assert not session.reset_fault()  # the sensor still gives NaN
+    session.engine.loop.sensor = _perfect_sensor
+    session.advance(1)
+    assert session.reset_fault()
+    assert session.state_dict()["fault"] is None
+    after = session.advance(600)
+    assert max(after.f_medial_n.max(), after.f_lateral_n.max()) > 1.0  # the brace pulls again
+    assert session.reset() and session.engine.supervisor.fault_log() == []
+    assert any(e["kind"] == "non_finite_measurement" for e in session.fault_log())  # archived
+
+
+def test_profile_soft_limits_reach_the_supervisor_and_restrain() -> None:
+    from app.dashboard.manager import patient_from_profile
+
+    rows = [{"flexion_deg": 0.0, "max_anterior_ap_mm": 0.0, "max_internal_ie_deg": None}]
+    profile = {
+        "profile": {
+            "knee_side": "left",
+            "body_weight_kg": 70.0,
+            "controller": {"r": 0.5, "gamma_ap": 0.0, "gamma_ie": 0.0, "soft_limits": rows},
+        }
+    }
+    patient = patient_from_profile("P-1", profile)
+    limited = DashboardSession(patient)
+    limits = limited.engine.supervisor.limits
+    assert limits.soft_limits is not None and limits.soft_limits.max_ap_mm_at(45.0) == 0.0
+    assert limited.control.priority_r == 0.5 and limited.control.body_weight_kg == 70.0
+    assert limited.engine.geometry.knee_side == "left"
+    free = DashboardSession(patient_from_profile("P-1", {"profile": {"body_weight_kg": 70.0}}))
+    for session in (limited, free):
+        session.set_value("inverse_plant", False)
+        session.set_value("gamma_ap", 0.0)
+        session.set_value("gamma_ie", 0.0)
+    a, b = limited.advance(1100), free.advance(1100)
+    assert_close(b.f_medial_n, 0.0)  # no controller force at all without the limit
+    # Past the 0 mm anterior limit the supervisor adds posterior pull on both PAMs (Sec. 2.4.2).
+    assert a.f_medial_n.max() > 5.0
+    assert np.mean(a.braced_ap_mm) < np.mean(b.braced_ap_mm) - 0.5
+
+
+def test_too_heavy_body_weight_is_refused_with_the_largest_normative_weight() -> None:
+    from kneebrace.gait import normative_max_body_weight_kg
+
+    session = _session()
+    gait = session.engine.gait
+    with pytest.raises(SettingRefused, match=f"{normative_max_body_weight_kg():.1f} kg"):
+        session.set_value("body_weight_kg", 95.0)
+    assert session.control.body_weight_kg == 87.5
+    assert session.engine.gait is gait
+    assert session.fault_log()[-1]["kind"] == "setting_refused"
+    assert session.set_value("body_weight_kg", 60.0) == 60.0  # lighter is fine: loads rescale
+    assert_close(session.engine.gait.ap_force_n.min(), gait.ap_force_n.min() * 60.0 / 87.5)
+    heavy = DashboardSession(PatientContext(body_weight_kg=120.0))  # a profile: runs, says why
+    assert heavy.control.body_weight_kg <= normative_max_body_weight_kg()
+    assert heavy.fault_log()[0]["kind"] == "body_weight_refused"
+
+
+def test_slider_ranges_fit_the_engine_and_the_profile_schema() -> None:
+    from app.schemas import ControllerSettings as ProfileSettings
+    from app.schemas import ProfileData
+    from kneebrace.control.controller import ControllerSettings
+    from kneebrace.safety import SafetyLimits
+
+    for end in ("low", "high"):
+        v = {name: getattr(SLIDERS[name], end) for name in SLIDERS}
+        ControllerSettings(
+            priority_r=v["priority_r"],
+            gamma_ap_n_per_mm=v["gamma_ap"],
+            gamma_ie_n_per_deg=v["gamma_ie"],
+            f_max_n=v["f_max_n"],
+        )
+        SafetyLimits(
+            f_max_n=v["f_max_n"],
+            rise_rate_n_per_s=v["slew_rate_n_per_s"],
+            fall_rate_n_per_s=v["slew_rate_n_per_s"],
+            fault_ramp_rate_n_per_s=min(1280.0, v["slew_rate_n_per_s"]),
+        )
+        ProfileSettings(
+            r=v["priority_r"],
+            gamma_ap=v["gamma_ap"],
+            gamma_ie=v["gamma_ie"],
+            f_max_n=v["f_max_n"],
+            slew_rate_n_per_s=v["slew_rate_n_per_s"],
+        )
+        ProfileData(body_weight_kg=v["body_weight_kg"])
+
+
+def test_slew_setting_limits_the_force_rate_from_the_next_sample() -> None:
+    slow, fast = _session(), _session()
+    for session in (slow, fast):
+        session.advance(200)
+    assert slow.latest is not None
+    previous = (slow.latest.f_medial_n[-1], slow.latest.f_lateral_n[-1])
+    slow.set_value("slew_rate_n_per_s", 80.0)
+    a, b = slow.advance(1100), fast.advance(1100)
+    for start, forces in zip(previous, (a.f_medial_n, a.f_lateral_n), strict=True):
+        assert np.max(np.abs(np.diff(np.concatenate([[start], forces])))) <= 0.08 + 1e-9
+    steps_fast = np.abs(np.diff(b.f_medial_n)).max(initial=0.0)
+    assert steps_fast > 0.5  # the default 1280 N/s lets the controller move faster
+
+
+def test_drawing_mirrors_a_left_knee_and_rotates_internally_about_the_long_axis() -> None:
+    right = _session().engine
+    left = DashboardSession(PatientContext(knee_side="left")).engine
+    # Body frame y points to the subject's left: medial for a right knee, lateral for a left.
+    (femur_r, _), _ = right.pam_endpoints_mm(0.0, 0.0, 0.0)
+    (femur_l, _), _ = left.pam_endpoints_mm(0.0, 0.0, 0.0)
+    assert femur_r[1] > 0 > femur_l[1]
+    # Internal rotation turns the tibia's anterior surface towards medial (kneebrace.geometry).
+    rot_r, _ = right.tibia_pose(0.0, 0.0, 10.0)
+    rot_l, _ = left.tibia_pose(0.0, 0.0, 10.0)
+    assert_close(rot_r[:, 0], [np.cos(np.radians(10)), np.sin(np.radians(10)), 0.0])
+    assert_close(rot_l[:, 0], [np.cos(np.radians(10)), -np.sin(np.radians(10)), 0.0])
 
 
 # -------------------------------------------------------------------------- uploads
@@ -148,7 +322,7 @@ GOOD_LAXITY = b"""flexion_deg,ap_force_n,ap_displacement_mm
 def test_invalid_laxity_upload_is_refused_with_row_and_column_and_changes_nothing() -> None:
     session = _session()
     session.advance(100)
-    stepper = session.stepper
+    plant = session.engine.plant
     before = session.state_dict()
     bad = GOOD_LAXITY.replace(b"90,0,13", b"90,zero,13").replace(b"0,100,9", b"0,900,9")
     problems = session.upload_laxity("mine.csv", bad)
@@ -156,7 +330,7 @@ def test_invalid_laxity_upload_is_refused_with_row_and_column_and_changes_nothin
     assert (5, "ap_force_n") in where  # the non-number
     assert (3, "ap_force_n") in where  # 900 N is outside the operating range
     assert all(p.file == "mine.csv" for p in problems)
-    assert session.stepper is stepper
+    assert session.engine.plant is plant and session.engine.loop.plant is plant
     assert session.state_dict()["laxity_source"] == before["laxity_source"]
     assert session.upload_laxity("x.csv", b"a,b\n1,2\n")
     assert session.upload_laxity("big.csv", b"0" * 2_000_000)[0].reason.startswith("file larger")
@@ -166,13 +340,14 @@ def test_valid_laxity_upload_changes_the_deficient_knee_and_keeps_learning() -> 
     session = _session()
     for _ in range(40):
         session.advance(33)
-    learned = session.stepper.controller.u_ap_n.copy()  # type: ignore[attr-defined]
+    learned = session.engine.controller.ilc_ap.learned_signal.copy()
     assert session.upload_laxity("mine.csv", GOOD_LAXITY) == []
     assert session.state_dict()["laxity_source"]["ap"] == "mine.csv"
-    assert_close(session.stepper.controller.u_ap_n, learned)  # type: ignore[attr-defined]
+    assert_close(session.engine.controller.ilc_ap.learned_signal, learned)
+    assert session.engine.loop.plant is session.engine.plant  # the loop runs the new knee
     # The refitted curve is what the plant now uses; the upload says 100 N -> 9 mm at 0 deg,
     # the cadaver deficient knee 6.6 mm at 72.7 N (data README).
-    knee = session.stepper.plant.deficient  # type: ignore[attr-defined]
+    knee = session.engine.plant.deficient
     assert_close(knee.ap_displacement_mm(100.0, 0.0), 9.0, atol=0.5)
     assert_close(knee.ap_displacement_mm(100.0, 90.0), 30.0, atol=1.0)
 
@@ -220,12 +395,12 @@ def test_loop_thread_runs_and_stops() -> None:
 
 def test_export_report_contains_csv_png_and_json() -> None:
     session = _session()
-    session.advance(session.stepper.cycle_samples + 5)
+    session.advance(session.engine.cycle_samples + 5)
     with zipfile.ZipFile(io.BytesIO(session.export_report())) as archive:
         assert sorted(archive.namelist()) == ["plots.png", "summary.json", "timeseries.csv"]
         csv_text = archive.read("timeseries.csv").decode()
         assert csv_text.splitlines()[0].startswith("time_s,cycle,flexion_deg")
-        assert len(csv_text.splitlines()) == session.stepper.cycle_samples + 6
+        assert len(csv_text.splitlines()) == session.engine.cycle_samples + 6
         assert archive.read("plots.png")[:8] == b"\x89PNG\r\n\x1a\n"
         summary = json.loads(archive.read("summary.json"))
         assert summary["recovery_per_cycle"][0]["cycle"] == 0
@@ -245,7 +420,7 @@ def test_meshes_are_reproducible_from_the_script(tmp_path: Path) -> None:
 def test_pam_lines_are_drawn_from_the_physics_geometry() -> None:
     from kneebrace.geometry import brace_loads
 
-    stepper = _session().stepper
+    stepper = _session().engine
     (femur0, tibia0), _ = stepper.pam_endpoints_mm(0.0, 0.0, 0.0)
     (femur5, tibia5), _ = stepper.pam_endpoints_mm(0.0, 5.0, 0.0)
     assert_close(femur5, femur0)  # femur ends are fixed
@@ -254,7 +429,8 @@ def test_pam_lines_are_drawn_from_the_physics_geometry() -> None:
     assert_close(origin, [5.0, 0.0, 0.0])
     assert_close(rotation, np.eye(3), atol=1e-12)
     # The same geometry object drives the plant: equal pulls are posterior and torque-free.
-    ap, ie = brace_loads(stepper.geometry, 30.0, 0.0, 0.0, 20.0, 20.0)  # type: ignore[attr-defined]
+    assert stepper.loop.geometry is stepper.geometry
+    ap, ie = brace_loads(stepper.geometry, 30.0, 0.0, 0.0, 20.0, 20.0)
     assert float(ap) < 0 and abs(float(ie)) < 1e-9
 
 
@@ -378,3 +554,51 @@ def test_viser_page_needs_a_session(served_app) -> None:
     assert page.status_code == 200 and b'<div id="root">' in page.content
     sessions = httpx.get(f"http://127.0.0.1:{port}/api/dashboard/sessions")
     assert sessions.status_code == 401
+
+
+def test_rest_fault_log_shows_a_fault_injected_in_a_live_session(served_app) -> None:
+    import httpx
+    import viser
+    import websockets
+
+    port, origin, manager = served_app
+    base = f"http://127.0.0.1:{port}"
+    cookies = {"kb": "ok"}
+
+    async def scenario() -> list[dict[str, object]]:
+        async with websockets.connect(
+            f"ws://127.0.0.1:{port}/viser",
+            additional_headers={"Origin": origin, "Cookie": "kb=ok"},
+            subprotocols=[websockets.Subprotocol(f"viser-v{viser.__version__}")],
+            max_size=None,
+        ) as ws:
+            await ws.send(msgspec.msgpack.encode(_camera_message()))
+            async with httpx.AsyncClient(base_url=base, cookies=cookies) as http:
+                sessions: list[dict[str, object]] = []
+                for _ in range(200):
+                    with contextlib.suppress(asyncio.TimeoutError):
+                        await asyncio.wait_for(ws.recv(), 0.05)
+                    sessions = (await http.get("/api/dashboard/sessions")).json()
+                    if sessions:
+                        break
+                session_id = str(sessions[-1]["session_id"])
+                session = manager.session_for(FakePrincipal(1, "alice"), session_id)
+                assert session is not None
+                session.engine.loop.sensor = _nan_sensor
+                for _ in range(200):
+                    with contextlib.suppress(asyncio.TimeoutError):
+                        await asyncio.wait_for(ws.recv(), 0.05)
+                    if session.engine.supervisor.fault is not None:
+                        break
+                faults = (await http.get(f"/api/dashboard/sessions/{session_id}/faults")).json()
+                missing = await http.get("/api/dashboard/sessions/nope/faults")
+                assert missing.status_code == 404
+            async with httpx.AsyncClient(base_url=base) as stranger:
+                anonymous = await stranger.get(f"/api/dashboard/sessions/{session_id}/faults")
+                assert anonymous.status_code == 401
+                return list(faults)
+
+    faults = asyncio.run(scenario())
+    latched = [f for f in faults if f["severity"] == "fault"]
+    assert latched and latched[0]["kind"] == "non_finite_measurement"
+    assert latched[0]["source"] == "supervisor"
