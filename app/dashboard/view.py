@@ -162,7 +162,7 @@ class DashboardView:
 
             gui.add_button("Reset learning").on_click(lambda _: s.reset_learning())
         with gui.add_folder("Safety"):
-            self.fault_text = gui.add_markdown("no fault")
+            self.fault_text = gui.add_markdown("")
             gui.add_button("Reset fault").on_click(lambda _: self._reset_fault())
         with gui.add_folder("Patient"):
             self.patient_dropdown = gui.add_dropdown(
@@ -224,6 +224,7 @@ class DashboardView:
                     scales=NUMERIC_X,
                 ),
             }
+        self._render_faults()
         with gui.add_folder("Output"):
             gui.add_button("Save to profile").on_click(lambda _: self._save())
             gui.add_button("Export report").on_click(lambda _: self._export())
@@ -383,7 +384,12 @@ class DashboardView:
             if fault is not None
             else "No fault latched."
         )
-        events = [e for e in s.fault_log() if e["severity"] in ("fault", "error", "info")][-6:]
+        events = [
+            e
+            for e in s.fault_log()
+            if e["severity"] in ("fault", "error")
+            or e["kind"] in ("reset", "reset_refused", "settings_rejected")
+        ][-6:]
         lines = [f"- {e['time_s']:.2f} s {e['kind']}: {e['detail']}" for e in events]
         text = head + ("\n" + "\n".join(lines) if lines else "")
         if text != self.fault_text.content:

@@ -124,6 +124,14 @@ def test_dashboard_in_a_real_browser(live_app: tuple[str, str], tmp_path: Path) 
             assert session["patient_code"]
             assert session["settings"]["priority_r"] == 1.0
             _wait_for(lambda: _sessions(page, base)[0]["time_s"] > 0.5)
+            # Paused, the page stops redrawing 30 times a second and the rest goes faster.
+            page.get_by_text("Pause", exact=True).click(force=True)
+            _wait_for(lambda: _sessions(page, base)[0]["paused"])
+
+            # The safety supervisor's state and its reset (kneebrace.safety) are on the page.
+            page.get_by_text("No fault latched.").first.wait_for(timeout=10_000)
+            page.get_by_text("Reset fault", exact=True).click(force=True)
+            page.get_by_text("no fault latched (cleared)", exact=False).wait_for(timeout=10_000)
 
             # Keyboard on the r slider (the only slider whose maximum is 1).
             slider = page.locator("[role=slider][aria-valuemax='1']").first
@@ -139,19 +147,22 @@ def test_dashboard_in_a_real_browser(live_app: tuple[str, str], tmp_path: Path) 
 
             laxity = tmp_path / "my_laxity.csv"
             laxity.write_text(LAXITY_CSV)
-            with page.expect_file_chooser() as chooser:
-                page.get_by_text("Upload deficient laxity CSV").click()
-            chooser.value.set_files(str(laxity))
+            # viser's upload button forwards a click to its hidden file input; fill that input
+            # directly (clicking waits for the constantly re-rendered panel to hold still).
+            upload = page.locator("input[type=file]").first
+            upload.set_input_files(str(laxity))
             _wait_for(lambda: _sessions(page, base)[0]["laxity_source"]["ap"] == "my_laxity.csv")
             page.get_by_text("Using my_laxity.csv", exact=False).wait_for(timeout=10_000)
 
             with page.expect_download(timeout=30_000) as download_info:
-                page.get_by_text("Export report").click()
+                page.get_by_text("Export report").click(force=True)
             report = Path(download_info.value.path())
             with zipfile.ZipFile(io.BytesIO(report.read_bytes())) as archive:
                 assert {"timeseries.csv", "plots.png", "summary.json"} <= set(archive.namelist())
 
-            page.wait_for_timeout(1000)
+            page.get_by_text("Resume", exact=True).click(force=True)
+            _wait_for(lambda: not _sessions(page, base)[0]["paused"])
+            page.wait_for_timeout(300)
             page.screenshot(path=str(ARTIFACTS / "dashboard.png"))
         finally:
             browser.close()
