@@ -26,9 +26,9 @@ Examples
 >>> limits = PamLimits(rise_rate_nmax_per_s=2.0, fall_rate_nmax_per_s=2.0)
 >>> limits.rise_rate_n_per_s
 160.0
->>> out = pam_output(80.0, 140.0)
+>>> out = pam_output(80.0, 90.0)  # the default muscle at a 90 mm line: 14 % contraction
 >>> bool(out.reachable), round(float(out.pressure_kpa), 1)
-(True, 194.6)
+(True, 114.5)
 """
 
 from __future__ import annotations
