@@ -13,7 +13,6 @@ import numpy as np
 from app.schemas import ProfileData, SimulationRequest, UploadedGait
 from app.services import datasets as ds
 from app.services.errors import InvalidData
-from kneebrace.conventions import PAM_MAX_FORCE_N
 from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
 
 #: Longest series returned to a client; longer ones are decimated evenly.
@@ -79,7 +78,8 @@ def _engine_inputs(profile: ProfileData, request: SimulationRequest, blobs: ds.B
         inverse_plant=c.inverse_plant,
         f_max_n=c.f_max_n,
     )
-    rate_nmax_per_s = c.slew_rate_n_per_s / PAM_MAX_FORCE_N  # Sec. 5.5 states N_max/s
+    # PamLimits states rates in N_max/s of its own f_max (Sec. 5.5); the profile stores N/s.
+    rate_nmax_per_s = c.slew_rate_n_per_s / c.f_max_n
     pam_limits = PamLimits(
         f_max_n=c.f_max_n,
         rise_rate_nmax_per_s=rate_nmax_per_s,
