@@ -523,6 +523,43 @@ class PamActuators:
             reachable=reachable.astype(bool),
         )
 
+    def step_pair(
+        self,
+        medial_n: float,
+        lateral_n: float,
+        medial_length_mm: float,
+        lateral_length_mm: float,
+        dt_s: float,
+    ) -> tuple[float, float, float, float, bool]:
+        """:meth:`step` for the two-PAM brace in plain Python (the per-sample control loop).
+
+        Returns ``(medial_n, lateral_n, medial_kpa, lateral_kpa, both_reachable)``, the same
+        numbers as :meth:`step`; the slew state is shared, so the two can be mixed.
+        """
+        if self._limiter.delivered_n.shape != (2,):
+            raise ValueError("step_pair needs a two-channel actuator")
+        dt = _check_dt(dt_s)
+        commands = (float(medial_n), float(lateral_n))
+        lengths = (float(medial_length_mm), float(lateral_length_mm))
+        if not all(math.isfinite(v) for v in commands + lengths):
+            raise ValueError("commands and lengths must be finite")
+        if min(lengths) <= 0:
+            raise ValueError("length_mm must be > 0")
+        limits = self.limits
+        rise = limits.rise_rate_n_per_s * dt
+        fall = limits.fall_rate_n_per_s * dt
+        snap = _snap_n(limits)
+        previous = self._limiter._state.tolist()
+        out = []
+        for command, length, before in zip(commands, lengths, previous, strict=True):
+            target = min(max(command, 0.0), limits.f_max_n)
+            slewed = before + min(max(target - before, -fall), rise)
+            if abs(target - slewed) <= snap:
+                slewed = target
+            out.append(_pam_output_one(slewed, length, self.model))
+        self._limiter._state = np.array([out[0][0], out[1][0]])
+        return out[0][0], out[1][0], out[0][1], out[1][1], out[0][3] and out[1][3]
+
 
 __all__ = [
     "DEFAULT_PAM_MODEL",

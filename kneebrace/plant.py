@@ -275,6 +275,10 @@ class _ExtendedKnee:
         return displacement, slope, False
 
 
+#: Newton step (mm, deg) below which the per-sample solve stops without a confirming iteration.
+_QUADRATIC_STEP = 1e-5
+
+
 def check_operating_range(
     flexion_deg: Array, ap_force_n: Array, ie_torque_nmm: Array, *, what: str = "external load"
 ) -> None:
@@ -449,8 +453,14 @@ class KneeBracePlant:
             j21 = -cphi * float(d.die_dap_nmm_per_mm)
             j22 = 1.0 - cphi * float(d.die_die_nmm_per_deg)
             det = j11 * j22 - j12 * j21
-            x -= (j22 * r1 - j12 * r2) / det
-            phi -= (-j21 * r1 + j11 * r2) / det
+            dx = (j22 * r1 - j12 * r2) / det
+            dphi = (-j21 * r1 + j11 * r2) / det
+            x -= dx
+            phi -= dphi
+            if abs(dx) < _QUADRATIC_STEP and abs(dphi) < _QUADRATIC_STEP:
+                # Newton converges quadratically: after a step this small the residual is of
+                # order step^2 (< 1e-9 here), below the tolerances, so the check is skipped.
+                return x, phi
         raise RuntimeError(
             f"braced-knee equilibrium did not converge in {self.max_iterations} iterations"
         )

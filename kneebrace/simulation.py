@@ -199,11 +199,10 @@ class ClosedLoop:
         self._sequence += 1
         command = self.supervisor.step(request.f_medial_n, request.f_lateral_n, measurement)
         commanded = forces_from_supervised(command)
-        lengths = pam_lengths_mm(self.geometry, flexion_deg, *self._pose)
-        output = self.actuators.step(
-            np.array(commanded), np.array([float(lengths[0]), float(lengths[1])]), self.dt_s
+        length_m, length_l = pam_lengths_mm(self.geometry, flexion_deg, *self._pose)
+        delivered_m, delivered_l, pressure_m, pressure_l, reachable = self.actuators.step_pair(
+            commanded[0], commanded[1], float(length_m), float(length_l), self.dt_s
         )
-        delivered_m, delivered_l = float(output.force_n[0]), float(output.force_n[1])
         ap, ie = self.plant.step_braced(
             flexion_deg, ap_force_n, ie_torque_nmm, delivered_m, delivered_l, start=self._pose
         )
@@ -215,9 +214,9 @@ class ClosedLoop:
             commanded_lateral_n=commanded[1],
             delivered_medial_n=delivered_m,
             delivered_lateral_n=delivered_l,
-            pressure_medial_kpa=float(output.pressure_kpa[0]),
-            pressure_lateral_kpa=float(output.pressure_kpa[1]),
-            reachable=bool(np.all(output.reachable)),
+            pressure_medial_kpa=pressure_m,
+            pressure_lateral_kpa=pressure_l,
+            reachable=reachable,
             braced_ap_mm=float(ap),
             braced_ie_deg=float(ie),
             fault=None if command.fault is None else command.fault.kind,
