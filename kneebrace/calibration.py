@@ -14,14 +14,17 @@ sweep and IE rotation change for the IE sweep, at 0/30/60/90 deg. One geometry s
 angles (the thesis switched PAM placement between discrete angles, Sec. 3.4.2; a real brace
 cannot during gait). Residuals are scaled by the targets (0.3 mm, 1 deg) so both DOFs count.
 
-With the deficient knee's internal branch held fixed (the ratio-g fit of ``docs/laxity.md``) one
-geometry misses the IE target at 30/60 deg: App. J needs much more internal rotation at small
-internal torque than that curve has, and nothing else constrains the branch between zero and the
-single FE point per angle. :func:`calibrate` therefore fits the six geometry parameters jointly
-with an :class:`~kneebrace.laxity.ExtraLaxityShape` (2 numbers) of the deficient IE branch at
-30/60/90 deg, which still passes through every FE point exactly; the result is committed as
-:func:`default_brace_geometry` and :data:`kneebrace.laxity.CALIBRATED_EXTRA_LAXITY_SHAPES`.
-See ``docs/calibration.md`` for the method, bounds and results.
+With the knee curves held fixed one geometry misses the target (round 1: AP 30/60, IE 60 deg).
+The sweeps measure changes from the zero-actuation pose, so they depend on where the curve sits
+between the two differing zero-load readings and on its slope near zero load, which the data
+leave open within their error. :func:`calibrate` therefore fits, jointly: the six geometry
+parameters, the :class:`~kneebrace.laxity.ExtraLaxityShape` of the deficient internal IE branch
+at 30/60/90 deg (through every FE point exactly), and offsets of the intact data points the
+sweeps cross (:data:`ADJUSTED_LOADS`), penalised so the refitted intact curves stay within the
+data error (:func:`data_error_violations`). The result is committed as
+:func:`default_brace_geometry`, :data:`kneebrace.laxity.CALIBRATED_EXTRA_LAXITY_SHAPES` and
+:data:`kneebrace.laxity.CALIBRATED_DATA_OFFSETS` (``default_knee_models()``). See
+``docs/calibration.md`` for the method, bounds and results.
 """
 
 from __future__ import annotations
@@ -37,10 +40,15 @@ import numpy.typing as npt
 import pandas as pd
 from scipy.optimize import least_squares
 
-from kneebrace.geometry import BraceGeometry, as_brace_model
+from kneebrace.actuators import pam_output
+from kneebrace.conventions import PAM_MAX_FORCE_N
+from kneebrace.datasets import load_default_laxity
+from kneebrace.geometry import BraceGeometry, as_brace_model, pam_lengths_mm
 from kneebrace.laxity import (
+    CALIBRATED_DATA_OFFSETS,
     CALIBRATED_EXTRA_LAXITY_SHAPES,
     EXTRA_LAXITY_MIN_COMPLIANCE_RATIO,
+    DataOffsets,
     ExtraLaxityShape,
     KneeLaxityModel,
     default_knee_models,
@@ -63,6 +71,18 @@ SHAPED_IE_FLEXION_DEG: Final = (30.0, 60.0, 90.0)
 #: :func:`calibrate` with its default starts; ``tests/kneebrace/test_calibration.py`` checks that
 #: they are a local optimum of :func:`calibration_residuals`.
 CALIBRATED_GEOMETRY_MM: Final = (
+    22.203779037258077,
+    21.72808254749437,
+    38.39412665522909,
+    60.542678181289965,
+    43.452003959027394,
+    59.931238467928964,
+)
+
+
+#: Round 1 (geometry and IE shapes calibrated with the measured-data intact knee; AP
+#: 0.157/0.414/0.365/0.279 mm, IE 0.087/0.564/1.712/0.773 deg), a start of :func:`calibrate`.
+ROUND1_GEOMETRY_MM: Final = (
     15.237566265650086,
     30.23225751482291,
     34.21318491118467,
@@ -70,6 +90,11 @@ CALIBRATED_GEOMETRY_MM: Final = (
     40.00000000000001,
     52.017877989855826,
 )
+ROUND1_EXTRA_LAXITY_SHAPES: Final = {
+    30.0: ExtraLaxityShape(peak_load_fraction=0.10946091065495893),
+    60.0: ExtraLaxityShape(peak_load_fraction=0.09946483179519564),
+    90.0: ExtraLaxityShape(peak_load_fraction=0.9999998398813537),
+}
 
 
 def default_brace_geometry() -> BraceGeometry:
@@ -242,12 +267,50 @@ def brace_calibration_report(
 
 
 # --------------------------------------------------------------------------------------------
-# Joint calibration: geometry + deficient IE extra-laxity shapes
+# Joint calibration: geometry + deficient IE extra-laxity shapes + knee curves within data error
 # --------------------------------------------------------------------------------------------
 
-#: Weight of the feasibility penalty (compliance below the floor or above the cap), per unit of
-#: relative violation; large, so the optimum is feasible.
-_PENALTY_WEIGHT: Final = 100.0
+#: Weight of the feasibility penalties (shape compliance outside its bounds, knee curve outside
+#: its data error), per unit of violation scaled like the residuals; large, so the optimum is
+#: feasible.
+_PENALTY_WEIGHT: Final = 1000.0
+
+#: Margin (mm, deg) by which the calibration keeps the knee curves inside their data error.
+_PENALTY_MARGIN: Final = 0.005
+
+#: Intact data points whose displacement the calibration may move within the data error, per DoF
+#: and angle (deg): the loads (N or N*mm) the App. J sweeps cross (posterior AP up to about
+#: -150 N, IE torques of about +-3000 N*mm). IE at 0 deg (a straight-line fit, already within
+#: 0.1 deg) is not adjusted.
+ADJUSTED_LOADS: Final[Mapping[str, Mapping[float, tuple[float, ...]]]] = {
+    "ap": {a: (0.0, -20.041, -51.597, -99.764) for a in CALIBRATION_FLEXION_DEG},
+    "ie": {a: (0.0, 931.0, -931.0, 2004.1, -2004.1, 3072.3, -3072.3) for a in (30.0, 60.0, 90.0)},
+}
+
+#: Extra intact RMSE (mm, deg) per angle the adjusted curves may have over the measured-data fit.
+RMSE_ALLOWANCE: Final = {"ap": 0.1, "ie": 0.15}
+
+#: A non-zero-load data point's error may grow to this multiple of its angle's measured-data RMSE.
+POINT_ERROR_FACTOR: Final = 2.0
+
+#: No data point's error (zero-load readings included) may exceed this (mm, deg): the bound
+#: ``tests/kneebrace/test_laxity.py`` holds every default fit to.
+POINT_ERROR_LIMIT: Final = {"ap": 0.4, "ie": 1.0}
+
+#: Working range over which the default PAM must reach f_max with the calibrated brace (the
+#: Chapter-5 excursions, ``tests/kneebrace/test_actuators.py``): flexion (deg), AP (mm), IE (deg).
+_REACH_GRID: Final = np.meshgrid(
+    np.linspace(0.0, 90.0, 19), [-14.0, 0.0, 11.0], [-11.0, 0.0, 19.0], indexing="ij"
+)
+
+
+def _offset_points() -> tuple[tuple[str, float, float], ...]:
+    return tuple(
+        (dof, angle, load)
+        for dof, per_angle in ADJUSTED_LOADS.items()
+        for angle, loads in per_angle.items()
+        for load in loads
+    )
 
 
 @dataclass(frozen=True)
@@ -260,43 +323,144 @@ class CalibrationResult:
         The calibrated brace.
     shapes:
         Calibrated :class:`ExtraLaxityShape` of the deficient IE branch per angle (deg).
+    data_offsets:
+        Calibrated intact data offsets (mm, deg), :data:`kneebrace.laxity.DataOffsets` layout.
     cost:
         Half the sum of squared scaled residuals (AP / 0.3 mm, IE / 1 deg, penalties).
     rmse:
         Per-angle RMSE like :func:`inverse_plant_rmse` (mm, deg).
     nfev:
-        Residual evaluations over all starts.
+        Residual evaluations over all starts (without the finite-difference Jacobians).
     """
 
     geometry: BraceGeometry
     shapes: Mapping[float, ExtraLaxityShape]
+    data_offsets: DataOffsets
     cost: float
     rmse: dict[str, dict[str, float]]
     nfev: int
 
 
-def calibration_vector(geometry: BraceGeometry, shapes: Mapping[float, ExtraLaxityShape]) -> Array:
-    """Geometry parameters (mm) then ``peak_load_fraction`` per shaped angle (the peak ratio is
-    held at 1: with ``EXTRA_LAXITY_MIN_COMPLIANCE_RATIO = 1`` a taper is infeasible)."""
+def calibration_vector(
+    geometry: BraceGeometry,
+    shapes: Mapping[float, ExtraLaxityShape],
+    data_offsets: DataOffsets | None = None,
+) -> Array:
+    """Geometry parameters (mm), ``peak_load_fraction`` per shaped angle (the peak ratio is held
+    at 1: with ``EXTRA_LAXITY_MIN_COMPLIANCE_RATIO = 1`` a taper is infeasible), then the intact
+    data offsets (mm, deg) at :data:`ADJUSTED_LOADS` (missing ones are 0)."""
+    offsets = data_offsets or {}
     tail = [shapes[angle].peak_load_fraction for angle in SHAPED_IE_FLEXION_DEG]
-    return np.concatenate([geometry.parameters(), tail])
+    moved = [
+        offsets.get(dof, {}).get(angle, {}).get(load, 0.0) for dof, angle, load in _offset_points()
+    ]
+    return np.concatenate([geometry.parameters(), tail, moved])
 
 
-def _from_vector(vector: Array) -> tuple[BraceGeometry, dict[float, ExtraLaxityShape]]:
+def _from_vector(
+    vector: Array,
+) -> tuple[
+    BraceGeometry, dict[float, ExtraLaxityShape], dict[str, dict[float, dict[float, float]]]
+]:
     n = len(BraceGeometry.parameter_names())
+    k = len(SHAPED_IE_FLEXION_DEG)
     geometry = BraceGeometry.from_parameters(vector[:n])
     shapes = {
         angle: ExtraLaxityShape(peak_load_fraction=float(vector[n + j]))
         for j, angle in enumerate(SHAPED_IE_FLEXION_DEG)
     }
-    return geometry, shapes
+    offsets: dict[str, dict[float, dict[float, float]]] = {}
+    for (dof, angle, load), value in zip(_offset_points(), vector[n + k :], strict=True):
+        offsets.setdefault(dof, {}).setdefault(angle, {})[load] = float(value)
+    return geometry, shapes, offsets
+
+
+@cache
+def _measured_fit_rmse() -> Mapping[str, Mapping[float, float]]:
+    """Per-angle RMSE (mm, deg) of the intact fit to the measured data (no offsets)."""
+    intact = default_knee_models(deficient_fit="ratio")["intact"]
+    errors = _intact_errors(intact)
+    return {
+        dof: {angle: float(np.sqrt(np.mean(err**2))) for angle, (_, err) in per.items()}
+        for dof, per in errors.items()
+    }
+
+
+def _intact_errors(
+    intact: KneeLaxityModel,
+) -> dict[str, dict[float, tuple[np.ndarray, np.ndarray]]]:
+    """Per DoF and angle: (data loads, fitted - measured displacement) of an intact knee."""
+    out: dict[str, dict[float, tuple[np.ndarray, np.ndarray]]] = {}
+    for dof in ("ap", "ie"):
+        out[dof] = {}
+        for angle, curve in zip(intact.flexion_deg_by_dof[dof], intact.curves[dof], strict=True):
+            loads, disps, _ = intact.data.block(dof, angle)
+            out[dof][angle] = (loads, curve.displacement_at(loads) - disps)
+    return out
+
+
+@cache
+def _measured_fit_errors() -> dict[str, dict[float, tuple[np.ndarray, np.ndarray]]]:
+    return _intact_errors(default_knee_models(deficient_fit="ratio")["intact"])
+
+
+def data_error_violations(
+    intact: KneeLaxityModel, *, margin: float = 0.0
+) -> dict[str, dict[float, float]]:
+    """How far an intact knee leaves the data error, per DoF and angle (mm, deg; 0 = within).
+
+    The largest of: the fitted zero-load displacement outside the band between the two zero-load
+    readings; a non-zero-load point's error above :data:`POINT_ERROR_FACTOR` times the angle's
+    measured-data fit RMSE (or above the measured-data fit's own error there, if larger); the
+    angle's RMSE above the measured-data fit RMSE plus :data:`RMSE_ALLOWANCE`.
+
+    Parameters
+    ----------
+    intact:
+        An intact knee fitted to the default C926B_R data (with or without offsets).
+    margin:
+        Every limit tightened by this much (mm or deg, >= 0); the calibration penalises
+        violations with a small margin so that its optimum is strictly feasible.
+    """
+    base = _measured_fit_rmse()
+    measured = _measured_fit_errors()
+    out: dict[str, dict[float, float]] = {}
+    for dof, per_angle in _intact_errors(intact).items():
+        out[dof] = {}
+        for angle, (loads, err) in per_angle.items():
+            zero = loads == 0.0
+            # Fitted x(0) minus each zero-load reading: inside the band iff the largest of these
+            # is >= 0 and the smallest <= 0 (each by at least the margin).
+            band_violation = (
+                max(margin - float(np.max(err[zero])), margin + float(np.min(err[zero])))
+                if np.any(zero)
+                else 0.0
+            )
+            limit = np.maximum(
+                POINT_ERROR_FACTOR * base[dof][angle], np.abs(measured[dof][angle][1])
+            )
+            point = float(np.max((np.abs(err) - limit + margin)[~zero], initial=0.0))
+            point = max(point, float(np.max(np.abs(err))) - POINT_ERROR_LIMIT[dof] + margin)
+            rmse = float(np.sqrt(np.mean(err**2))) - base[dof][angle] - RMSE_ALLOWANCE[dof]
+            out[dof][angle] = max(band_violation, point, rmse + margin, 0.0)
+    return out
 
 
 def _vector_bounds() -> tuple[Array, Array]:
     low, high = BraceGeometry.parameter_bounds()
     f_low, f_high = ExtraLaxityShape.BOUNDS["peak_load_fraction"]
     k = len(SHAPED_IE_FLEXION_DEG)
-    return np.concatenate([low, [f_low] * k]), np.concatenate([high, [f_high] * k])
+    data = load_default_laxity("intact")
+    base = _measured_fit_rmse()
+    width = []
+    for dof, angle, load in _offset_points():
+        loads, disps, _ = data.block(dof, angle)
+        if load == 0.0:
+            width.append(0.5 * float(np.ptp(disps[loads == 0.0])))
+        else:
+            width.append(POINT_ERROR_FACTOR * base[dof][angle])
+    w = np.asarray(width)
+    return np.concatenate([low, [f_low] * k, -w]), np.concatenate([high, [f_high] * k, w])
 
 
 def _shape_penalty(ratio_fit: KneeLaxityModel, shapes: Mapping[float, ExtraLaxityShape]) -> Array:
@@ -323,94 +487,137 @@ def _shape_penalty(ratio_fit: KneeLaxityModel, shapes: Mapping[float, ExtraLaxit
     return np.asarray(out)
 
 
+def _n_penalties() -> int:
+    return len(SHAPED_IE_FLEXION_DEG) + sum(len(a) for a in ADJUSTED_LOADS.values()) + 1
+
+
+def pam_reach_violation(geometry: BraceGeometry) -> float:
+    """How far (mm) the PAM lines leave the lengths at which the default PAM
+    (:class:`~kneebrace.actuators.PamModel`) reaches f_max, over the working range (0 = never)."""
+    flexion, ap, ie = (g.ravel() for g in _REACH_GRID)
+    worst = 0.0
+    for length in pam_lengths_mm(geometry, flexion, ap, ie):
+        out = pam_output(PAM_MAX_FORCE_N, length)
+        short = length[~out.reachable]
+        if short.size:
+            lo, hi = _reachable_lengths_mm()
+            worst = max(worst, float(np.max(np.maximum(lo - short, short - hi))) + 0.1)
+    return worst
+
+
+@cache
+def _reachable_lengths_mm() -> tuple[float, float]:
+    lengths = np.linspace(20.0, 400.0, 3801)
+    ok = lengths[pam_output(PAM_MAX_FORCE_N, lengths).reachable]
+    return float(ok.min()), float(ok.max())
+
+
 def calibration_residuals(
     vector: npt.ArrayLike,
     *,
-    intact: KneeLaxityModel | None = None,
     deficient_ratio_fit: KneeLaxityModel | None = None,
     data: InversePlantData | None = None,
 ) -> Array:
     """Scaled residuals of the joint calibration at ``vector`` (see :func:`calibration_vector`).
 
-    AP change errors / 0.3 mm, IE change errors / 1 deg (App. J rows), then one feasibility
-    penalty per shaped angle. An infeasible geometry (lines shorter than 40 mm) or a sweep that
-    does not converge gives residuals of 1e3.
+    AP change errors / 0.3 mm, IE change errors / 1 deg (App. J rows); then one feasibility
+    penalty per shaped angle and one per adjusted intact (DoF, angle)
+    (:func:`data_error_violations`, scaled like the residuals). The intact knee is refitted with
+    the vector's data offsets and the deficient knee rebased on it
+    (:meth:`KneeLaxityModel.with_reference`; the swept branches are then exactly those of
+    :func:`calibrated_knee_models`). An infeasible geometry (lines shorter than 40 mm) or a
+    sweep that does not converge gives residuals of 1e3.
     """
     data = data or load_inverse_plant_data()
-    if intact is None or deficient_ratio_fit is None:
-        models = default_knee_models(deficient_fit="ratio")
-        intact, deficient_ratio_fit = models["intact"], models["deficient"]
+    if deficient_ratio_fit is None:
+        deficient_ratio_fit = default_knee_models(deficient_fit="ratio")["deficient"]
     values = np.asarray(vector, dtype=float)
-    n = len(data.ap) + len(data.ie) + len(SHAPED_IE_FLEXION_DEG)
+    n = len(data.ap) + len(data.ie) + _n_penalties()
     try:
-        geometry, shapes = _from_vector(values)
-    except ValueError:
-        return np.full(n, 1e3)
-    try:
-        penalty = _shape_penalty(deficient_ratio_fit, shapes)
+        geometry, shapes, offsets = _from_vector(values)
+        intact = KneeLaxityModel.fit(load_default_laxity("intact"), data_offsets=offsets)
+        ratio_fit = deficient_ratio_fit.with_reference(intact)
+        shape_penalty = _shape_penalty(ratio_fit, shapes)
         # Sweep the nearest feasible knee: the ratio fit at the angles whose shape is infeasible.
         feasible = {
             angle: shape
-            for (angle, shape), p in zip(shapes.items(), penalty, strict=True)
+            for (angle, shape), p in zip(shapes.items(), shape_penalty, strict=True)
             if p == 0
         }
-        deficient = deficient_ratio_fit.with_extra_laxity_shapes({"ie": feasible})
+        deficient = ratio_fit.with_extra_laxity_shapes({"ie": feasible})
         ap_change, ie_change = sweep_changes(_plant(intact, deficient, geometry), data)
     except (ValueError, RuntimeError):
         return np.full(n, 1e3)
+    violations = data_error_violations(intact, margin=_PENALTY_MARGIN)
+    knee_penalty = [
+        violations[dof][angle] / TARGET_RMSE[dof]
+        for dof, per_angle in ADJUSTED_LOADS.items()
+        for angle in per_angle
+    ]
     return np.concatenate(
         [
             (ap_change - data.ap.ap_change_mm.to_numpy()) / TARGET_RMSE["ap"],
             (ie_change - data.ie.ie_change_deg.to_numpy()) / TARGET_RMSE["ie"],
-            _PENALTY_WEIGHT * penalty,
+            _PENALTY_WEIGHT * shape_penalty,
+            _PENALTY_WEIGHT * np.asarray(knee_penalty),
+            [_PENALTY_WEIGHT * pam_reach_violation(geometry)],
         ]
     )
 
 
+def calibrated_knee_models(
+    shapes: Mapping[float, ExtraLaxityShape], data_offsets: DataOffsets
+) -> dict[str, KneeLaxityModel]:
+    """Intact knee fitted with ``data_offsets`` and the deficient knee on it with the IE
+    ``shapes`` (every FE point matched exactly), ``{"intact": ..., "deficient": ...}``."""
+    intact = KneeLaxityModel.fit(load_default_laxity("intact"), data_offsets=data_offsets)
+    deficient = KneeLaxityModel.fit(
+        load_default_laxity("deficient"), reference=intact, extra_laxity_shapes={"ie": shapes}
+    )
+    return {"intact": intact, "deficient": deficient}
+
+
 def default_starts() -> tuple[Array, ...]:
-    """Deterministic starting vectors of :func:`calibrate`: the committed defaults, the
-    uncalibrated :class:`BraceGeometry` and a few seeded feasible draws."""
-    low, high = _vector_bounds()
+    """Deterministic starting vectors of :func:`calibrate`: the committed defaults, the round-1
+    calibration (geometry and shapes fitted with the measured-data knee) and the uncalibrated
+    :class:`BraceGeometry`."""
     start_shapes = {a: ExtraLaxityShape(peak_load_fraction=0.3) for a in SHAPED_IE_FLEXION_DEG}
-    starts = [
-        calibration_vector(default_brace_geometry(), CALIBRATED_EXTRA_LAXITY_SHAPES["ie"]),
+    return (
+        calibration_vector(
+            default_brace_geometry(),
+            CALIBRATED_EXTRA_LAXITY_SHAPES["ie"],
+            CALIBRATED_DATA_OFFSETS,
+        ),
+        calibration_vector(
+            BraceGeometry.from_parameters(ROUND1_GEOMETRY_MM), ROUND1_EXTRA_LAXITY_SHAPES
+        ),
         calibration_vector(BraceGeometry(), start_shapes),
-    ]
-    rng = np.random.default_rng(20210)
-    while len(starts) < 6:
-        v = rng.uniform(low, high)
-        try:
-            _from_vector(v)
-        except ValueError:
-            continue
-        starts.append(v)
-    return tuple(starts)
+    )
 
 
 def calibrate(
     *,
     starts: Sequence[npt.ArrayLike] | None = None,
-    max_nfev: int = 300,
+    max_nfev: int = 100,
 ) -> CalibrationResult:
-    """Joint least-squares calibration of the brace geometry and the deficient IE shapes.
+    """Joint least-squares calibration of the brace geometry, the deficient IE shapes and the
+    intact knee curves within their data error.
 
     Bounded trust-region least squares (``scipy.optimize.least_squares``, ``trf``) of
-    :func:`calibration_residuals` from each start; the lowest cost wins. The problem has several
-    local minima (the line-length limit cuts the geometry space), hence several starts.
+    :func:`calibration_residuals` from each start; the lowest cost wins.
 
     Parameters
     ----------
     starts:
         Starting vectors (:func:`calibration_vector` layout); default :func:`default_starts`.
     max_nfev:
-        Cap on residual evaluations per start.
+        Cap on residual evaluations per start (finite-difference Jacobian evaluations extra).
 
     Returns
     -------
     CalibrationResult
     """
-    models = default_knee_models(deficient_fit="ratio")
-    intact, ratio_fit = models["intact"], models["deficient"]
+    ratio_fit = default_knee_models(deficient_fit="ratio")["deficient"]
     data = load_inverse_plant_data()
     low, high = _vector_bounds()
     best = None
@@ -424,18 +631,19 @@ def calibrate(
             x_scale=(high - low) / 10.0,
             diff_step=1e-4,
             max_nfev=max_nfev,
-            kwargs={"intact": intact, "deficient_ratio_fit": ratio_fit, "data": data},
+            kwargs={"deficient_ratio_fit": ratio_fit, "data": data},
         )
         nfev += fit.nfev
         if best is None or fit.cost < best.cost:
             best = fit
     assert best is not None
-    geometry, shapes = _from_vector(best.x)
-    deficient = ratio_fit.with_extra_laxity_shapes({"ie": shapes})
+    geometry, shapes, offsets = _from_vector(best.x)
+    models = calibrated_knee_models(shapes, offsets)
     return CalibrationResult(
         geometry=geometry,
         shapes=shapes,
+        data_offsets=offsets,
         cost=float(best.cost),
-        rmse=inverse_plant_rmse(_plant(intact, deficient, geometry), data),
+        rmse=inverse_plant_rmse(_plant(models["intact"], models["deficient"], geometry), data),
         nfev=nfev,
     )

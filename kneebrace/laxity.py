@@ -142,6 +142,12 @@ class ExtraLaxityShape:
                 )
 
 
+#: Per DoF (``"ap"``/``"ie"``), flexion angle (deg) and data load (N or N*mm): an offset (mm or
+#: deg) added to every data displacement at that load before a knee is fitted (see
+#: :meth:`KneeLaxityModel.fit` ``data_offsets``). The model keeps the *measured* data.
+DataOffsets = Mapping[str, Mapping[float, Mapping[float, float]]]
+
+
 @dataclass(frozen=True, eq=False)
 class MonotoneCurve:
     """One fitted laxity curve x(F): C1 piecewise quadratic with piecewise-linear compliance.
@@ -616,6 +622,9 @@ class KneeLaxityModel:
         relative to the reference knee (all 1.0 for a knee fitted without reference).
     reference:
         The intact knee this (deficient) knee was fitted against, or ``None``.
+    data_offsets:
+        The displacement offsets (mm or deg) applied to :attr:`data` before fitting (empty: the
+        measured data were fitted as they are), see :meth:`fit`.
     """
 
     data: LaxityData
@@ -625,6 +634,7 @@ class KneeLaxityModel:
     flexion_deg_by_dof: Mapping[str, tuple[float, ...]]
     extra_laxity_ratio: Mapping[str, tuple[float, ...]]
     reference: KneeLaxityModel | None = None
+    data_offsets: DataOffsets = field(default_factory=dict)
     _own: Mapping[str, _Tables] = field(default_factory=dict, repr=False)
     _extra: Mapping[str, _Tables] = field(default_factory=dict, repr=False)
 
@@ -643,6 +653,7 @@ class KneeLaxityModel:
         linear_fits: Collection[tuple[str, float]] = THESIS_LINEAR_FITS,
         smoothing: float = DEFAULT_SMOOTHING,
         extra_laxity_shapes: Mapping[str, Mapping[float, ExtraLaxityShape]] | None = None,
+        data_offsets: DataOffsets | None = None,
     ) -> KneeLaxityModel:
         """Fit one knee.
 
@@ -668,16 +679,28 @@ class KneeLaxityModel:
             Injured knee only: per DoF and angle, an :class:`ExtraLaxityShape` replacing the
             ratio-g extra laxity there (default ``None``: the ratio g at every angle). See
             :meth:`with_extra_laxity_shapes`.
+        data_offsets:
+            Knee without reference only: per DoF, angle and data load, an offset (mm or deg)
+            added to every data displacement at that load before fitting (default ``None``: the
+            data as measured). ``kneebrace.calibration`` uses this to place each curve within
+            the data's error (e.g. between the two differing zero-load readings) jointly with
+            the brace, ``docs/calibration.md``. :attr:`data` stays the measured data, so fit
+            errors are still reported against the measurements.
 
         Raises
         ------
         KneebraceDataError
             If an injured knee has flexion angles its reference lacks.
         ValueError
-            If ``extra_laxity_shapes`` is given without ``reference`` or is infeasible.
+            If ``extra_laxity_shapes`` is given without ``reference`` or is infeasible, or
+            ``data_offsets`` is given with ``reference`` or names a DoF, angle or load that the
+            data lack, or an offset is not finite.
         """
         if extra_laxity_shapes is not None and reference is None:
             raise ValueError("extra_laxity_shapes needs a reference (intact) knee")
+        if data_offsets and reference is not None:
+            raise ValueError("data_offsets apply to a knee fitted without reference")
+        offsets = _frozen_offsets(data, data_offsets or {})
         curves: dict[str, tuple[MonotoneCurve, ...]] = {}
         angles: dict[str, tuple[float, ...]] = {}
         ratios: dict[str, tuple[float, ...]] = {}
@@ -685,7 +708,10 @@ class KneeLaxityModel:
         if reference is None:
             for dof in ("ap", "ie"):
                 angles[dof] = data.flexion_angles_deg(dof)
-                blocks = [data.block(dof, a) for a in angles[dof]]
+                blocks = [
+                    _offset_block(data.block(dof, a), offsets.get(dof, {}).get(a, {}))
+                    for a in angles[dof]
+                ]
                 knots = default_load_knots([blk[0] for blk in blocks], LOAD_LIMIT[dof])
                 curves[dof] = tuple(
                     fit_monotone_curve(
@@ -722,6 +748,7 @@ class KneeLaxityModel:
             flexion_deg_by_dof=angles,
             extra_laxity_ratio=ratios,
             reference=reference,
+            data_offsets=offsets,
             _own=own_tables,
             _extra=extra,
         )
@@ -794,6 +821,48 @@ class KneeLaxityModel:
             for dof in curves
         }
         return replace(self, curves=curves, extra_laxity_ratio=ratios, _own=own, _extra=extra)
+
+    def with_reference(self, reference: KneeLaxityModel) -> KneeLaxityModel:
+        """This injured knee's ratio-g extra laxity on another reference knee, g not refitted.
+
+        Every curve becomes :func:`_extra_laxity_curve` of the new reference's curve with this
+        knee's :attr:`extra_laxity_ratio` (so F <= 0 is the new reference bit for bit); profiles
+        set by :meth:`with_extra_laxity_shapes` are dropped (apply them again). The injured data
+        points are matched exactly only where the new reference equals the old one on that
+        branch: a fast path for calibration loops (:mod:`kneebrace.calibration`); use
+        :meth:`fit` for a final model.
+
+        Raises
+        ------
+        ValueError
+            If this knee has no reference or the new reference has other angles or knots.
+        """
+        if self.reference is None:
+            raise ValueError("with_reference applies to an injured knee (fitted with reference)")
+        curves: dict[str, tuple[MonotoneCurve, ...]] = {}
+        for dof in ("ap", "ie"):
+            if reference.flexion_deg_by_dof[dof] != self.flexion_deg_by_dof[dof] or any(
+                not np.array_equal(new.knots_load, old.knots_load)
+                for new, old in zip(reference.curves[dof], self.curves[dof], strict=True)
+            ):
+                raise ValueError("the new reference must have the same angles and load knots")
+            curves[dof] = tuple(
+                _extra_laxity_curve(base, g, self.min_stiffness.for_dof(dof))
+                for base, g in zip(reference.curves[dof], self.extra_laxity_ratio[dof], strict=True)
+            )
+        own = {
+            dof: _Tables.from_curves(self.flexion_deg_by_dof[dof], curves[dof]) for dof in curves
+        }
+        extra = {
+            dof: _Tables(
+                reference._own[dof].angles,
+                reference._own[dof].knots,
+                own[dof].disp - reference._own[dof].disp,
+                own[dof].comp - reference._own[dof].comp,
+            )
+            for dof in curves
+        }
+        return replace(self, reference=reference, curves=curves, _own=own, _extra=extra)
 
     @property
     def fitted_flexion_deg(self) -> tuple[float, ...]:
@@ -986,6 +1055,44 @@ class KneeLaxityModel:
         return load
 
 
+def _frozen_offsets(data: LaxityData, offsets: DataOffsets) -> DataOffsets:
+    """Validated read-only copy of ``offsets`` (see :meth:`KneeLaxityModel.fit`)."""
+    out: dict[str, Mapping[float, Mapping[float, float]]] = {}
+    for dof, per_angle in offsets.items():
+        if dof not in ("ap", "ie"):
+            raise ValueError(f"dof must be 'ap' or 'ie', got {dof!r}")
+        angles = data.flexion_angles_deg(dof)
+        dof_out: dict[float, Mapping[float, float]] = {}
+        for angle, per_load in per_angle.items():
+            if angle not in angles:
+                raise ValueError(f"no {dof.upper()} data at {angle:g} deg for a data offset")
+            loads = data.block(dof, angle)[0]
+            for load, offset in per_load.items():
+                if not np.any(loads == load):
+                    raise ValueError(
+                        f"no {dof.upper()} data at load {load:g} and {angle:g} deg for an offset"
+                    )
+                if not np.isfinite(offset):
+                    raise ValueError(f"data offset must be finite, got {offset!r}")
+            dof_out[float(angle)] = MappingProxyType(
+                {float(k): float(v) for k, v in per_load.items()}
+            )
+        out[dof] = MappingProxyType(dof_out)
+    return MappingProxyType(out)
+
+
+def _offset_block(
+    block: tuple[np.ndarray, np.ndarray, np.ndarray], offsets: Mapping[float, float]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    loads, disps, rows = block
+    if not offsets:
+        return block
+    shifted = disps.copy()
+    for load, offset in offsets.items():
+        shifted[loads == load] += offset
+    return loads, shifted, rows
+
+
 def _check_flexion(flexion_deg: npt.ArrayLike) -> np.ndarray:
     return _within(flexion_deg, FLEXION_MIN_DEG, FLEXION_MAX_DEG, what="flexion_deg")
 
@@ -1172,27 +1279,106 @@ CALIBRATED_EXTRA_LAXITY_SHAPES: Final[Mapping[str, Mapping[float, ExtraLaxitySha
         {
             "ie": MappingProxyType(
                 {
-                    30.0: ExtraLaxityShape(peak_load_fraction=0.10946091065495893),
-                    60.0: ExtraLaxityShape(peak_load_fraction=0.09946483179519564),
-                    90.0: ExtraLaxityShape(peak_load_fraction=0.9999998398813537),
+                    30.0: ExtraLaxityShape(peak_load_fraction=0.10946091066899072),
+                    60.0: ExtraLaxityShape(peak_load_fraction=0.09946483193344008),
+                    90.0: ExtraLaxityShape(peak_load_fraction=0.9995420156350443),
                 }
             )
         }
     )
 )
 
+#: Calibrated offsets (mm, deg) of the intact C926B_R data, within the data error (zero loads:
+#: inside the band of the two zero-load readings), the result of
+#: :func:`kneebrace.calibration.calibrate` jointly with the brace; see ``docs/calibration.md``.
+CALIBRATED_DATA_OFFSETS: Final[DataOffsets] = MappingProxyType(
+    {
+        "ap": MappingProxyType(
+            {
+                0.0: MappingProxyType(
+                    {
+                        0.0: -0.12964528347119644,
+                        -20.041: 0.11298533372918655,
+                        -51.597: 0.18693044331224634,
+                        -99.764: 0.00564292743375305,
+                    }
+                ),
+                30.0: MappingProxyType(
+                    {
+                        0.0: -0.06417860030931682,
+                        -20.041: 0.24534059404599873,
+                        -51.597: 0.26118558116300505,
+                        -99.764: -0.03648617293610226,
+                    }
+                ),
+                60.0: MappingProxyType(
+                    {
+                        0.0: 0.10632738744604608,
+                        -20.041: 0.05759598767840232,
+                        -51.597: -0.10292816832143527,
+                        -99.764: -0.10511539756260808,
+                    }
+                ),
+                90.0: MappingProxyType(
+                    {
+                        0.0: 0.15774135943161682,
+                        -20.041: 0.16440877112618132,
+                        -51.597: -0.03243710710030805,
+                        -99.764: -0.22315334475972579,
+                    }
+                ),
+            }
+        ),
+        "ie": MappingProxyType(
+            {
+                30.0: MappingProxyType(
+                    {
+                        0.0: -0.23592294637116387,
+                        931.0: 0.16728692153167427,
+                        -931.0: -0.009033752337662562,
+                        2004.1: 0.0029767134796857705,
+                        -2004.1: 0.15191861321379238,
+                        3072.3: -0.0026684905122566,
+                        -3072.3: -0.03200514843330007,
+                    }
+                ),
+                60.0: MappingProxyType(
+                    {
+                        0.0: -0.1439681823657413,
+                        931.0: 0.6538674711752006,
+                        -931.0: 0.26906126140538694,
+                        2004.1: 0.06957165941714427,
+                        -2004.1: 0.6166231435846635,
+                        3072.3: -0.002093186286848867,
+                        -3072.3: -0.06412081253327602,
+                    }
+                ),
+                90.0: MappingProxyType(
+                    {
+                        0.0: 0.009831547432857642,
+                        931.0: 0.6167040932387624,
+                        -931.0: -0.635538620065376,
+                        2004.1: -0.48679139183194375,
+                        -2004.1: 0.08516616055676757,
+                        3072.3: -0.09258726318950464,
+                        -3072.3: -0.10794236474106089,
+                    }
+                ),
+            }
+        ),
+    }
+)
+
 DeficientFit = Literal["calibrated", "ratio"]
 
 
 @functools.cache
-def _default_intact() -> KneeLaxityModel:
-    return KneeLaxityModel.fit(load_default_laxity("intact"))
-
-
-@functools.cache
 def _default_models(deficient_fit: DeficientFit) -> tuple[KneeLaxityModel, KneeLaxityModel]:
-    intact = _default_intact()
-    shapes = CALIBRATED_EXTRA_LAXITY_SHAPES if deficient_fit == "calibrated" else None
+    calibrated = deficient_fit == "calibrated"
+    intact = KneeLaxityModel.fit(
+        load_default_laxity("intact"), data_offsets=CALIBRATED_DATA_OFFSETS if calibrated else None
+    )
+    shapes = CALIBRATED_EXTRA_LAXITY_SHAPES if calibrated else None
     deficient = KneeLaxityModel.fit(
         load_default_laxity("deficient"), reference=intact, extra_laxity_shapes=shapes
     )
@@ -1209,11 +1395,14 @@ def default_knee_models(
     interpolation:
         Across flexion, see :class:`KneeLaxityModel`.
     deficient_fit:
-        ``"calibrated"`` (default): the internal branch at 30/60/90 deg has the extra-laxity
-        profile :data:`CALIBRATED_EXTRA_LAXITY_SHAPES` (calibrated jointly with the brace
-        against App. J, ``docs/calibration.md``); ``"ratio"``: the ratio-g fit at every angle
-        (``docs/laxity.md``, closest to the thesis's augmented-data fit). Both pass through
-        every FE point and equal the intact knee for F <= 0.
+        ``"calibrated"`` (default): the intact knee is fitted with the data offsets
+        :data:`CALIBRATED_DATA_OFFSETS` (every curve within its data error: zero load between
+        the two zero-load readings) and the deficient internal branch at 30/60/90 deg has the
+        extra-laxity profile :data:`CALIBRATED_EXTRA_LAXITY_SHAPES`, both calibrated jointly
+        with the brace against App. J (``docs/calibration.md``); ``"ratio"``: the intact knee
+        fitted to the measured data and the ratio-g fit at every angle (``docs/laxity.md``,
+        closest to the thesis). Both pass through every FE point and have deficient == intact
+        for F <= 0.
 
     Examples
     --------

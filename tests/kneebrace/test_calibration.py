@@ -1,4 +1,4 @@
-"""Brace calibration against App. J: committed defaults, their optimality, the deficient knee."""
+"""Brace calibration against App. J: committed defaults, their optimality, the knee curves."""
 
 from __future__ import annotations
 
@@ -8,34 +8,63 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from kneebrace.calibration import (
+    ADJUSTED_LOADS,
     CALIBRATION_FLEXION_DEG,
+    RMSE_ALLOWANCE,
+    _plant,
+    _vector_bounds,
     brace_calibration_report,
     calibrate,
+    calibrated_knee_models,
     calibration_residuals,
     calibration_vector,
+    data_error_violations,
     default_brace_geometry,
     default_calibrated_plant,
     load_inverse_plant_data,
+    pam_reach_violation,
     sweep_changes,
 )
 from kneebrace.conventions import LOAD_LIMIT
+from kneebrace.datasets import Dof, load_default_laxity
 from kneebrace.laxity import (
+    CALIBRATED_DATA_OFFSETS,
     CALIBRATED_EXTRA_LAXITY_SHAPES,
     ExtraLaxityShape,
+    KneeLaxityModel,
     default_knee_models,
 )
-from kneebrace.laxity_report import knee_fit_errors
+from kneebrace.laxity_report import THESIS_INTACT_RMSE, knee_fit_errors
 from tests.utils import assert_close
 
 #: Measured with the committed defaults (docs/calibration.md); AP mm, IE deg.
 MEASURED = {
-    "ap": {"0": 0.157, "30": 0.414, "60": 0.365, "90": 0.279},
-    "ie": {"0": 0.087, "30": 0.564, "60": 1.712, "90": 0.773},
+    "ap": {"0": 0.084, "30": 0.268, "60": 0.216, "90": 0.043},
+    "ie": {"0": 0.076, "30": 0.472, "60": 1.337, "90": 0.435},
 }
+
+#: Intact RMSE of the measured-data fit (docs/laxity.md), mm / deg.
+MEASURED_FIT_RMSE = {
+    "ap": {"0": 0.119, "30": 0.156, "60": 0.055, "90": 0.125},
+    "ie": {"0": 0.027, "30": 0.197, "60": 0.378, "90": 0.401},
+}
+
+
+def _default_vector() -> np.ndarray:
+    return calibration_vector(
+        default_brace_geometry(), CALIBRATED_EXTRA_LAXITY_SHAPES["ie"], CALIBRATED_DATA_OFFSETS
+    )
 
 
 def _cost(vector: np.ndarray) -> float:
     return float(0.5 * np.sum(calibration_residuals(vector) ** 2))
+
+
+def _rmse(report) -> dict[str, dict[str, float]]:
+    return {dof: {a: float(e["rmse"]) for a, e in per.items()} for dof, per in report.items()}
+
+
+# -- the App. J target ------------------------------------------------------------------------
 
 
 def test_report_shape_and_measured_rmse_per_angle():
@@ -46,65 +75,153 @@ def test_report_shape_and_measured_rmse_per_angle():
         for angle, entry in report[dof].items():
             assert entry["unit"] == unit
             assert_close(entry["rmse"], MEASURED[dof][angle], atol=1e-3)
-    # Inside the issue target (0.3 mm / 1 deg) at these angles; AP 30/60 and IE 60 are not.
-    rmse = {dof: {a: float(e["rmse"]) for a, e in per.items()} for dof, per in report.items()}
-    assert all(rmse["ap"][a] <= 0.3 for a in ("0", "90"))
-    assert all(rmse["ie"][a] <= 1.0 for a in ("0", "30", "90"))
 
 
-def test_joint_calibration_beats_the_fixed_deficient_curves_with_the_same_geometry():
-    models = default_knee_models(deficient_fit="ratio")
-    from kneebrace.calibration import _plant  # the same plant builder the report uses
+def test_calibration_meets_the_app_j_target_except_ie_at_60_deg():
+    rmse = _rmse(brace_calibration_report())
+    assert all(value <= 0.3 for value in rmse["ap"].values()), rmse
+    assert all(rmse["ie"][a] <= 1.0 for a in ("0", "30", "90")), rmse
+    # IE 60 deg misses (docs/calibration.md: the 1-deg point bound of the laxity fits pins the
+    # zero-load IE there); still well below round 1 (1.712 deg, knee curves fixed).
+    assert 1.0 < rmse["ie"]["60"] < 1.712 - 0.3
 
-    fixed = brace_calibration_report(
-        _plant(models["intact"], models["deficient"], default_brace_geometry())
+
+def test_the_knee_adjustments_are_needed_for_the_target():
+    # Same geometry and shapes on the measured-data knee: the target is missed.
+    models = calibrated_knee_models(CALIBRATED_EXTRA_LAXITY_SHAPES["ie"], {})
+    plain = _rmse(
+        brace_calibration_report(
+            _plant(models["intact"], models["deficient"], default_brace_geometry())
+        )
     )
-    joint = brace_calibration_report()
-    for angle in ("30", "60", "90"):
-        assert float(joint["ie"][angle]["rmse"]) < float(fixed["ie"][angle]["rmse"]) - 0.5
+    assert max(plain["ap"].values()) > 0.3 or max(plain["ie"].values()) > 1.0
+
+
+def test_residuals_at_the_defaults_reproduce_the_report():
+    # The calibration loop's fast knee (rebased ratio fit) sweeps exactly like the final one.
+    data = load_inverse_plant_data()
+    residuals = calibration_residuals(_default_vector())
+    n_ap, n_ie = len(data.ap), len(data.ie)
+    ap_err, ie_err = residuals[:n_ap] * 0.3, residuals[n_ap : n_ap + n_ie] * 1.0
+    rmse = _rmse(brace_calibration_report())
+    for angle in CALIBRATION_FLEXION_DEG:
+        key = f"{angle:g}"
+        sel_ap = (data.ap.flexion_deg == angle).to_numpy()
+        sel_ie = (data.ie.flexion_deg == angle).to_numpy()
+        assert_close(np.sqrt(np.mean(ap_err[sel_ap] ** 2)), rmse["ap"][key], rtol=1e-9)
+        assert_close(np.sqrt(np.mean(ie_err[sel_ie] ** 2)), rmse["ie"][key], rtol=1e-9)
+    # Shapes feasible; the PAM reaches f_max over the working range (the knee penalties carry
+    # a small margin, their margin-free check is test_calibrated_intact_has_no_data_error_...).
+    assert np.all(residuals[n_ap + n_ie : n_ap + n_ie + 3] == 0.0)
+    assert residuals[-1] == 0.0 and pam_reach_violation(default_brace_geometry()) == 0.0
 
 
 def test_committed_defaults_are_a_local_optimum():
-    start = calibration_vector(default_brace_geometry(), CALIBRATED_EXTRA_LAXITY_SHAPES["ie"])
-    result = calibrate(starts=[start], max_nfev=4)
+    start = _default_vector()
+    result = calibrate(starts=[start], max_nfev=2)
     assert result.cost >= 0.99 * _cost(start)
-    assert_close(result.cost, _cost(calibration_vector(result.geometry, result.shapes)))
+    assert_close(
+        result.cost,
+        _cost(calibration_vector(result.geometry, result.shapes, result.data_offsets)),
+    )
 
 
 def test_calibration_residuals_reject_infeasible_geometry():
-    vector = calibration_vector(default_brace_geometry(), CALIBRATED_EXTRA_LAXITY_SHAPES["ie"])
+    vector = _default_vector()
     vector[4] = 1000.0  # tibia_distal_mm out of bounds
     assert np.all(calibration_residuals(vector) == 1e3)
 
 
+def test_default_vector_lies_within_its_bounds():
+    low, high = _vector_bounds()
+    vector = _default_vector()
+    assert np.all(vector >= low) and np.all(vector <= high)
+
+
+def test_sweep_signs_more_pull_more_posterior_medial_pull_internal():
+    data = load_inverse_plant_data()
+    ap_change, ie_change = sweep_changes(default_calibrated_plant(), data)
+    for angle in CALIBRATION_FLEXION_DEG:
+        sel = (data.ap.flexion_deg == angle).to_numpy()
+        order = np.argsort(data.ap.ap_force_component_n.to_numpy()[sel])
+        assert np.all(np.diff(ap_change[sel][order]) < 0)
+        sel = (data.ie.flexion_deg == angle).to_numpy()
+        m = data.ie.ie_force_component_n.to_numpy()[sel]
+        order = np.argsort(m)
+        assert np.all(np.diff(ie_change[sel][order]) > 0)
+        assert np.all(np.sign(ie_change[sel][m != 0]) == np.sign(m[m != 0]))
+
+
+# -- the calibrated intact knee stays within its data error -----------------------------------
+
+
 @pytest.mark.parametrize("dof", ["ap", "ie"])
-def test_calibrated_deficient_fit_stays_within_its_data_error(dof):
-    calibrated = default_knee_models()["deficient"]
-    ratio = default_knee_models(deficient_fit="ratio")["deficient"]
-    errors, before = knee_fit_errors(calibrated)[dof], knee_fit_errors(ratio)[dof]
-    for angle in calibrated.flexion_deg_by_dof[dof]:
-        loads, disps, _ = calibrated.data.block(dof, angle)
-        fe = loads == loads.max()
-        model = calibrated.curves[dof][calibrated.flexion_deg_by_dof[dof].index(angle)]
-        assert np.max(np.abs(model.displacement_at(loads[fe]) - disps[fe])) <= 0.05
-        key = f"{angle:g}"
-        after_rmse, before_rmse = errors[key]["rmse"], before[key]["rmse"]
-        assert isinstance(after_rmse, float) and isinstance(before_rmse, float)
-        assert after_rmse <= before_rmse + {"ap": 0.1, "ie": 0.2}[dof]
+def test_calibrated_intact_rmse_within_table_3_3_and_the_allowance(dof):
+    errors = knee_fit_errors(default_knee_models()["intact"])[dof]
+    for angle, entry in errors.items():
+        rmse = entry["rmse"]
+        assert isinstance(rmse, float)
+        assert rmse <= THESIS_INTACT_RMSE[dof][angle]
+        assert rmse <= MEASURED_FIT_RMSE[dof][angle] + RMSE_ALLOWANCE[dof] + 1e-3
+
+
+@pytest.mark.parametrize("dof", ["ap", "ie"])
+def test_calibrated_intact_zero_load_lies_between_the_two_zero_readings(dof):
+    model = default_knee_models()["intact"]
+    for angle, curve in zip(model.flexion_deg_by_dof[dof], model.curves[dof], strict=True):
+        loads, disps, _ = model.data.block(dof, angle)
+        zero = disps[loads == 0.0]
+        x0 = float(curve.displacement_at(0.0))
+        assert zero.min() - 1e-9 <= x0 <= zero.max() + 1e-9, (dof, angle, x0, zero)
+
+
+def test_calibrated_intact_has_no_data_error_violation():
+    violations = data_error_violations(default_knee_models()["intact"])
+    assert all(v == 0.0 for per in violations.values() for v in per.values()), violations
+    # The check is not vacuous: offsets far outside the data error violate it.
+    far = {"ie": {60.0: {0.0: 3.0}}, "ap": {30.0: {-20.041: 1.0}}}
+    moved = data_error_violations(
+        KneeLaxityModel.fit(load_default_laxity("intact"), data_offsets=far)
+    )
+    assert moved["ie"][60.0] > 0.5 and moved["ap"][30.0] > 0.2
+
+
+def test_committed_offsets_are_only_at_adjusted_loads():
+    for dof, per_angle in CALIBRATED_DATA_OFFSETS.items():
+        for angle, per_load in per_angle.items():
+            assert set(per_load) <= set(ADJUSTED_LOADS[dof][angle])
+
+
+# -- the calibrated deficient knee -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dof", ["ap", "ie"])
+def test_calibrated_deficient_matches_every_fe_point(dof):
+    deficient = default_knee_models()["deficient"]
+    for angle, curve in zip(deficient.flexion_deg_by_dof[dof], deficient.curves[dof], strict=True):
+        loads, disps, _ = deficient.data.block(dof, angle)
+        fe = loads > 0
+        assert np.max(np.abs(curve.displacement_at(loads[fe]) - disps[fe])) <= 0.05
 
 
 @pytest.mark.parametrize("mode", ["displacement", "load"])
-def test_calibrated_deficient_equals_intact_posterior_and_is_never_less_lax(mode):
+def test_calibrated_deficient_equals_intact_posterior_is_never_less_lax_and_monotone(mode):
     models = default_knee_models(interpolation=mode)
     flexion = np.linspace(0.0, 90.0, 10)[:, None]
-    for dof, call in (("ap", "ap_displacement_mm"), ("ie", "ie_rotation_deg")):
+    dofs: tuple[tuple[Dof, str], ...] = (("ap", "ap_displacement_mm"), ("ie", "ie_rotation_deg"))
+    for dof, call in dofs:
         loads = np.linspace(-LOAD_LIMIT[dof], LOAD_LIMIT[dof], 101)[None, :]
+        cap = 1.0 / models["deficient"].min_stiffness.for_dof(dof)
+        for knee in ("intact", "deficient"):
+            x = getattr(models[knee], call)(loads, flexion)
+            assert np.all(np.diff(x, axis=1) > 0)
+            comp = models[knee].displacement_and_compliance(dof, loads, flexion)[1]
+            assert np.all(comp <= cap * (1 + 1e-9))
         intact = getattr(models["intact"], call)(loads, flexion)
         deficient = getattr(models["deficient"], call)(loads, flexion)
         negative = np.broadcast_to(loads <= 0, intact.shape)
         assert np.array_equal(intact[negative], deficient[negative])
         assert np.all(deficient >= intact)
-        assert np.all(np.diff(deficient, axis=1) > 0)
 
 
 def test_shaped_compliance_is_continuous_and_keeps_min_stiffness():
@@ -119,13 +236,76 @@ def test_shaped_compliance_is_continuous_and_keeps_min_stiffness():
         assert np.max(np.abs(np.diff(comp))) <= np.max(slope) * np.diff(loads)[0] * 1.0001
 
 
-def test_thesis_faithful_ratio_fit_is_still_available_and_differs():
-    ratio = default_knee_models(deficient_fit="ratio")["deficient"]
-    calibrated = default_knee_models()["deficient"]
-    assert ratio.ie_rotation_deg(1000.0, 60.0) != calibrated.ie_rotation_deg(1000.0, 60.0)
-    assert_close(ratio.ie_rotation_deg(5159.7, 60.0), calibrated.ie_rotation_deg(5159.7, 60.0))
+def test_thesis_closest_fit_is_still_available_and_differs():
+    ratio = default_knee_models(deficient_fit="ratio")
+    calibrated = default_knee_models()
+    assert not ratio["intact"].data_offsets
+    assert calibrated["intact"].data_offsets
+    assert ratio["deficient"].ie_rotation_deg(1000.0, 60.0) != calibrated[
+        "deficient"
+    ].ie_rotation_deg(1000.0, 60.0)
+    assert_close(
+        ratio["deficient"].ie_rotation_deg(5159.7, 60.0),
+        calibrated["deficient"].ie_rotation_deg(5159.7, 60.0),
+    )
     with pytest.raises(ValueError, match="deficient_fit"):
         default_knee_models(deficient_fit="other")  # type: ignore[arg-type]
+
+
+# -- data offsets and rebasing (kneebrace.laxity) ---------------------------------------------
+
+
+@settings(max_examples=10, deadline=None)
+@given(
+    shift=st.floats(-2.0, 2.0),
+    dof=st.sampled_from(["ap", "ie"]),
+    angle=st.sampled_from([30.0, 60.0, 90.0]),
+)
+def test_a_uniform_offset_shifts_the_fitted_curve_exactly(shift, dof, angle):
+    # The fit is least squares with a free x(0): moving every point by c moves the curve by c.
+    data = load_default_laxity("intact")
+    loads = data.block(dof, angle)[0]
+    offsets = {dof: {angle: {float(f): shift for f in np.unique(loads)}}}
+    base = default_knee_models(deficient_fit="ratio")["intact"]
+    moved = KneeLaxityModel.fit(data, data_offsets=offsets)
+    j = base.flexion_deg_by_dof[dof].index(angle)
+    assert_close(
+        moved.curves[dof][j].displacement, base.curves[dof][j].displacement + shift, atol=1e-7
+    )
+    assert_close(
+        moved.curves[dof][j].compliance, base.curves[dof][j].compliance, rtol=1e-6, atol=1e-12
+    )
+
+
+def test_data_offsets_are_validated():
+    data = load_default_laxity("intact")
+    for bad, match in (
+        ({"xx": {30.0: {0.0: 0.1}}}, "dof"),
+        ({"ap": {45.0: {0.0: 0.1}}}, "45"),
+        ({"ap": {30.0: {1.0: 0.1}}}, "load 1"),
+        ({"ap": {30.0: {0.0: float("nan")}}}, "finite"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            KneeLaxityModel.fit(data, data_offsets=bad)
+    intact = default_knee_models()["intact"]
+    with pytest.raises(ValueError, match="without reference"):
+        KneeLaxityModel.fit(
+            load_default_laxity("deficient"),
+            reference=intact,
+            data_offsets={"ap": {30.0: {0.0: 0.1}}},
+        )
+
+
+def test_rebasing_the_ratio_fit_on_its_own_reference_reproduces_it():
+    ratio = default_knee_models(deficient_fit="ratio")["deficient"]
+    assert ratio.reference is not None
+    rebased = ratio.with_reference(ratio.reference)
+    for dof in ("ap", "ie"):
+        for old, new in zip(ratio.curves[dof], rebased.curves[dof], strict=True):
+            assert np.array_equal(old.displacement, new.displacement)
+            assert np.array_equal(old.compliance, new.compliance)
+    with pytest.raises(ValueError, match="injured"):
+        ratio.reference.with_reference(ratio.reference)
 
 
 def test_extra_laxity_shape_validation():
@@ -146,24 +326,10 @@ def test_extra_laxity_shape_validation():
 @settings(max_examples=15, deadline=None)
 @given(fraction=st.floats(0.15, 1.0), angle=st.sampled_from([30.0, 60.0, 90.0]))
 def test_any_feasible_shape_passes_through_the_fe_point(fraction, angle):
-    deficient = default_knee_models(deficient_fit="ratio")["deficient"]
+    deficient = default_knee_models()["deficient"]
     shaped = deficient.with_extra_laxity_shapes(
         {"ie": {angle: ExtraLaxityShape(peak_load_fraction=fraction)}}
     )
     loads, disps, _ = deficient.data.block("ie", angle)
     assert_close(shaped.ie_rotation_deg(loads.max(), angle), disps[loads == loads.max()][0])
     assert_close(shaped.ie_rotation_deg(-3000.0, angle), deficient.ie_rotation_deg(-3000.0, angle))
-
-
-def test_sweep_signs_more_pull_more_posterior_medial_pull_internal():
-    data = load_inverse_plant_data()
-    ap_change, ie_change = sweep_changes(default_calibrated_plant(), data)
-    for angle in CALIBRATION_FLEXION_DEG:
-        sel = (data.ap.flexion_deg == angle).to_numpy()
-        order = np.argsort(data.ap.ap_force_component_n.to_numpy()[sel])
-        assert np.all(np.diff(ap_change[sel][order]) < 0)
-        sel = (data.ie.flexion_deg == angle).to_numpy()
-        m = data.ie.ie_force_component_n.to_numpy()[sel]
-        order = np.argsort(m)
-        assert np.all(np.diff(ie_change[sel][order]) > 0)
-        assert np.all(np.sign(ie_change[sel][m != 0]) == np.sign(m[m != 0]))
