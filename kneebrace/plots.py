@@ -27,12 +27,7 @@ def plot_motion(series: pd.DataFrame, path: Path, *, title: str = "") -> Path:
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[1].set_xlabel("time [s]")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, title)
 
 
 def plot_forces(series: pd.DataFrame, path: Path, *, title: str = "") -> Path:
@@ -51,12 +46,7 @@ def plot_forces(series: pd.DataFrame, path: Path, *, title: str = "") -> Path:
     axes[1].legend(loc="upper right", fontsize=8)
     for ax in axes:
         ax.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, title)
 
 
 def plot_sweep(
@@ -75,8 +65,12 @@ def plot_sweep(
     ax.set_ylabel("recovery over the last 2 s [%]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    return _save(fig, path, title)
+
+
+def _save(fig: plt.Figure, path: Path, title: str) -> Path:
     if title:
-        ax.set_title(title)
+        fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
