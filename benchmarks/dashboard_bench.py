@@ -3,9 +3,11 @@
 Starts the dashboard (``mount_dashboard``) on a FastAPI app under uvicorn, opens N websocket
 clients on ``/viser`` (they send the camera message a browser sends, then only receive), and lets
 every session's loop run for the given time: 1 kHz simulated control rate, 30 Hz pushes with the
-real scene, GUI and uPlot messages. Prints JSON with deadline misses per minute, push and sample
-rates (1000 samples/s = real time), bytes received per tab, and the process CPU share of the
-machine's two cores (clients included: they only receive).
+real scene, GUI and uPlot messages. Once every tab has its scene, it measures for
+``--seconds``: deadline misses per minute, push and sample rates (1000 samples/s = real time) per
+session, bytes received per tab, the process CPU share of the machine's two cores (clients
+included: they only receive) and the 1-minute load average before and after (other work on the
+machine).
 
     .venv/bin/python benchmarks/dashboard_bench.py --sessions 5 --seconds 60
 """
@@ -46,7 +48,7 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-async def _tab(url: str, origin: str, seconds: float, received: list[int]) -> None:
+async def _tab(url: str, origin: str, stop: threading.Event, received: list[int]) -> None:
     camera = _messages.ViewerCameraMessage(
         wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.45, -0.45, 0.12), fov=1.0, near=0.01, far=100.0,
         image_height=900, image_width=1400, look_at=(0.0, 0.0, -0.05), up_direction=(0.0, 0.0, 1.0),
@@ -58,11 +60,12 @@ async def _tab(url: str, origin: str, seconds: float, received: list[int]) -> No
         max_size=None,
     ) as ws:
         await ws.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
+        while not stop.is_set():
             try:
-                raw = await asyncio.wait_for(ws.recv(), timeout=max(0.01, end - time.monotonic()))
+                raw = await asyncio.wait_for(ws.recv(), timeout=0.5)
             except TimeoutError:
+                continue
+            except websockets.ConnectionClosed:
                 break
             received[0] += len(raw)
 
@@ -82,21 +85,30 @@ def run(sessions: int, seconds: float) -> dict[str, Any]:
     while not server.started:
         time.sleep(0.05)
     received = [[0] for _ in range(sessions)]
+    stop = threading.Event()
 
     async def all_tabs() -> None:
         await asyncio.gather(
-            *(_tab(f"ws://127.0.0.1:{port}/viser", origin, seconds + 3.0, r) for r in received)
+            *(_tab(f"ws://127.0.0.1:{port}/viser", origin, stop, r) for r in received)
         )
 
-    cpu0, wall0 = os.times(), time.monotonic()
     client_thread = threading.Thread(target=lambda: asyncio.run(all_tabs()))
     client_thread.start()
-    time.sleep(seconds * 0.5)
-    mid = {s["session_id"]: s["loop"] for s in manager.sessions_for(BenchPrincipal(1, "bench"))}
-    time.sleep(seconds * 0.5)
+    principal_ = BenchPrincipal(1, "bench")
+    deadline = time.monotonic() + 30.0
+    while len(manager.sessions_for(principal_)) < sessions and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)  # every tab has its scene and GUI; measure the steady state from here
+    load0 = os.getloadavg()[0]
+    bytes0 = [r[0] for r in received]
+    cpu0, wall0 = os.times(), time.monotonic()
+    start = {s["session_id"]: s["loop"] for s in manager.sessions_for(principal_)}
+    time.sleep(seconds)
     cpu1, wall1 = os.times(), time.monotonic()
-    final = manager.sessions_for(BenchPrincipal(1, "bench"))
-    bytes_received = [r[0] for r in received]
+    end = {s["session_id"]: s for s in manager.sessions_for(principal_)}
+    load1 = os.getloadavg()[0]
+    bytes_received = [r[0] - b0 for r, b0 in zip(received, bytes0, strict=True)]
+    stop.set()
     client_thread.join()
     server.should_exit = True
     thread.join(5)
@@ -104,30 +116,34 @@ def run(sessions: int, seconds: float) -> dict[str, Any]:
     wall = wall1 - wall0
     cpu = (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)
     per_session = []
-    for state in final:
-        stats = state["loop"]
+    for sid, state in end.items():
+        a, b = start.get(sid), state["loop"]
+        if a is None:
+            continue
+        misses = b["deadline_misses"] - a["deadline_misses"]
         per_session.append(
             {
-                "session_id": state["session_id"],
+                "session_id": sid,
                 "simulated_time_s": round(state["time_s"], 2),
-                "deadline_misses": stats["deadline_misses"],
-                "deadline_misses_per_min": stats["deadline_misses"] / wall * 60.0,
-                "push_rate_hz": round(stats["push_rate_hz"], 2),
-                "simulated_per_wall": round(stats["samples"] / 1000.0 / wall, 3),
-                "loop_busy_fraction": round(stats["busy_fraction"], 3),
-                "halfway_push_rate_hz": round(
-                    mid.get(state["session_id"], {}).get("push_rate_hz", 0), 2
-                ),
+                "deadline_misses_per_min": round(misses / wall * 60.0, 1),
+                "push_rate_hz": round((b["pushes"] - a["pushes"]) / wall, 2),
+                "simulated_per_wall": round((b["samples"] - a["samples"]) / 1000.0 / wall, 3),
+                "skipped_rounds": b["skipped"] - a["skipped"],
+                "step_share_of_wall": round(b["busy_fraction"] - b["push_fraction"], 3),
+                "push_share_of_wall": round(b["push_fraction"], 3),
             }
         )
     return {
         "sessions": sessions,
         "seconds": round(wall, 2),
+        "load_average_1min": [round(load0, 2), round(load1, 2)],
         "cpu_share_of_2_cores": round(cpu / wall / 2.0, 3),
+        "scheduler_threads": 1,
         "deadline_misses_per_min_total": round(
-            sum(p["deadline_misses_per_min"] for p in per_session), 2
+            sum(p["deadline_misses_per_min"] for p in per_session), 1
         ),
         "min_push_rate_hz": min((p["push_rate_hz"] for p in per_session), default=0.0),
+        "min_simulated_per_wall": min((p["simulated_per_wall"] for p in per_session), default=0.0),
         "bytes_per_tab_per_s": [round(b / wall) for b in bytes_received],
         "per_session": per_session,
     }

@@ -387,6 +387,7 @@ class LiveEngine:
             state.intact_ap_mm.tolist(),
             state.intact_ie_deg.tolist(),
         ]
+        self._intact = (np.asarray(state.intact_ap_mm), np.asarray(state.intact_ie_deg))
         self._deficient = (np.asarray(state.deficient_ap_mm), np.asarray(state.deficient_ie_deg))
 
     @property
@@ -501,13 +502,16 @@ class LiveEngine:
             raise ValueError("n_samples must be >= 1")
         flexion, ap_force, ie_torque, ref_ap, ref_ie = self._cycle
         n_cycle = len(flexion)
-        phases = np.empty(n_samples, dtype=np.int64)
-        cycles = np.empty(n_samples, dtype=np.int64)
-        braced = np.empty((n_samples, 2))
-        forces = np.empty((n_samples, 2))
+        # Plain lists in the per-sample loop (numpy item writes cost ~1 us each); arrays after.
+        phases: list[int] = []
+        cycles: list[int] = []
+        braced_ap: list[float] = []
+        braced_ie: list[float] = []
+        medial: list[float] = []
+        lateral: list[float] = []
         loop_step = self.loop.step
         phase, cycle = self.phase, self.cycle
-        for i in range(n_samples):
+        for _ in range(n_samples):
             result = loop_step(
                 flexion_deg=flexion[phase],
                 ap_force_n=ap_force[phase],
@@ -515,31 +519,35 @@ class LiveEngine:
                 reference_ap_mm=ref_ap[phase],
                 reference_ie_deg=ref_ie[phase],
             )
-            phases[i], cycles[i] = phase, cycle
-            braced[i] = result.braced_ap_mm, result.braced_ie_deg
-            forces[i] = result.delivered_medial_n, result.delivered_lateral_n
+            phases.append(phase)
+            cycles.append(cycle)
+            braced_ap.append(result.braced_ap_mm)
+            braced_ie.append(result.braced_ie_deg)
+            medial.append(result.delivered_medial_n)
+            lateral.append(result.delivered_lateral_n)
             phase += 1
             if phase == n_cycle:
                 phase, cycle = 0, cycle + 1
         self.phase, self.cycle = phase, cycle
-        self.delivered_n = (float(forces[-1, 0]), float(forces[-1, 1]))
+        self.delivered_n = (float(medial[-1]), float(lateral[-1]))
         index = self.sample_index + np.arange(n_samples)
         self.sample_index += n_samples
+        at = np.asarray(phases, dtype=np.int64)
         g = self.gait
         return StepBatch(
             time_s=index / self.sample_rate_hz,
-            cycle=cycles,
-            flexion_deg=g.flexion_deg[phases],
-            ap_force_n=g.ap_force_n[phases],
-            ie_torque_nmm=g.ie_torque_nmm[phases],
-            intact_ap_mm=np.asarray(ref_ap)[phases],
-            intact_ie_deg=np.asarray(ref_ie)[phases],
-            deficient_ap_mm=self._deficient[0][phases],
-            deficient_ie_deg=self._deficient[1][phases],
-            braced_ap_mm=braced[:, 0].copy(),
-            braced_ie_deg=braced[:, 1].copy(),
-            f_medial_n=forces[:, 0].copy(),
-            f_lateral_n=forces[:, 1].copy(),
+            cycle=np.asarray(cycles, dtype=np.int64),
+            flexion_deg=g.flexion_deg[at],
+            ap_force_n=g.ap_force_n[at],
+            ie_torque_nmm=g.ie_torque_nmm[at],
+            intact_ap_mm=self._intact[0][at],
+            intact_ie_deg=self._intact[1][at],
+            deficient_ap_mm=self._deficient[0][at],
+            deficient_ie_deg=self._deficient[1][at],
+            braced_ap_mm=np.asarray(braced_ap, dtype=np.float64),
+            braced_ie_deg=np.asarray(braced_ie, dtype=np.float64),
+            f_medial_n=np.asarray(medial, dtype=np.float64),
+            f_lateral_n=np.asarray(lateral, dtype=np.float64),
         )
 
     # ------------------------------------------------------------------ drawing

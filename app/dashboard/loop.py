@@ -1,19 +1,32 @@
-"""The real-time loop of one session: step at 1 kHz (simulated), push to the browser at ~30 Hz.
+"""The real-time loop of the sessions: step at 1 kHz (simulated), push to the browser at ~30 Hz.
 
-Each tick advances ``speed * 1000 / push_rate_hz`` samples (about 33 at 1x), one
-``kneebrace.simulation.ClosedLoop.step`` each, and then calls ``push``. A tick that finishes
-after the next tick's deadline is a deadline miss; the loop then re-synchronises instead of
-bursting to catch up, so simulated time slips rather than the browser freezing.
+Every ``1 / push_rate_hz`` s the :class:`LoopScheduler` visits each registered
+:class:`SessionLoop` in turn (round-robin, one thread for all tabs). A visit advances
+``speed * 1000 / push_rate_hz`` samples (about 33 at 1x), one
+``kneebrace.simulation.ClosedLoop.step`` each, and then calls ``push``. One thread instead of one
+per tab: all the stepping is Python under one GIL anyway, and five stepping threads plus the viser
+and uvicorn event loops spent their time handing the GIL to each other (the tab loops were busy
+45 % of the wall time for 10 % of a core of work each).
+
+A visit that ends after the round's deadline is a deadline miss for that session. A round that
+ends less than one period late is made up by starting the next round at once (so a busy moment
+does not cost simulated time); a round more than one period late re-synchronises instead of
+bursting to catch up, so after a stall simulated time slips rather than the browser freezing.
+A session whose lock is held (an upload being refitted, about 50 ms) is skipped for that
+round rather than stalling every other tab.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from app.dashboard.session import DashboardSession
+
+log = logging.getLogger("kneebrace.dashboard")
 
 
 @dataclass
@@ -24,7 +37,9 @@ class LoopStats:
     pushes: int = 0
     samples: int = 0
     deadline_misses: int = 0
+    skipped: int = 0
     busy_s: float = 0.0
+    push_s: float = 0.0
     started_at: float = 0.0
 
     def as_dict(self) -> dict[str, float | int]:
@@ -34,13 +49,101 @@ class LoopStats:
             "pushes": self.pushes,
             "samples": self.samples,
             "deadline_misses": self.deadline_misses,
+            "skipped": self.skipped,
             "push_rate_hz": self.pushes / elapsed,
             "busy_fraction": self.busy_s / elapsed,
+            "push_fraction": self.push_s / elapsed,
         }
 
 
+class LoopScheduler:
+    """One background thread stepping every registered :class:`SessionLoop` round-robin."""
+
+    def __init__(self, *, push_rate_hz: float = 30.0, name: str = "kneebrace-loops") -> None:
+        if not 1.0 <= push_rate_hz <= 120.0:
+            raise ValueError("push_rate_hz must be 1-120")
+        self.period_s = 1.0 / push_rate_hz
+        self._loops: list[SessionLoop] = []
+        # Held while one loop is visited: after remove() returns, that loop is never ticked again.
+        self._visit = threading.RLock()
+        self._wake = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self.rounds = 0
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def add(self, loop: SessionLoop) -> None:
+        with self._visit, self._wake:
+            if loop not in self._loops:
+                self._loops.append(loop)
+            if not self._thread.is_alive() and not self._stop.is_set():
+                self._thread.start()
+            self._wake.notify_all()
+
+    def remove(self, loop: SessionLoop) -> None:
+        with self._visit, self._wake:
+            if loop in self._loops:
+                self._loops.remove(loop)
+
+    def __contains__(self, loop: object) -> bool:
+        with self._wake:
+            return loop in self._loops
+
+    def __len__(self) -> int:
+        with self._wake:
+            return len(self._loops)
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        with self._wake:
+            self._wake.notify_all()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        deadline = time.monotonic() + self.period_s
+        while not self._stop.is_set():
+            with self._wake:
+                while not self._loops and not self._stop.is_set():
+                    self._wake.wait()
+                    deadline = time.monotonic() + self.period_s
+                loops = list(self._loops)
+            for loop in loops:
+                with self._visit:
+                    if loop not in self._loops:
+                        continue  # removed while we were visiting the previous one
+                    begin = time.monotonic()
+                    try:
+                        loop.tick()
+                    except Exception as error:  # one broken tab must not stop the others
+                        log.exception("dashboard session loop stopped")
+                        loop.error = error
+                        loop.session.record_error("loop_stopped", repr(error))
+                        self._loops.remove(loop)
+                    end = time.monotonic()
+                loop.stats.busy_s += end - begin
+                if end > deadline:
+                    loop.stats.deadline_misses += 1
+            self.rounds += 1
+            now = time.monotonic()
+            if now > deadline + self.period_s:
+                # More than a period behind (a stall): re-synchronise, simulated time slips.
+                deadline = now + self.period_s
+                continue
+            if now < deadline:
+                self._stop.wait(deadline - now)
+            # A round that ran a little late is made up by starting the next one at once.
+            deadline += self.period_s
+
+
 class SessionLoop:
-    """Background thread driving one :class:`DashboardSession`."""
+    """The real-time loop of one :class:`DashboardSession`, run by a :class:`LoopScheduler`.
+
+    Without a ``scheduler`` the loop gets a private one (its own thread).
+    """
 
     def __init__(
         self,
@@ -48,30 +151,35 @@ class SessionLoop:
         push: Callable[[], None],
         *,
         push_rate_hz: float = 30.0,
+        scheduler: LoopScheduler | None = None,
     ) -> None:
         if not 1.0 <= push_rate_hz <= 120.0:
             raise ValueError("push_rate_hz must be 1-120")
+        if scheduler is not None and abs(scheduler.period_s * push_rate_hz - 1.0) > 1e-9:
+            raise ValueError("push_rate_hz differs from the scheduler's")
         self.session = session
         self.push = push
         self.period_s = 1.0 / push_rate_hz
         self.stats = LoopStats()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="kneebrace-session", daemon=True)
+        self._own_scheduler = scheduler is None
+        if scheduler is None:  # (not ``or``: an empty scheduler has len 0)
+            scheduler = LoopScheduler(push_rate_hz=push_rate_hz, name="kneebrace-session")
+        self.scheduler = scheduler
         self._owed_samples = 0.0
         self.error: BaseException | None = None
 
     def start(self) -> None:
         self.stats.started_at = time.monotonic()
-        self._thread.start()
+        self.scheduler.add(self)
 
     def stop(self, timeout_s: float = 2.0) -> None:
-        self._stop.set()
-        if self._thread.is_alive() and threading.current_thread() is not self._thread:
-            self._thread.join(timeout_s)
+        self.scheduler.remove(self)
+        if self._own_scheduler:
+            self.scheduler.stop(timeout_s)
 
     @property
     def running(self) -> bool:
-        return self._thread.is_alive()
+        return self in self.scheduler and self.scheduler.alive
 
     def tick(self) -> int:
         """One loop iteration without sleeping: step the owed samples, push. Returns samples."""
@@ -81,30 +189,15 @@ class SessionLoop:
             rate = session.engine.sample_rate_hz
             self._owed_samples += session.speed * rate * self.period_s
             n = int(self._owed_samples)
-            self._owed_samples -= n
             if n:
-                session.advance(n)
+                if session.try_advance(n) is None:
+                    self.stats.skipped += 1  # busy (an upload refit): time slips, no burst
+                    n = 0
+                self._owed_samples -= int(self._owed_samples)
+        begin = time.monotonic()
         self.push()
+        self.stats.push_s += time.monotonic() - begin
         self.stats.ticks += 1
         self.stats.pushes += 1
         self.stats.samples += n
         return n
-
-    def _run(self) -> None:
-        deadline = time.monotonic() + self.period_s
-        try:
-            while not self._stop.is_set():
-                begin = time.monotonic()
-                self.tick()
-                end = time.monotonic()
-                self.stats.busy_s += end - begin
-                if end > deadline:
-                    self.stats.deadline_misses += 1
-                    deadline = end + self.period_s
-                    continue
-                self._stop.wait(max(0.0, deadline - end))
-                deadline += self.period_s
-        except BaseException as error:  # surfaced in the fault log, never silently lost
-            self.error = error
-            self.session.record_error("loop_stopped", repr(error))
-            raise

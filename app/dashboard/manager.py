@@ -21,7 +21,7 @@ from typing import Any, Protocol
 import viser
 
 from app.dashboard.engine import KneeSide
-from app.dashboard.loop import SessionLoop
+from app.dashboard.loop import LoopScheduler, SessionLoop
 from app.dashboard.session import DashboardSession, PatientContext
 from app.dashboard.view import DashboardView
 from kneebrace.safety import SoftLimits
@@ -55,7 +55,11 @@ class PatientSource(Protocol):
 
 
 def principal_key(principal: PrincipalLike) -> str:
-    return f"{principal.clinic_id}:{principal.display_name}"
+    """Who owns a tab: clinic and user id (display name for a principal without a user id,
+    e.g. an API key), so two users of one clinic never share sessions."""
+    user = getattr(principal, "user_id", None)
+    who = f"user:{user}" if user is not None else f"name:{principal.display_name}"
+    return f"{principal.clinic_id}:{who}"
 
 
 @dataclass
@@ -65,6 +69,8 @@ class _Entry:
     view: DashboardView | None = None
     loop: SessionLoop | None = None
     etag: str | None = None
+    #: Patient codes offered in this tab's dropdown (the principal's clinic's).
+    view_patients: tuple[str, ...] = ()
 
 
 #: Profile key <-> session setting name (the profile schema calls r plain ``r``).
@@ -123,6 +129,8 @@ class DashboardManager:
         self._tickets: dict[str, tuple[Any, float]] = {}
         self._client_principal: dict[int, Any] = {}
         self._entries: dict[int, _Entry] = {}
+        #: One thread steps every tab round-robin (``app.dashboard.loop``).
+        self.scheduler = LoopScheduler(push_rate_hz=push_rate_hz)
         self.server = viser.ViserServer(host="127.0.0.1", port=viser_port, verbose=False)
         host, port = self.server.get_host(), self.server.get_port()
         if host != "127.0.0.1" or port <= 0 or (viser_port and port != viser_port):
@@ -191,7 +199,7 @@ class DashboardManager:
     def _start(self, client: viser.ClientHandle, principal: Any, code: str | None) -> None:
         patient, etag, codes = self._patient_for(principal, code)
         session = DashboardSession(patient, owner=principal_key(principal))
-        entry = _Entry(session=session, principal=principal, etag=etag)
+        entry = _Entry(session=session, principal=principal, etag=etag, view_patients=tuple(codes))
         client.scene.reset()
         client.gui.reset()
         entry.view = DashboardView(
@@ -202,7 +210,9 @@ class DashboardManager:
             on_patient=lambda c: self._switch(client, c),
         )
         view = entry.view
-        entry.loop = SessionLoop(session, view.render, push_rate_hz=self.push_rate_hz)
+        entry.loop = SessionLoop(
+            session, view.render, push_rate_hz=self.push_rate_hz, scheduler=self.scheduler
+        )
         with self._lock:
             old = self._entries.pop(client.client_id, None)
             self._entries[client.client_id] = entry
@@ -215,6 +225,8 @@ class DashboardManager:
             entry = self._entries.get(client.client_id)
         if entry is None or entry.session.patient.patient_code == code:
             return
+        if code not in entry.view_patients:
+            return  # not a patient of this tab's list (the browser is not trusted)
         self._start(client, entry.principal, code)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
@@ -249,22 +261,19 @@ class DashboardManager:
 
     # --------------------------------------------------------------------- REST
     def _visible(self, principal: Any) -> list[tuple[int, _Entry]]:
+        """The caller's own tabs (same clinic and user); nobody else's patient or settings."""
+        key = principal_key(principal)
         with self._lock:
-            return [
-                (cid, e)
-                for cid, e in self._entries.items()
-                if e.principal.clinic_id == principal.clinic_id
-            ]
+            return [(cid, e) for cid, e in self._entries.items() if e.session.owner == key]
 
     def sessions_for(self, principal: Any) -> list[dict[str, Any]]:
-        """The live sessions of the principal's clinic: time, cycle, latest recovery, forces,
+        """The caller's live sessions (one per tab): time, cycle, latest recovery, forces,
         settings, loop statistics."""
         out = []
         for cid, entry in self._visible(principal):
             state = entry.session.state_dict()
             state["session_id"] = str(cid)
             state["owner"] = entry.session.owner
-            state["mine"] = entry.session.owner == principal_key(principal)
             state["loop"] = entry.loop.stats.as_dict() if entry.loop is not None else None
             out.append(state)
         return out
@@ -290,6 +299,7 @@ class DashboardManager:
         for entry in entries:
             if entry.loop is not None:
                 entry.loop.stop()
+        self.scheduler.stop()
         self.server.stop()
 
 

@@ -307,17 +307,31 @@ class DashboardSession:
     def advance(self, n_samples: int) -> StepBatch:
         """Step plant and controller ``n_samples`` samples (1 ms each) with the current settings."""
         with self._lock:
-            batch = self.engine.step(n_samples)
-            self.latest = batch
-            self._history.append(batch)
-            self._history_samples += len(batch)
-            while self._history_samples - len(self._history[0]) >= HISTORY_SAMPLES:
-                self._history_samples -= len(self._history.popleft())
-            for cycle in np.unique(batch.cycle):
-                if not self.cycles or self.cycles[-1].cycle != cycle:
-                    self.cycles.append(CycleRecovery(int(cycle)))
-                self.cycles[-1].add(batch, batch.cycle == cycle)
-            return batch
+            return self._advance(n_samples)
+
+    def try_advance(self, n_samples: int) -> StepBatch | None:
+        """:meth:`advance`, or None at once if another thread holds the session (an upload
+        being refitted): the loop skips the tab for one round instead of waiting."""
+        if not self._lock.acquire(blocking=False):
+            return None
+        try:
+            return self._advance(n_samples)
+        finally:
+            self._lock.release()
+
+    def _advance(self, n_samples: int) -> StepBatch:
+        """Step and book-keep (history, recovery sums); the caller holds the lock."""
+        batch = self.engine.step(n_samples)
+        self.latest = batch
+        self._history.append(batch)
+        self._history_samples += len(batch)
+        while self._history_samples - len(self._history[0]) >= HISTORY_SAMPLES:
+            self._history_samples -= len(self._history.popleft())
+        for cycle in np.unique(batch.cycle):
+            if not self.cycles or self.cycles[-1].cycle != cycle:
+                self.cycles.append(CycleRecovery(int(cycle)))
+            self.cycles[-1].add(batch, batch.cycle == cycle)
+        return batch
 
     def history(self, *, last_samples: int | None = None) -> dict[str, Array]:
         """Concatenated recent samples (all kept, or only the last ``last_samples``)."""

@@ -355,7 +355,10 @@ class DashboardView:
         for key, handle in self.plots.items():
             arrays = data[key]
             if arrays[0].size >= 2:
-                handle.data = arrays
+                # float32 values halve the bytes per update (the plots show ~0.01 mm detail);
+                # the x axis stays float64 so hours of simulated time keep 1 ms resolution.
+                x, *ys = arrays
+                handle.data = (x, *[np.asarray(y, np.float32) for y in ys])  # type: ignore[arg-type]
         state = s.state_dict()
         rec = state["latest_recovery"]
         rec_text = (
