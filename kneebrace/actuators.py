@@ -26,9 +26,9 @@ Examples
 >>> limits = PamLimits(rise_rate_nmax_per_s=2.0, fall_rate_nmax_per_s=2.0)
 >>> limits.rise_rate_n_per_s
 160.0
->>> out = pam_output(80.0, 90.0)  # the default muscle at a 90 mm line: 14 % contraction
+>>> out = pam_output(80.0, 90.0)  # the default muscle at a 90 mm line: 10 % contraction
 >>> bool(out.reachable), round(float(out.pressure_kpa), 1)
-(True, 114.5)
+(True, 71.4)
 """
 
 from __future__ import annotations
@@ -272,18 +272,18 @@ class PamModel:
     The thesis gives no PAM dimensions (Sec. 3.4.1: only the 80 N maximum is known). These
     defaults are a plausible braided (McKibben-type) muscle sized for the calibrated default
     brace (:func:`kneebrace.calibration.default_brace_geometry`): over the poses of every
-    Chapter-5 run (0-90 deg flexion, gait) its line is 75-119 mm long; lines up to 105 mm mean
-    0-29 % contraction, inside the 25-40 % a PAM can contract (Sec. 2.5), where 80 N needs at
-    most about 380 kPa; longer lines (deep flexion) stretch the muscle and are evaluated at rest
-    length. The thesis itself notes that one PAM cannot cover 0-90 deg comfortably (Sec. 2.6.1).
+    Chapter-5 run (0-90 deg flexion, gait) its line is about 70-120 mm long; lines up to 100 mm
+    mean 0-30 % contraction, inside the 25-40 % a PAM can contract (Sec. 2.5), where 80 N needs
+    at most about 400 kPa; longer lines (deep flexion) stretch the muscle and are evaluated at
+    rest length. The thesis itself notes that one PAM cannot cover 0-90 deg comfortably (Sec. 2.6.1).
 
     Attributes
     ----------
     rest_length_mm:
-        Length ``l_0`` at rest (unpressurised, braid fully extended), mm, > 0. Default 105 mm:
+        Length ``l_0`` at rest (unpressurised, braid fully extended), mm, > 0. Default 100 mm:
         just longer than the calibrated brace's line over 0-60 deg of gait flexion.
     rest_diameter_mm:
-        Diameter ``D_0`` at rest, mm, > 0. Default 14 mm.
+        Diameter ``D_0`` at rest, mm, > 0. Default 16 mm.
     braid_angle_deg:
         Braid (pitch) angle ``theta_0`` at rest, deg, in (0, 54.7) (54.7 deg, where
         ``tan^2 = 2``, is where the bracket of Eq. 2.2 vanishes at rest). Default 25 deg,
@@ -293,8 +293,8 @@ class PamModel:
         below a common 6-8 bar lab supply).
     """
 
-    rest_length_mm: float = 105.0
-    rest_diameter_mm: float = 14.0
+    rest_length_mm: float = 100.0
+    rest_diameter_mm: float = 16.0
     braid_angle_deg: float = 25.0
     max_pressure_kpa: float = 500.0
 

@@ -71,12 +71,12 @@ SHAPED_IE_FLEXION_DEG: Final = (30.0, 60.0, 90.0)
 #: :func:`calibrate` with its default starts; ``tests/kneebrace/test_calibration.py`` checks that
 #: they are a local optimum of :func:`calibration_residuals`.
 CALIBRATED_GEOMETRY_MM: Final = (
-    22.203779037258077,
-    21.72808254749437,
-    38.39412665522909,
-    60.542678181289965,
-    43.452003959027394,
-    59.931238467928964,
+    21.8164086980838,
+    20.89797656854759,
+    37.42801782439937,
+    61.52777992610682,
+    40.13691305327914,
+    60.53059551268186,
 )
 
 
@@ -293,8 +293,10 @@ RMSE_ALLOWANCE: Final = {"ap": 0.1, "ie": 0.15}
 #: A non-zero-load data point's error may grow to this multiple of its angle's measured-data RMSE.
 POINT_ERROR_FACTOR: Final = 2.0
 
-#: No data point's error (zero-load readings included) may exceed this (mm, deg): the bound
-#: ``tests/kneebrace/test_laxity.py`` holds every default fit to.
+#: No loaded data point's error may exceed this (mm, deg): the bound
+#: ``tests/kneebrace/test_laxity.py`` holds every default fit to. The two zero-load readings
+#: disagree by up to 1.7 deg (hysteresis, IE 60/90 deg); there the data error is the band between
+#: them, and the fitted x(0) must lie inside it.
 POINT_ERROR_LIMIT: Final = {"ap": 0.4, "ie": 1.0}
 
 #: Working range over which the default PAM must reach f_max with the calibrated brace (the
@@ -440,7 +442,10 @@ def data_error_violations(
                 POINT_ERROR_FACTOR * base[dof][angle], np.abs(measured[dof][angle][1])
             )
             point = float(np.max((np.abs(err) - limit + margin)[~zero], initial=0.0))
-            point = max(point, float(np.max(np.abs(err))) - POINT_ERROR_LIMIT[dof] + margin)
+            point = max(
+                point,
+                float(np.max(np.abs(err[~zero]), initial=0.0)) - POINT_ERROR_LIMIT[dof] + margin,
+            )
             rmse = float(np.sqrt(np.mean(err**2))) - base[dof][angle] - RMSE_ALLOWANCE[dof]
             out[dof][angle] = max(band_violation, point, rmse + margin, 0.0)
     return out

@@ -39,8 +39,8 @@ from tests.utils import assert_close
 
 #: Measured with the committed defaults (docs/calibration.md); AP mm, IE deg.
 MEASURED = {
-    "ap": {"0": 0.084, "30": 0.268, "60": 0.216, "90": 0.043},
-    "ie": {"0": 0.076, "30": 0.472, "60": 1.337, "90": 0.435},
+    "ap": {"0": 0.072, "30": 0.197, "60": 0.180, "90": 0.015},
+    "ie": {"0": 0.076, "30": 0.468, "60": 0.972, "90": 0.286},
 }
 
 #: Intact RMSE of the measured-data fit (docs/laxity.md), mm / deg.
@@ -77,13 +77,11 @@ def test_report_shape_and_measured_rmse_per_angle():
             assert_close(entry["rmse"], MEASURED[dof][angle], atol=1e-3)
 
 
-def test_calibration_meets_the_app_j_target_except_ie_at_60_deg():
+def test_calibration_meets_the_app_j_target():
+    # Issue target: <= 0.3 mm and <= 1 deg at each of 0/30/60/90 deg, one geometry.
     rmse = _rmse(brace_calibration_report())
     assert all(value <= 0.3 for value in rmse["ap"].values()), rmse
-    assert all(rmse["ie"][a] <= 1.0 for a in ("0", "30", "90")), rmse
-    # IE 60 deg misses (docs/calibration.md: the 1-deg point bound of the laxity fits pins the
-    # zero-load IE there); still well below round 1 (1.712 deg, knee curves fixed).
-    assert 1.0 < rmse["ie"]["60"] < 1.712 - 0.3
+    assert all(value <= 1.0 for value in rmse["ie"].values()), rmse
 
 
 def test_the_knee_adjustments_are_needed_for_the_target():

@@ -23,8 +23,8 @@ from tests.utils import assert_close
 ANGLES = (0.0, 30.0, 60.0, 90.0)
 MODES: tuple[Interpolation, ...] = ("displacement", "load")
 KNEES = ("intact", "deficient")
-#: Largest single-point displacement error allowed for the intact fits (mm, deg): at most the
-#: spread of the two zero-load readings plus a margin.
+#: Largest single-point displacement error allowed for the intact fits at loaded data points
+#: (mm, deg); zero-load readings are held to the band between the two readings instead.
 POINT_ERROR_BOUND = {"ap": 0.4, "ie": 1.0}
 
 
@@ -54,7 +54,12 @@ def test_intact_fit_beats_thesis_table_3_3_and_bounds_every_point(dof, angle):
     error = _disp(model, dof, loads, angle) - disps
     rmse = float(np.sqrt(np.mean(error**2)))
     assert rmse <= THESIS_INTACT_RMSE[dof][f"{angle:g}"]
-    assert np.max(np.abs(error)) <= POINT_ERROR_BOUND[dof]
+    zero = loads == 0.0
+    assert np.max(np.abs(error[~zero])) <= POINT_ERROR_BOUND[dof]
+    # The two zero-load readings differ (hysteresis, up to 1.7 deg); their data error is the band
+    # between them, and the fitted zero-load displacement lies inside it.
+    fitted_zero = float(_disp(model, dof, 0.0, angle))
+    assert disps[zero].min() - 1e-9 <= fitted_zero <= disps[zero].max() + 1e-9
 
 
 @pytest.mark.parametrize("dof", ["ap", "ie"])
@@ -67,7 +72,13 @@ def test_deficient_fit_matches_fe_point_and_posterior_data(dof, angle):
     assert_close(fitted[anterior], disps[anterior], atol=1e-6)
     # Posterior/external rows are the intact rows rounded to 0.1 mm (AP) or copied (IE).
     tolerance = {"ap": 0.4, "ie": 1.0}[dof]
-    assert np.max(np.abs(fitted[~anterior] - disps[~anterior])) <= tolerance
+    loaded = ~anterior & (loads != 0.0)
+    assert np.max(np.abs(fitted[loaded] - disps[loaded])) <= tolerance
+    # Zero load: inside the band of the intact knee's two readings (+ the 0.05 of the rounding).
+    intact_loads, intact_disps, _ = load_default_laxity("intact").block(dof, angle)
+    band = intact_disps[intact_loads == 0.0]
+    fitted_zero = float(_disp(model, dof, 0.0, angle))
+    assert band.min() - 0.05 <= fitted_zero <= band.max() + 0.05
 
 
 def test_linear_spring_is_recovered_exactly():
