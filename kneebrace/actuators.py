@@ -275,7 +275,8 @@ class PamModel:
     Chapter-5 run (0-90 deg flexion, gait) its line is about 70-120 mm long; lines up to 100 mm
     mean 0-30 % contraction, inside the 25-40 % a PAM can contract (Sec. 2.5), where 80 N needs
     at most about 400 kPa; longer lines (deep flexion) stretch the muscle and are evaluated at
-    rest length. The thesis itself notes that one PAM cannot cover 0-90 deg comfortably (Sec. 2.6.1).
+    rest length. The thesis itself notes that one PAM cannot cover 0-90 deg comfortably
+    (Sec. 2.6.1).
 
     Attributes
     ----------
