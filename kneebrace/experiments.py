@@ -469,13 +469,13 @@ def write_report(results: dict[str, RunResult], out: Path, *, duration_s: float)
         lines.append(
             f"- `{name}`: {verdict}. Evidence: `{json.dumps(claim['evidence'], default=float)}`"
         )
-    lines += ["", EXPLANATIONS, "", "## Figures", "", *figures, ""]
+    lines += ["", _explanations(claims), "", "## Figures", "", *figures, ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
 
 
-EXPLANATIONS = """## Why our numbers differ
+GENERAL_EXPLANATIONS = """## Why our numbers differ
 
 - **Where the injury shows.** Our deficient knee coincides with the intact knee under posterior
   load and external torque (the ACL restrains anterior translation and internal rotation only;
@@ -486,27 +486,54 @@ EXPLANATIONS = """## Why our numbers differ
   where the AP deficit is zero, which is why AP recovery at r = 0 is strongly negative for the
   oracle as well as for the controller. The thesis's fits left a deficient-intact difference on
   the posterior/external branches (an artefact) that inflates the denominator of Eq. 5.1.
-- **Inverse plant and final recovery.** The feedforward raises the first-window recovery (it
-  acts from t = 0), but its state feedback also answers part of every change the ILC makes: at
-  the relaxed fixed point F_ff = (f(x_ref) - u - d) / 2, so the ILC sees only half its plant
-  gain and learns about half as fast. Our ILC alone is close to dead-beat at gamma_AP = 4
-  (gamma * b near 1 under anterior load), so over ten cycles it gets further without the
-  feedforward; the thesis's ILC was still far from converged after 12 s (68 %), where the
-  feedforward's head start dominates.
-- **Slow PAMs.** Below 16 N_max/s the actuator lags the command by tens of ms, and the
-  Arimoto update (no lead compensation) then learns a delayed, growing correction: AP recovery
-  collapses, not just degrades. The thesis saw a milder decline; a learning filter or a
-  lead term tuned to the actuator would be the fix (thesis Ch. 7).
-- **Large gamma_IE.** On a static plant the Arimoto update converges while gamma * b < 2,
-  where b is the plant's IE gain in deg/N (`docs/controller.md`). Our braced knee at 30 deg
-  has b of about 0.1-0.2 deg/N near zero torque and less under load, so gamma_IE = 8 N/deg stays
-  below the limit: the learning is faster, not oscillatory. The thesis saw oscillation above
-  gamma_IE = 2, which on a static plant implies a gain above 1 deg/N; its dynamic Simscape model
-  (masses, small damping, Sec. 3.1) adds phase lag that a static model does not have.
 - **Gait loads.** The normative gait is synthesized from published features (docs/gait.md);
   its anterior-load and internal-torque windows are shorter than K1L's, so fewer samples can be
   recovered at all.
 """
+
+#: Why a thesis finding does not hold on our model (shown only for findings that fail).
+WHY_NOT = {
+    "inverse_plant_raises_final_recovery_at_r1": """The feedforward raises the first-window
+  recovery (it acts from t = 0), but its state feedback also answers part of every change the
+  ILC makes: at the relaxed fixed point F_ff = (f(x_ref) - u - d) / 2, so the ILC sees only half
+  its plant gain and learns about half as fast. Our ILC alone is close to dead-beat at
+  gamma_AP = 4 (gamma * b near 1 under anterior load), so over ten cycles it gets further
+  without the feedforward; the thesis's ILC was still far from converged after 12 s (68 %),
+  where the feedforward's head start dominates.""",
+    "slower_pams_lower_ap_recovery": """Slower PAMs should lower AP recovery; on our model the
+  slowest rate does not recover less than the fastest.""",
+    "large_gamma_ie_oscillates": """On a static plant the Arimoto update converges while
+  gamma * b < 2, where b is the plant's IE gain in deg/N (docs/controller.md). Where our braced
+  knee stays stiffer than 2 / gamma_IE the learning is faster, not oscillatory; the thesis's
+  dynamic Simscape model (masses, small damping, Sec. 3.1) adds phase lag that a static model
+  does not have.""",
+    "learning_raises_recovery": """Recovery should rise from the first to the last window.""",
+    "r1_more_ap_less_ie_than_r0": """r = 1 should favour AP and r = 0 IE.""",
+}
+
+#: What we observe where a finding holds (shown for findings that hold).
+WHY_SO = {
+    "slower_pams_lower_ap_recovery": """Below 16 N_max/s the actuator lags the command by tens
+  of ms, and the Arimoto update (no lead compensation) then learns a delayed, growing
+  correction: AP recovery collapses rather than degrades gently, and not monotonically in the
+  rate. The thesis saw a milder decline; a learning filter or a lead term tuned to the actuator
+  would be the fix (thesis Ch. 7).""",
+    "large_gamma_ie_oscillates": """On a static plant the Arimoto update oscillates where
+  gamma * b > 2 (b: the local IE gain in deg/N, docs/controller.md). The braced knee is
+  compliant in narrow phases of the cycle (listed under "Where the fixed-gain ILC chatters"),
+  and there gamma_IE = 8 zig-zags from cycle to cycle: the IE motion gets restless and the final
+  IE recovery drops below that of moderate gains.""",
+}
+
+
+def _explanations(claims: dict[str, dict[str, object]]) -> str:
+    lines = [GENERAL_EXPLANATIONS]
+    for name, claim in claims.items():
+        text = (WHY_SO if claim["holds"] else WHY_NOT).get(name)
+        if text:
+            verdict = "holds" if claim["holds"] else "does not hold"
+            lines.append(f"- **`{name}` ({verdict}).** {text}")
+    return "\n".join(lines)
 
 
 def run_experiments(

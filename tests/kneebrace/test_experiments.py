@@ -67,14 +67,17 @@ def test_no_controller_beats_the_oracle_in_its_priority(results) -> None:
             assert _rec(result, "ie") <= _oracle(result, "ie") + 0.5, key
 
 
-def test_gamma_ie_8_converges_on_the_static_plant(results) -> None:
-    # The thesis saw oscillation above gamma_IE = 2; on our static plant gamma * b stays below 2
-    # (see docs/controller.md), so the learning converges instead: IE recovery rises cycle on
-    # cycle and the learned signal does not zig-zag.
-    result = results["ilc_r0_gie8"]
-    per_cycle = [c["recovery_ie_pct"] for c in result.summary["per_cycle"]][:-1]  # full cycles
-    assert per_cycle[-1] > per_cycle[1]
-    assert result.chatter["ilc_ie_alternating_pct"] < 5.0
+def test_large_gamma_ie_learns_fast_then_zig_zags_where_the_knee_is_compliant(results) -> None:
+    # Thesis Sec. 5.2: gamma_IE above 2 "behaves oscillatory". On the static plant the Arimoto
+    # update oscillates only where gamma * b > 2 (docs/controller.md): at gamma_IE = 8 the
+    # learning is fast overall, but the learned IE signal zig-zags in a few compliant phases and
+    # the braced IE motion is restless-er than with the thesis's gamma_IE = 1.
+    fast, slow = results["ilc_r0_gie8"], results["ilc_r0"]
+    per_cycle = [c["recovery_ie_pct"] for c in fast.summary["per_cycle"]][:-1]  # full cycles
+    assert per_cycle[1] > 2 * [c["recovery_ie_pct"] for c in slow.summary["per_cycle"]][1]
+    assert 0.0 < fast.chatter["ilc_ie_alternating_pct"] < 20.0
+    assert slow.chatter["ilc_ie_alternating_pct"] == 0.0
+    assert fast.chatter["ie_excess_step_deg"] > slow.chatter["ie_excess_step_deg"]
 
 
 def test_claim_checks_read_the_same_numbers() -> None:
