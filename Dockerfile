@@ -1,8 +1,15 @@
-# kneebrace: REST API + clinician dashboard (what `make run` runs), on 0.0.0.0:8000.
+# kneebrace: REST API + clinician dashboard, i.e. what `make run` runs (`kneebrace serve --port 8000`).
+# The only difference: it binds 0.0.0.0 inside the container so the port can be published
+# (`docker run -p 127.0.0.1:8000:8000 ...`; open http://127.0.0.1:8000/viser/). viser itself stays on
+# the container's loopback, reached only through the app's /viser/ proxy.
 FROM python:3.11-slim
 WORKDIR /srv/kneebrace
 COPY . .
-RUN pip install --no-cache-dir .
+# Editable, as `make venv` installs it: assets/meshes and patient_profiles/examples (the demo
+# patient) resolve from the source tree exactly as in a checkout.
+RUN pip install --no-cache-dir -e .
+# Database and first-start state outside the image; the one-time admin password is printed to the
+# container log on the first start.
 ENV KNEEBRACE_DATA_DIR=/data
 VOLUME /data
 EXPOSE 8000

@@ -2,8 +2,9 @@
 
 The meshes are schematic bones, not anatomy: a shaft plus condyles (femur) or plateau (tibia),
 sized like an adult knee. Coordinates are millimetres in the knee frame of the dashboard
-(``docs/dashboard.md``): origin at the joint centre, +x anterior, +y lateral (left knee, as
-modelled in thesis Sec. 4.3), +z superior. The femur lies above the origin, the tibia below.
+(``docs/dashboard.md``, the ``body`` frame of ``kneebrace.geometry``): origin at the joint centre,
++x anterior, +y towards the subject's left, +z superior. Both bones are symmetric in y, so one
+pair serves a left and a right knee. The femur lies above the origin, the tibia below.
 
 Run ``python scripts/build_meshes.py`` to rewrite ``assets/meshes/{femur,tibia}.stl``; the output
 is deterministic, so the committed files only change when this script changes.
@@ -32,6 +33,12 @@ def _translated(mesh: trimesh.Trimesh, offset_mm: tuple[float, float, float]) ->
     return mesh
 
 
+def _concatenate(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
+    mesh = trimesh.util.concatenate(parts)
+    assert isinstance(mesh, trimesh.Trimesh)
+    return mesh
+
+
 def build_femur() -> trimesh.Trimesh:
     """Femur: shaft along +z, two spherical condyles touching the joint line."""
     condyle_radius_mm = 22.0
@@ -44,7 +51,7 @@ def build_femur() -> trimesh.Trimesh:
         parts.append(
             _translated(condyle, (-4.0, side * 21.0, condyle_radius_mm + JOINT_GAP_MM / 2))
         )
-    return trimesh.util.concatenate(parts)
+    return _concatenate(parts)
 
 
 def build_tibia() -> trimesh.Trimesh:
@@ -57,7 +64,7 @@ def build_tibia() -> trimesh.Trimesh:
     shaft = _translated(
         shaft, (0.0, 0.0, -JOINT_GAP_MM / 2 - plateau_height_mm - SHAFT_LENGTH_MM / 2)
     )
-    return trimesh.util.concatenate([plateau, shaft])
+    return _concatenate([plateau, shaft])
 
 
 def build_all(out_dir: Path = MESH_DIR) -> dict[str, Path]:

@@ -58,11 +58,22 @@ def client_message_allowed(raw: bytes) -> bool:
         message = _decoder.decode(raw)
     except msgspec.DecodeError:
         return False
-    return (
+    if not (
         isinstance(message, dict)
         and isinstance(message.get("type"), str)
         and message["type"] not in BLOCKED_CLIENT_MESSAGES
-    )
+    ):
+        return False
+    if message["type"] == "GuiUpdateMessage":
+        # The viser client only ever sends {"value": ...}; viser would setattr any other key
+        # of the control's state (its callbacks included) straight from the browser.
+        updates = message.get("updates")
+        return (
+            isinstance(message.get("uuid"), str)
+            and isinstance(updates, dict)
+            and set(updates) == {"value"}
+        )
+    return True
 
 
 def build_router(

@@ -96,33 +96,48 @@ def test_gain_controls_learning_and_reset_learning_forgets() -> None:
 
 def test_session_steps_exactly_like_kneebrace_simulate() -> None:
     # Same plant, gait, controller, supervisor and PAMs as kneebrace.simulation.simulate at the
-    # thesis's ideal-actuator setting (the supervisor's 5120 N/s ceiling).
+    # thesis's ideal-actuator setting (the supervisor's 5120 N/s ceiling). simulate gets the
+    # session's own cycle repeated, so the inputs are bit-identical over several cycles (the
+    # Appendix E state machine switches discontinuously: 1e-12 of load difference can flip it).
+    import dataclasses
+
     from kneebrace.control.controller import ControllerSettings
     from kneebrace.gait import normative_gait
     from kneebrace.model import default_plant
     from kneebrace.simulation import simulate
 
     session = _session(slew_rate_n_per_s=5120.0)
-    batch = session.advance(2201)
+    n = 3 * session.engine.cycle_samples + 1
+    batch = session.advance(n)
+    cycle = session.engine.gait
+    reps = -(-n // cycle.samples)
+    gait = normative_gait(duration_s=(n - 1) / 1000.0)  # both ends included
+    gait = dataclasses.replace(
+        gait,
+        flexion_deg=np.tile(cycle.flexion_deg, reps)[: gait.time_s.size],
+        ap_force_n=np.tile(cycle.ap_force_n, reps)[: gait.time_s.size],
+        ie_torque_nmm=np.tile(cycle.ie_torque_nmm, reps)[: gait.time_s.size],
+    )
+    assert gait.time_s.size == n
     plant, geometry = default_plant()
     result = simulate(
         plant=plant,
         geometry=geometry,
-        gait=normative_gait(duration_s=2.2),
+        gait=gait,
         flexion="gait",
         settings=ControllerSettings(anti_windup=True),
         with_oracle=False,
     )
     series = result.series
-    first = slice(0, session.engine.cycle_samples)  # bit-identical gait samples
-    assert_close(batch.braced_ap_mm[first], series["braced_ap_mm"].to_numpy()[first], atol=1e-9)
-    assert_close(batch.braced_ie_deg[first], series["braced_ie_deg"].to_numpy()[first], atol=1e-9)
-    assert_close(batch.f_medial_n[first], series["medial_n"].to_numpy()[first], atol=1e-9)
-    assert_close(batch.f_lateral_n[first], series["lateral_n"].to_numpy()[first], atol=1e-9)
-    # The next cycle repeats the first cycle's loads, equal to the long profile's to ~1e-12; the
-    # Appendix E state machine switches on some of those, hence the looser bound.
-    assert_close(batch.braced_ap_mm, series["braced_ap_mm"].to_numpy(), atol=0.02)
-    assert_close(batch.intact_ap_mm, series["intact_ap_mm"].to_numpy(), atol=1e-9)
+    for ours, theirs in (
+        ("braced_ap_mm", "braced_ap_mm"),
+        ("braced_ie_deg", "braced_ie_deg"),
+        ("f_medial_n", "medial_n"),
+        ("f_lateral_n", "lateral_n"),
+        ("intact_ap_mm", "intact_ap_mm"),
+    ):
+        assert_close(getattr(batch, ours), series[theirs].to_numpy(), atol=1e-9, err_msg=ours)
+    assert batch.f_medial_n.max() > 1.0  # the controller pulls: not a trivial zero match
 
 
 def test_learning_raises_ap_recovery_over_cycles() -> None:
@@ -442,7 +457,13 @@ def test_share_messages_and_garbage_are_not_forwarded() -> None:
     assert not client_message_allowed(msgspec.msgpack.encode({"type": "ShareUrlDisconnect"}))
     assert not client_message_allowed(b"\xc1not msgpack")
     assert not client_message_allowed(msgspec.msgpack.encode([1, 2]))
-    assert client_message_allowed(msgspec.msgpack.encode({"type": "GuiUpdateMessage"}))
+    update = {"type": "GuiUpdateMessage", "uuid": "u", "updates": {"value": 1.0}}
+    assert client_message_allowed(msgspec.msgpack.encode(update))
+    # viser would setattr any key of a control's state: only "value" is forwarded
+    extra = dict(update, updates={"value": 1.0, "update_cb": []})
+    assert not client_message_allowed(msgspec.msgpack.encode(extra))
+    assert not client_message_allowed(msgspec.msgpack.encode({"type": "GuiUpdateMessage"}))
+    assert not client_message_allowed(msgspec.msgpack.encode(dict(update, updates=[1])))
 
 
 @dataclass(frozen=True)

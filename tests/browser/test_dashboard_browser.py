@@ -1,5 +1,8 @@
-"""The real dashboard in headless Chromium: sign in, 3D canvas and GUI, keyboard slider -> server
-state over REST, laxity upload, report export. A screenshot is kept in ``test-artifacts/``."""
+"""The real dashboard in headless Chromium, started the way ``make run`` starts it
+(``kneebrace serve`` on an empty data dir): sign in with the printed one-time password, the demo
+patient's 3D canvas and GUI through ``/viser/``, keyboard slider -> server state over REST,
+laxity upload, report export, a second tab and a second clinic's user in their own sessions.
+A screenshot is kept in ``test-artifacts/``."""
 
 from __future__ import annotations
 
@@ -12,13 +15,15 @@ import sys
 import time
 import zipfile
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
 
-pytestmark = pytest.mark.browser
+# One browser at a time next to the other heavy tests (make test: -n 2 --dist loadgroup).
+pytestmark = [pytest.mark.browser, pytest.mark.xdist_group("browser")]
 
 CHROMIUM = Path("/usr/bin/chromium")
 REPO = Path(__file__).resolve().parents[2]
@@ -49,9 +54,22 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _kneebrace_command() -> list[str]:
+    """The installed ``kneebrace`` entry point of this interpreter (what ``make run`` calls)."""
+    script = Path(sys.executable).with_name("kneebrace")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "app.cli"]
+
+
+@dataclass(frozen=True)
+class LiveApp:
+    base: str
+    password: str
+    env: dict[str, str]
+
+
 @pytest.fixture(scope="module")
-def live_app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, str]]:
-    """The real app (create_app) under uvicorn in a fresh data dir: (base URL, admin password)."""
+def live_app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveApp]:
+    """``kneebrace serve`` on a free port with an empty KNEEBRACE_DATA_DIR."""
     if not CHROMIUM.exists():
         pytest.skip("/usr/bin/chromium is not installed")
     data_dir = tmp_path_factory.mktemp("data")
@@ -61,8 +79,7 @@ def live_app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, st
     log_path = data_dir / "server.log"
     with log_path.open("w") as log:
         process = subprocess.Popen(
-            [sys.executable, "-m", "uvicorn", "--factory", "app.main:create_app",
-             "--host", "127.0.0.1", "--port", str(port)],
+            [*_kneebrace_command(), "serve", "--host", "127.0.0.1", "--port", str(port)],
             cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
         )  # fmt: skip
     try:
@@ -79,7 +96,7 @@ def live_app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, st
             raise AssertionError("server did not start:\n" + log_path.read_text())
         match = re.search(r"one-time password: (\S+)", log_path.read_text())
         assert match, log_path.read_text()
-        yield base, match.group(1)
+        yield LiveApp(base, match.group(1), env)
     finally:
         process.terminate()
         process.wait(10)
@@ -101,10 +118,33 @@ def _wait_for(predicate: Any, timeout_s: float = 20.0) -> Any:
     raise AssertionError("condition not met in time")
 
 
-def test_dashboard_in_a_real_browser(live_app: tuple[str, str], tmp_path: Path) -> None:
+def _sign_in(page: Any, base: str, user: str, password: str) -> None:
+    page.goto(f"{base}/viser/")
+    page.fill("#u", user)
+    page.fill("#p", password)
+    page.click("button[type=submit]")
+    page.wait_for_selector("canvas", timeout=30_000)
+    page.get_by_text("AP-IE priority r").first.wait_for(timeout=30_000)
+
+
+def _add_user(app: LiveApp, name: str, clinic: str, password: str) -> subprocess.Popen[str]:
+    """``kneebrace users add`` in the background (it imports the app: a few seconds)."""
+    process = subprocess.Popen(
+        [*_kneebrace_command(), "users", "add", name, "--clinic", clinic, "--create-clinic",
+         "--password-stdin"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env=app.env, cwd=REPO,
+    )  # fmt: skip
+    assert process.stdin is not None
+    process.stdin.write(password + "\n")
+    process.stdin.close()
+    return process
+
+
+def test_dashboard_in_a_real_browser(live_app: LiveApp, tmp_path: Path) -> None:
     from playwright.sync_api import sync_playwright
 
-    base, password = live_app
+    base, password = live_app.base, live_app.password
     ARTIFACTS.mkdir(exist_ok=True)
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
@@ -112,17 +152,15 @@ def test_dashboard_in_a_real_browser(live_app: tuple[str, str], tmp_path: Path) 
             context = browser.new_context(
                 viewport={"width": 1400, "height": 900}, accept_downloads=True
             )
+            adding = _add_user(live_app, "other", "Clinic B", "another long password")
             page = context.new_page()
-            page.goto(f"{base}/viser/")
-            page.fill("#u", "admin")
-            page.fill("#p", password)
-            page.click("button[type=submit]")
-
-            page.wait_for_selector("canvas", timeout=30_000)
-            page.get_by_text("AP-IE priority r").first.wait_for(timeout=30_000)
+            _sign_in(page, base, "admin", password)
             session = _wait_for(lambda: _sessions(page, base))[0]
-            assert session["patient_code"]
+            # The demo patient imported on first start: thesis cadaver data, 87.5 kg.
+            assert session["patient_code"] == "DEMO-001"
+            assert session["settings"]["body_weight_kg"] == 87.5
             assert session["settings"]["priority_r"] == 1.0
+            first_id = session["session_id"]
             _wait_for(lambda: _sessions(page, base)[0]["time_s"] > 0.5)
             # Paused, the page stops redrawing 30 times a second and the rest goes faster.
             page.get_by_text("Pause", exact=True).click(force=True)
@@ -164,5 +202,31 @@ def test_dashboard_in_a_real_browser(live_app: tuple[str, str], tmp_path: Path) 
             _wait_for(lambda: not _sessions(page, base)[0]["paused"])
             page.wait_for_timeout(300)
             page.screenshot(path=str(ARTIFACTS / "dashboard.png"))
+
+            # A second tab of the same clinician is a session of its own.
+            second = context.new_page()
+            second.goto(f"{base}/viser/")
+            second.get_by_text("AP-IE priority r").first.wait_for(timeout=30_000)
+            both = _wait_for(lambda: len(_sessions(page, base)) == 2 and _sessions(page, base))
+            by_id = {s["session_id"]: s for s in both}
+            (second_id,) = set(by_id) - {first_id}
+            assert by_id[first_id]["settings"]["priority_r"] == pytest.approx(0.8)
+            assert by_id[second_id]["settings"]["priority_r"] == 1.0
+            assert by_id[second_id]["laxity_source"]["ap"] != "my_laxity.csv"
+
+            # A clinician of another clinic (own browser context) sees only their own session,
+            # and the first clinician's REST state does not list it.
+            assert adding.stdout is not None
+            output = adding.stdout.read()  # to EOF: the command has finished
+            assert adding.wait(60) == 0, output
+            stranger = browser.new_context(viewport={"width": 1000, "height": 700})
+            other = stranger.new_page()
+            _sign_in(other, base, "other", "another long password")
+            theirs = _wait_for(lambda: _sessions(other, base))
+            assert len(theirs) == 1 and theirs[0]["session_id"] not in by_id
+            assert theirs[0]["patient_code"] != "DEMO-001"  # clinic B has no stored patient
+            assert theirs[0]["settings"]["priority_r"] == 1.0
+            assert {s["session_id"] for s in _sessions(page, base)} == {first_id, second_id}
+            assert other.get_by_text("DEMO-001").count() == 0
         finally:
             browser.close()
