@@ -8,12 +8,13 @@ import json
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from http import HTTPStatus
 from typing import Any
 
 from fastapi import FastAPI
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from app.api.errors import install_error_handlers
+from app.api.errors import install_error_handlers, status_code_name
 from app.api.routes import api_router, health
 from app.core.config import Settings
 from app.db.session import Database
@@ -79,6 +80,77 @@ async def _too_large(send: Send, limit: int) -> None:
     await send({"type": "http.response.body", "body": body})
 
 
+class ErrorModelGuard:
+    """Pure ASGI middleware: a 4xx/5xx answered with something other than JSON (the dashboard
+    proxy's empty 404, an upstream error, its sign-in page) becomes the one error model
+    ``{"error": {...}}``, unless the client asked for an HTML page (a browser navigating to
+    ``/viser/`` still gets the sign-in page)."""
+
+    #: Headers of the original response that survive the rewrite.
+    KEPT_HEADERS = frozenset({b"www-authenticate", b"retry-after", b"etag", b"allow"})
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        accept = dict(scope.get("headers") or []).get(b"accept", b"").decode("latin-1")
+        wants_html = "text/html" in accept.lower()
+        held: dict[str, Any] = {}
+
+        async def guarded_send(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                status = int(message["status"])
+                headers = list(message.get("headers") or [])
+                content_type = dict(headers).get(b"content-type", b"").decode("latin-1").lower()
+                is_json = content_type.startswith("application/json")
+                is_page = wants_html and content_type.startswith("text/html")
+                if status >= 400 and not is_json and not is_page:
+                    held["status"] = status
+                    held["headers"] = [(k, v) for k, v in headers if k in self.KEPT_HEADERS]
+                    return
+                await send(message)
+                return
+            if message["type"] == "http.response.body" and held:
+                if message.get("more_body", False):
+                    return  # the original body is dropped
+                status = held["status"]
+                body = json.dumps(
+                    {
+                        "error": {
+                            "code": status_code_name(status),
+                            "message": _status_message(status),
+                            "problems": [],
+                        }
+                    }
+                ).encode()
+                await send(
+                    {
+                        "type": "http.response.start",
+                        "status": status,
+                        "headers": [
+                            *held["headers"],
+                            (b"content-type", b"application/json"),
+                            (b"content-length", str(len(body)).encode()),
+                        ],
+                    }
+                )
+                await send({"type": "http.response.body", "body": body})
+                return
+            await send(message)
+
+        await self.app(scope, receive, guarded_send)
+
+
+def _status_message(status: int) -> str:
+    try:
+        return HTTPStatus(status).phrase.lower()
+    except ValueError:
+        return "error"
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """Build the app. Storage is opened, migrated and bootstrapped in the lifespan."""
     settings = settings or Settings()
@@ -118,6 +190,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         BodySizeLimit,
         limit=BODY_LIMIT_FACTOR * settings.max_upload_bytes,
     )
+    app.add_middleware(ErrorModelGuard)  # outermost of the two: also sees BodySizeLimit
     if settings.dashboard:
         _mount_dashboard(app, settings)
     return app

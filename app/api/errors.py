@@ -24,7 +24,8 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
-def _code(status: int) -> str:
+def status_code_name(status: int) -> str:
+    """The ``error.code`` of a bare HTTP status, e.g. 404 -> "not_found"."""
     try:
         return HTTPStatus(status).phrase.lower().replace(" ", "_").replace("-", "_")
     except ValueError:
@@ -40,7 +41,11 @@ def error_response(
     headers: dict[str, str] | None = None,
 ) -> JSONResponse:
     body = {
-        "error": {"code": code or _code(status), "message": message, "problems": problems or []}
+        "error": {
+            "code": code or status_code_name(status),
+            "message": message,
+            "problems": problems or [],
+        }
     }
     return JSONResponse(body, status_code=status, headers=headers)
 

@@ -1,4 +1,5 @@
-"""Authentication, authorization and the clinic boundary, route by route."""
+"""Login, lockout, sessions, API keys, first start, the audit log and CSV escaping (the
+route-by-route walks are in test_route_walk.py)."""
 
 from __future__ import annotations
 
@@ -6,100 +7,17 @@ import io
 import re
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
-from typing import Any
 
-import pytest
-from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from sqlalchemy import select, text, update
 
-from app.api.deps import current_principal
 from app.db.models import ApiKey, BrowserSession, User
 from app.main import create_app
 from app.services.bootstrap import first_start
 from app.services.profiles import FORMULA_PREFIXES, escape_csv_cell
 from tests.app.conftest import ORIGIN, PASSWORD, World, make_settings
-
-#: The only routes that may answer without authentication.
-PUBLIC = {"/health", "/api/auth/login", "/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc"}
-SHA = "0" * 64
-
-
-def _depends_on(dependant: Any, target: Any) -> bool:
-    return any(
-        d.call is target or _depends_on(d, target) for d in getattr(dependant, "dependencies", [])
-    )
-
-
-def _fill(path: str, values: dict[str, str]) -> str:
-    return re.sub(r"\{(\w+)(?::\w+)?\}", lambda m: values.get(m.group(1), "x1"), path)
-
-
-DEFAULTS = {
-    "code": "P-0001",
-    "version": "1",
-    "other": "1",
-    "knee": "intact",
-    "dof": "ap",
-    "sha256": SHA,
-    "job_id": "1",
-    "session_id": "s1",
-}
-
-
-class _Flat:
-    """One route with its effective path, methods and dependant (FastAPI flattens included
-    routers lazily; ``fastapi.routing.iter_route_contexts`` walks them)."""
-
-    def __init__(self, route: Any, context: Any) -> None:
-        source = context if context is not None else route
-        self.path: str = getattr(context, "path", "") or route.path
-        self.methods = getattr(source, "methods", None) or getattr(route, "methods", None)
-        self.dependant = getattr(source, "dependant", None) or getattr(route, "dependant", None)
-        self.is_api = isinstance(route, APIRoute)
-
-
-def _routes(app: Any) -> list[tuple[str, str, _Flat]]:
-    from fastapi.routing import _iter_routes_with_context
-
-    out = []
-    for route, context in _iter_routes_with_context(app.routes):
-        flat = _Flat(route, context)
-        for method in sorted(flat.methods or {"GET"}):
-            if method in ("HEAD", "OPTIONS"):
-                continue
-            out.append((method, flat.path, flat))
-    return out
-
-
-@pytest.mark.parametrize("dashboard", [False, True])
-def test_every_route_requires_authentication(tmp_path: Path, dashboard: bool) -> None:
-    app = create_app(make_settings(tmp_path, dashboard=dashboard))
-    with TestClient(app) as client:
-        checked = 0
-        for method, path, route in _routes(app):
-            if path in PUBLIC:
-                continue
-            if route.is_api:
-                assert (
-                    route.dependant is not None
-                    and _depends_on(route.dependant, current_principal)
-                    or not path.startswith("/api/patients")
-                ), (method, path)
-            if not route.methods:  # a websocket: the handshake must be refused
-                with pytest.raises(Exception) as refused:  # noqa: PT011 (close or HTTP error)
-                    with client.websocket_connect(_fill(path, DEFAULTS)) as ws:
-                        ws.receive()
-                assert "1000" not in str(refused.value), path
-                checked += 1
-                continue
-            else:
-                response = client.request(method, _fill(path, DEFAULTS), json={})
-            assert response.status_code in (401, 403), (method, path, response.status_code)
-            checked += 1
-        assert checked >= 20
 
 
 def test_login_cookie_me_logout_and_error_shape(sqlite_world: World) -> None:
@@ -242,49 +160,6 @@ def _b_resources(world: World) -> dict[str, str]:
         "sha256": upload.json()["sha256"],
         "etag": upload.json()["patient"]["etag"],
     }
-
-
-def test_cross_clinic_matrix(sqlite_world: World) -> None:
-    """Clinic A's session and keys against clinic B's resources, on every route: never 2xx."""
-    world = sqlite_world
-    b = _b_resources(world)
-    values = DEFAULTS | {"code": b["code"], "sha256": b["sha256"], "version": "1", "other": "2"}
-    callers = {
-        "session": world.login("clinician_a"),
-        "admin": world.login("admin_a"),
-        "key-rw": TestClient(world.app, headers=world.key_headers("A:read-write")),
-        "key-r": TestClient(world.app, headers=world.key_headers("A:read")),
-    }
-    bodies: dict[str, dict[str, Any]] = {
-        "PUT /api/patients/{code}": {"profile": {}},
-        "POST /api/patients/{code}/simulations": {},
-    }
-    touched = 0
-    for method, path, route in _routes(world.app):
-        if path in PUBLIC or "{" not in path or not route.methods:
-            continue
-        if "{code}" not in path:
-            continue
-        url = _fill(path, values)
-        for name, client in callers.items():
-            response = client.request(
-                method,
-                url,
-                json=bodies.get(f"{method} {path}"),
-                headers={"If-Match": b["etag"], "Content-Type": "application/json"}
-                if method != "GET"
-                else {},
-            )
-            assert response.status_code in (403, 404), (name, method, path, response.status_code)
-            touched += 1
-    assert touched >= 4 * 12
-    for client in callers.values():
-        listed = client.get("/api/patients")
-        assert listed.status_code == 200 and listed.json() == []
-        assert "B-0001" not in client.get("/api/patients.csv").text
-    # and clinic B still sees its own patient, unchanged
-    mine = world.client.get("/api/patients/B-0001", headers=world.key_headers("B:read"))
-    assert mine.status_code == 200 and mine.json()["etag"] == b["etag"]
 
 
 def test_audit_log_is_per_clinic_and_admin_only(sqlite_world: World) -> None:
