@@ -10,6 +10,7 @@ import socket
 import threading
 import time
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -406,6 +407,77 @@ def test_loop_thread_runs_and_stops() -> None:
     loop.stop()
     assert not loop.running and loop.error is None
     assert loop.stats.samples >= 100
+
+
+def _wait_until(predicate: object, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate() and time.monotonic() < deadline:  # type: ignore[operator]
+        time.sleep(0.01)
+    assert predicate(), "condition not met in time"  # type: ignore[operator]
+
+
+def test_one_scheduler_steps_every_tab_round_robin_on_one_thread() -> None:
+    from app.dashboard.loop import LoopScheduler
+
+    scheduler = LoopScheduler(push_rate_hz=30.0)
+    threads: dict[int, set[int]] = {0: set(), 1: set(), 2: set()}
+
+    def recorder(i: int) -> Callable[[], None]:
+        return lambda: threads[i].add(threading.get_ident())
+
+    def broken_push() -> None:
+        raise ZeroDivisionError("a broken view")
+
+    loops = [
+        SessionLoop(_session(), recorder(i), push_rate_hz=30.0, scheduler=scheduler)
+        for i in range(3)
+    ]
+    broken = SessionLoop(_session(), broken_push, scheduler=scheduler)
+    try:
+        for loop in (*loops, broken):
+            loop.start()
+        _wait_until(lambda: all(loop.stats.pushes >= 5 for loop in loops))
+        (thread,) = set().union(*threads.values())  # one thread for every tab
+        assert thread != threading.get_ident()
+        # The broken tab stopped with its error logged; the others go on.
+        assert isinstance(broken.error, ZeroDivisionError) and not broken.running
+        assert broken.session.fault_log()[-1]["kind"] == "loop_stopped"
+        assert all(loop.running for loop in loops)
+        # Round-robin: tabs are visited equally often (within the round in progress).
+        pushes = [loop.stats.pushes for loop in loops]
+        assert max(pushes) - min(pushes) <= 1
+        # After stop() returns a tab is never visited again.
+        loops[0].stop()
+        stopped_at, rounds = loops[0].stats.pushes, scheduler.rounds
+        _wait_until(lambda: scheduler.rounds >= rounds + 3)
+        assert loops[0].stats.pushes == stopped_at and not loops[0].running
+        assert loops[1].stats.pushes > stopped_at
+    finally:
+        scheduler.stop()
+    assert not scheduler.alive
+
+
+def test_a_busy_session_is_skipped_not_waited_for_and_owes_no_burst() -> None:
+    session = _session()
+    loop = SessionLoop(session, lambda: None, push_rate_hz=30.0)
+    held, release = threading.Event(), threading.Event()
+
+    def hold() -> None:
+        with session._lock:  # what an upload refit does while it runs
+            held.set()
+            release.wait(10)
+
+    holder = threading.Thread(target=hold)
+    holder.start()
+    held.wait(10)
+    try:
+        assert loop.tick() == 0 and loop.stats.skipped == 1 and loop.stats.pushes == 1
+    finally:
+        release.set()
+        holder.join(10)
+    # The skipped round's samples are dropped (simulated time slips), not stepped in a burst.
+    assert loop.tick() in (33, 34)
+    assert session.engine.sample_index == loop.stats.samples
 
 
 def test_export_report_contains_csv_png_and_json() -> None:
