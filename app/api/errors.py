@@ -24,8 +24,15 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
+#: Codes that must not follow the Python version's status phrase (413 is "Request Entity Too
+#: Large" in 3.11 and "Content Too Large" in 3.13; the service layer says payload_too_large).
+_STABLE_CODES = {413: "payload_too_large", 422: "invalid_request"}
+
+
 def status_code_name(status: int) -> str:
     """The ``error.code`` of a bare HTTP status, e.g. 404 -> "not_found"."""
+    if status in _STABLE_CODES:
+        return _STABLE_CODES[status]
     try:
         return HTTPStatus(status).phrase.lower().replace(" ", "_").replace("-", "_")
     except ValueError:

@@ -17,7 +17,20 @@ WRITE = "A:read-write"
 
 
 @pytest.fixture
-def patient(sqlite_world: World) -> tuple[World, str]:
+def patient(world: World) -> tuple[World, str]:
+    """Patient P-0001 of clinic A (SQLite and PostgreSQL) and its ETag."""
+    created = world.client.post(
+        "/api/patients",
+        json={"code": "P-0001", "profile": {}},
+        headers=world.key_headers(WRITE),
+    )
+    return world, created.json()["etag"]
+
+
+@pytest.fixture
+def sqlite_patient(sqlite_world: World) -> tuple[World, str]:
+    """The same on SQLite only: for checks that refuse before any storage is touched (the
+    storage parity is covered by the laxity cases above on both databases)."""
     created = sqlite_world.client.post(
         "/api/patients",
         json={"code": "P-0001", "profile": {}},
@@ -34,9 +47,11 @@ def _upload(
     path: str = "laxity/intact/ap",
     file_name: str = "lab.csv",
 ) -> httpx.Response:
+    path, _, query = path.partition("?")
+    params = dict(p.split("=", 1) for p in query.split("&") if p) | {"file_name": file_name}
     return world.client.put(
         f"/api/patients/P-0001/{path}",
-        params={"file_name": file_name},
+        params=params,
         content=body.encode() if isinstance(body, str) else body,
         headers=world.key_headers(WRITE) | {"If-Match": etag, "Content-Type": "text/csv"},
     )
@@ -178,3 +193,178 @@ def test_import_validates_everything_before_storing(sqlite_world: World) -> None
         "/api/patients/import", json=dict(document, code="P-0002"), headers=headers
     )
     assert ok.status_code == 201, ok.text
+
+
+# --- gait uploads -----------------------------------------------------------------------------
+def _gait_rows() -> list[str]:
+    from kneebrace.gait import normative_gait
+
+    gait = normative_gait(duration_s=3.0)  # the engine's normative profile, 2.7 strides
+    rows = ["time_s,flexion_deg,ap_force_n,ie_torque_nmm"]
+    for i in range(0, gait.n_samples, 20):
+        rows.append(
+            f"{gait.time_s[i]:.4f},{gait.flexion_deg[i]:.4f},"
+            f"{gait.ap_force_n[i]:.4f},{gait.ie_torque_nmm[i]:.4f}"
+        )
+    return rows
+
+
+GAIT_ROWS = _gait_rows()
+GAIT_CSV = "\n".join(GAIT_ROWS) + "\n"
+GAIT_MOT = (
+    "\n".join(
+        ["walk", "version=1", f"nRows={len(GAIT_ROWS) - 1}", "nColumns=2", "inDegrees=yes"]
+        + ["endheader", "time\tknee_angle_r"]
+        + [f"{r.split(',')[0]}\t{-float(r.split(',')[1]):.4f}" for r in GAIT_ROWS[1:]]
+    )
+    + "\n"
+)
+
+
+def _cell(rows: list[str], row: int, column: int, value: str) -> str:
+    cells = rows[row].split(",")
+    cells[column] = value
+    return "\n".join([*rows[:row], ",".join(cells), *rows[row + 1 :]]) + "\n"
+
+
+HOSTILE_GAIT = {
+    "nan": ("csv", _cell(GAIT_ROWS, 5, 1, "nan"), "flexion_deg"),
+    "inf": ("csv", _cell(GAIT_ROWS, 5, 2, "inf"), "ap_force_n"),
+    "formula": ("csv", _cell(GAIT_ROWS, 5, 3, "=1+2"), "ie_torque_nmm"),
+    "missing time column": ("csv", GAIT_CSV.replace("time_s", "t", 1), "time_s"),
+    "missing load column": (
+        "csv",
+        "\n".join(",".join(r.split(",")[:2] + r.split(",")[3:]) for r in GAIT_ROWS),
+        "ap_force_n",
+    ),
+    "time not increasing": ("csv", _cell(GAIT_ROWS, 6, 0, "0.01"), "time_s"),
+    "flexion out of range": ("csv", _cell(GAIT_ROWS, 5, 1, "170"), "flexion_deg"),
+    "load out of range": ("csv", _cell(GAIT_ROWS, 5, 2, "99999"), "ap_force_n"),
+    "mot without endheader": ("mot", GAIT_MOT.replace("endheader", "x"), None),
+    "mot with nan": (
+        "mot",
+        GAIT_MOT.replace(GAIT_MOT.splitlines()[10].split("\t")[1], "nan"),
+        None,
+    ),
+    "mot too short": ("mot", "\n".join(GAIT_MOT.splitlines()[:9]), None),
+    "csv as mot": ("mot", GAIT_CSV, None),
+}
+
+
+def test_valid_gait_uploads_csv_and_mot(patient: tuple[World, str]) -> None:
+    world, etag = patient
+    csv_up = _upload(world, etag, GAIT_CSV, path="gait?format=csv", file_name="walk.csv")
+    assert csv_up.status_code == 200, csv_up.text
+    gait = csv_up.json()["patient"]["profile"]["gait"]
+    assert gait == {
+        "source": "upload",
+        "sha256": csv_up.json()["sha256"],
+        "file_name": "walk.csv",
+        "format": "csv",
+    }
+    etag = csv_up.json()["patient"]["etag"]
+    mot_up = _upload(world, etag, GAIT_MOT, path="gait?format=mot", file_name="walk.mot")
+    assert mot_up.status_code == 200, mot_up.text
+    assert mot_up.json()["patient"]["profile"]["gait"]["format"] == "mot"
+    assert mot_up.json()["patient"]["version"] == 3
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE_GAIT))
+def test_hostile_gait_upload_is_refused_and_nothing_stored(
+    sqlite_patient: tuple[World, str], case: str
+) -> None:
+    world, etag = sqlite_patient
+    fmt, body, column = HOSTILE_GAIT[case]
+    before = world.app.state.profiles.count_rows()
+    response = _upload(world, etag, body, path=f"gait?format={fmt}", file_name=f"walk.{fmt}")
+    assert response.status_code == 422, (case, response.text)
+    problems = response.json()["error"]["problems"]
+    assert problems and all(p["reason"] for p in problems)
+    assert all(p["file"] == f"walk.{fmt}" for p in problems)
+    if column is not None:
+        assert any(column in (p["column"] or "") for p in problems), problems
+    assert world.app.state.profiles.count_rows() == before
+    current = world.client.get("/api/patients/P-0001", headers=world.key_headers(WRITE)).json()
+    assert current["etag"] == etag and current["profile"]["gait"] == {"source": "default"}
+
+
+# --- hostile JSON bodies ----------------------------------------------------------------------
+@pytest.mark.parametrize("literal", ["NaN", "Infinity", "-Infinity", "1e999"])
+def test_non_finite_numbers_in_json_are_refused(
+    sqlite_patient: tuple[World, str], literal: str
+) -> None:
+    world, etag = sqlite_patient
+    before = world.app.state.profiles.count_rows()
+    for path, method, body in (
+        ("/api/patients", "POST", '{"code": "P-0002", "profile": {"body_weight_kg": %s}}'),
+        ("/api/patients/P-0001", "PUT", '{"profile": {"controller": {"r": %s}}}'),
+        ("/api/patients/P-0001/simulations", "POST", '{"flexion_deg": %s}'),
+    ):
+        response = world.client.request(
+            method,
+            path,
+            content=(body % literal).encode(),
+            headers=world.key_headers(WRITE)
+            | {"If-Match": etag, "Content-Type": "application/json"},
+        )
+        assert response.status_code == 422, (path, literal, response.text)
+        assert response.json()["error"]["problems"]
+    assert world.app.state.profiles.count_rows() == before
+
+
+def test_huge_json_bodies_are_refused_declared_and_streamed(patient: tuple[World, str]) -> None:
+    """Import bodies over 6x the upload limit: 413 from the declared length, and a chunked body
+    is cut off while it streams; nothing stored."""
+    world, _ = patient
+    limit = 6 * world.app.state.settings.max_upload_bytes
+    before = world.app.state.profiles.count_rows()
+    padding = "x" * (limit + 1)
+    document = '{"code": "P-0009", "profile": {"notes": "' + padding + '"}}'
+    declared = world.client.post(
+        "/api/patients/import",
+        content=document.encode(),
+        headers=world.key_headers(WRITE) | {"Content-Type": "application/json"},
+    )
+    assert declared.status_code == 413
+    assert declared.json()["error"]["code"] == "payload_too_large"
+    chunk = b"x" * 8192
+    sent = 0
+
+    async def body() -> AsyncIterator[bytes]:
+        nonlocal sent
+        yield b'{"code": "P-0009", "profile": {"notes": "'
+        for _ in range(20 * limit // len(chunk)):
+            sent += 1
+            yield chunk
+
+    async def go() -> httpx.Response:
+        transport = httpx.ASGITransport(app=world.app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://test") as client:
+            return await client.post(
+                "/api/patients/import",
+                content=body(),
+                headers=world.key_headers(WRITE) | {"Content-Type": "application/json"},
+            )
+
+    streamed = asyncio.run(go())
+    assert streamed.status_code == 413
+    assert streamed.json()["error"]["code"] == "payload_too_large"
+    assert sent * len(chunk) <= limit + 2 * len(chunk)
+    assert world.app.state.profiles.count_rows() == before
+
+
+@pytest.mark.parametrize("code", ["..", "..%2F..%2Fetc", "%2e%2e", "P-0001%00", "P-0001;drop"])
+def test_odd_codes_on_upload_routes_store_nothing(
+    sqlite_patient: tuple[World, str], code: str
+) -> None:
+    world, etag = sqlite_patient
+    before = world.app.state.profiles.count_rows()
+    response = world.client.put(
+        f"/api/patients/{code}/laxity/intact/ap",
+        content=INTACT_AP.encode(),
+        headers=world.key_headers(WRITE) | {"If-Match": etag, "Content-Type": "text/csv"},
+    )
+    assert response.status_code in (404, 422), (code, response.status_code)
+    assert set(response.json()) == {"error"}
+    assert world.app.state.profiles.count_rows() == before
+    assert not list(world.app.state.settings.data_dir.glob("**/*.csv"))
