@@ -33,7 +33,7 @@ def test_every_kind_of_error_has_the_one_shape(sqlite_world: World) -> None:
     rw = world.key_headers(WRITE)
     created = client.post("/api/patients", json={"code": "P-0001", "profile": {}}, headers=rw)
     etag = created.json()["etag"]
-    put = {"profile": {}}
+    put: dict[str, Any] = {"profile": {}}
 
     assert_error(client.get("/api/patients"), 401, "unauthorized")
     assert_error(client.post("/api/patients", json=put, headers=world.key_headers("A:read")), 403)
