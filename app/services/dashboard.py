@@ -16,7 +16,7 @@ from app.security import Principal
 
 class DashboardManager(Protocol):
     def sessions_for(self, principal: Principal) -> list[dict[str, Any]]:
-        """The live sessions of the principal's clinic (JSON-ready dicts, one per session)."""
+        """The principal's own live sessions (same clinic and user; JSON-ready dicts)."""
         ...
 
     def fault_log(self, principal: Principal, session_id: str) -> list[dict[str, Any]] | None:
