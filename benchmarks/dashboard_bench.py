@@ -70,6 +70,21 @@ async def _tab(url: str, origin: str, stop: threading.Event, received: list[int]
             received[0] += len(raw)
 
 
+def _thread_cpu_s() -> dict[str, float]:
+    """CPU seconds per thread name (Linux /proc; empty elsewhere), summed over equal names."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out: dict[str, float] = {}
+    for thread in threading.enumerate():
+        try:
+            with open(f"/proc/self/task/{thread.native_id}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        name = thread.name.split("-")[0] if thread.name.startswith("ThreadPool") else thread.name
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
 def run(sessions: int, seconds: float) -> dict[str, Any]:
     port = _free_port()
     origin = f"http://127.0.0.1:{port}"
@@ -80,7 +95,7 @@ def run(sessions: int, seconds: float) -> dict[str, Any]:
     app = FastAPI()
     manager = mount_dashboard(app, None, principal_provider=principal, origin_check=lambda c: True)
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
+    thread = threading.Thread(target=server.run, daemon=True, name="uvicorn+proxy")
     thread.start()
     while not server.started:
         time.sleep(0.05)
@@ -92,7 +107,7 @@ def run(sessions: int, seconds: float) -> dict[str, Any]:
             *(_tab(f"ws://127.0.0.1:{port}/viser", origin, stop, r) for r in received)
         )
 
-    client_thread = threading.Thread(target=lambda: asyncio.run(all_tabs()))
+    client_thread = threading.Thread(target=lambda: asyncio.run(all_tabs()), name="bench-tabs")
     client_thread.start()
     principal_ = BenchPrincipal(1, "bench")
     deadline = time.monotonic() + 30.0
@@ -101,10 +116,12 @@ def run(sessions: int, seconds: float) -> dict[str, Any]:
     time.sleep(1.0)  # every tab has its scene and GUI; measure the steady state from here
     load0 = os.getloadavg()[0]
     bytes0 = [r[0] for r in received]
+    threads0 = _thread_cpu_s()
     cpu0, wall0 = os.times(), time.monotonic()
     start = {s["session_id"]: s["loop"] for s in manager.sessions_for(principal_)}
     time.sleep(seconds)
     cpu1, wall1 = os.times(), time.monotonic()
+    threads1 = _thread_cpu_s()
     end = {s["session_id"]: s for s in manager.sessions_for(principal_)}
     load1 = os.getloadavg()[0]
     bytes_received = [r[0] - b0 for r, b0 in zip(received, bytes0, strict=True)]
@@ -128,9 +145,9 @@ def run(sessions: int, seconds: float) -> dict[str, Any]:
                 "deadline_misses_per_min": round(misses / wall * 60.0, 1),
                 "push_rate_hz": round((b["pushes"] - a["pushes"]) / wall, 2),
                 "simulated_per_wall": round((b["samples"] - a["samples"]) / 1000.0 / wall, 3),
-                "skipped_rounds": b["skipped"] - a["skipped"],
-                "step_share_of_wall": round(b["busy_fraction"] - b["push_fraction"], 3),
-                "push_share_of_wall": round(b["push_fraction"], 3),
+                "skipped_rounds": b.get("skipped", 0) - a.get("skipped", 0),
+                "step_share_of_wall": round(b["busy_fraction"] - b.get("push_fraction", 0.0), 3),
+                "push_share_of_wall": round(b.get("push_fraction", 0.0), 3),
             }
         )
     return {
@@ -138,7 +155,11 @@ def run(sessions: int, seconds: float) -> dict[str, Any]:
         "seconds": round(wall, 2),
         "load_average_1min": [round(load0, 2), round(load1, 2)],
         "cpu_share_of_2_cores": round(cpu / wall / 2.0, 3),
-        "scheduler_threads": 1,
+        "cpu_share_of_one_core_per_thread": {
+            name: round((threads1[name] - threads0.get(name, 0.0)) / wall, 3)
+            for name in sorted(threads1)
+            if threads1[name] - threads0.get(name, 0.0) > 0.005 * wall
+        },
         "deadline_misses_per_min_total": round(
             sum(p["deadline_misses_per_min"] for p in per_session), 1
         ),

@@ -110,7 +110,9 @@ class LoopScheduler:
                 while not self._loops and not self._stop.is_set():
                     self._wake.wait()
                     deadline = time.monotonic() + self.period_s
-                loops = list(self._loops)
+                # Start each round at the next tab, so lateness is shared, not always the last's.
+                k = self.rounds % len(self._loops)
+                loops = self._loops[k:] + self._loops[:k]
             for loop in loops:
                 with self._visit:
                     if loop not in self._loops:

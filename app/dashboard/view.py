@@ -95,6 +95,7 @@ class DashboardView:
         self.session = session
         self.on_save = on_save
         self._pushes = 0
+        self._pam_colours: dict[str, tuple[int, int, int]] = {}
         client.gui.configure_theme(show_share_button=False, control_width="large", show_logo=False)
         self._build_scene()
         self._build_gui(patients or [session.patient.patient_code], on_patient)
@@ -342,9 +343,10 @@ class DashboardView:
                 ("lateral", lateral, batch.f_lateral_n[-1]),
             ):
                 self.pams[side].points = (ends[None] * MM).astype(np.float32)
-                self.pams[side].colors = np.array(
-                    [force_colour(float(force), f_max)] * 2, np.uint8
-                )[None]
+                colour = force_colour(float(force), f_max)
+                if self._pam_colours.get(side) != colour:  # one message fewer when unchanged
+                    self._pam_colours[side] = colour
+                    self.pams[side].colors = np.array([colour] * 2, np.uint8)[None]
         self._pushes += 1
         if self._pushes % PLOT_EVERY == 0:
             self._render_plots()

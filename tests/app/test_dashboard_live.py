@@ -35,7 +35,8 @@ from app.security import Principal
 from app.services import accounts
 from tests.utils import assert_close
 
-pytestmark = pytest.mark.xdist_group("dashboard-live")
+# Same group as the browser test: the heavy dashboard tests run one after another on one worker.
+pytestmark = pytest.mark.xdist_group("dashboard-heavy")
 
 PASSWORD = "correct horse battery staple"
 BAD_LAXITY = b"""flexion_deg,ap_force_n,ap_displacement_mm

@@ -22,8 +22,9 @@ from typing import Any
 import httpx
 import pytest
 
-# One browser at a time next to the other heavy tests (make test: -n 2 --dist loadgroup).
-pytestmark = [pytest.mark.browser, pytest.mark.xdist_group("browser")]
+# make test runs -n 2 --dist loadgroup: the browser and the live dashboard tests share a group,
+# so they run one after another on one worker, never side by side.
+pytestmark = [pytest.mark.browser, pytest.mark.xdist_group("dashboard-heavy")]
 
 CHROMIUM = Path("/usr/bin/chromium")
 REPO = Path(__file__).resolve().parents[2]
