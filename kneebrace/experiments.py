@@ -454,13 +454,13 @@ def write_report(results: dict[str, RunResult], out: Path, *, duration_s: float)
     for key in ("ilc_only_r1", "gamma_ap_8", "gamma_ie_8", "inverse_plant_r1", "gait_r1"):
         c = _get(results, key).chatter
         windows = {
-            dof: ", ".join(f"{a:.0f}-{b:.0f} %" for a, b in c[f"ilc_{dof}_alternating_phase_pct"])
+            dof: ", ".join(f"{a:.1f}-{b:.1f} %" for a, b in c[f"ilc_{dof}_alternating_phase_pct"])
             or "nowhere"
             for dof in ("ap", "ie")
         }
         lines.append(
-            f"- `{key}`: learned AP signal zig-zags from cycle to cycle at {windows['ap']} of the "
-            f"gait cycle; IE at {windows['ie']}."
+            f"- `{key}`: the learned signal zig-zags from cycle to cycle at these phases of the "
+            f"gait cycle: AP {windows['ap']}; IE {windows['ie']}."
         )
     claims = check_claims(results)
     lines += ["", "## The thesis's findings, checked", ""]
