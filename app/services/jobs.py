@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
 from typing import Any
@@ -19,12 +20,29 @@ from app.services.errors import Forbidden, NotFound, ServiceError
 from app.services.profiles import ProfileService
 from app.services.simulation import run_simulation
 
+#: Error of a job that was still queued or running when its server stopped.
+STOPPED_ERROR = "the server stopped before the job finished; submit it again"
+
 
 class SimulationService:
+    """Background jobs run on a thread pool that is (re)created on demand: the app's lifespan
+    may stop it (``shutdown``) and start serving again (a second lifespan, tests)."""
+
     def __init__(self, db: Database, profiles: ProfileService, *, workers: int = 1) -> None:
         self.db = db
         self.profiles = profiles
-        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="kneebrace-sim")
+        self._workers = workers
+        self._lock = threading.Lock()
+        self._pool: ThreadPoolExecutor | None = None
+        self._pending: set[int] = set()
+
+    def _executor(self) -> ThreadPoolExecutor:
+        with self._lock:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(
+                    max_workers=self._workers, thread_name_prefix="kneebrace-sim"
+                )
+            return self._pool
 
     def run(
         self, principal: Principal, patient_code: str, request: SimulationRequest
@@ -70,7 +88,9 @@ class SimulationService:
             )
             session.flush()
             job_id = job.id
-        self._pool.submit(self._work, job_id, profile, request, blobs)
+        with self._lock:
+            self._pending.add(job_id)
+        self._executor().submit(self._work, job_id, profile, request, blobs)
         return self.get(principal, job_id)
 
     def _set(self, job_id: int, **values: Any) -> None:
@@ -81,6 +101,13 @@ class SimulationService:
                     setattr(job, key, value)
 
     def _work(self, job_id: int, profile: Any, request: SimulationRequest, blobs: Any) -> None:
+        try:
+            self._run_job(job_id, profile, request, blobs)
+        finally:
+            with self._lock:
+                self._pending.discard(job_id)
+
+    def _run_job(self, job_id: int, profile: Any, request: SimulationRequest, blobs: Any) -> None:
         self._set(job_id, status="running")
         try:
             result = run_simulation(profile, request, ds.blob_lookup(blobs))
@@ -118,4 +145,13 @@ class SimulationService:
             }
 
     def shutdown(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        """Wait for the running job, cancel the queued ones and mark them failed (a client
+        polling them sees ``failed`` instead of ``queued`` forever)."""
+        with self._lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+        with self._lock:
+            stopped, self._pending = sorted(self._pending), set()
+        for job_id in stopped:
+            self._set(job_id, status="failed", error=STOPPED_ERROR, finished_at=datetime.now(UTC))

@@ -3,7 +3,9 @@ no 5xx, and every response matches its documented schema and content type."""
 
 from __future__ import annotations
 
+import atexit
 import io
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -36,17 +38,20 @@ APP.state.profiles.create_patient(
     __import__("app.schemas", fromlist=["ProfileData"]).ProfileData(),
 )
 
-# Simulations run the full closed loop (seconds each); they have their own test.
-schema = schemathesis.openapi.from_asgi("/openapi.json", APP).exclude(path_regex="simulations")
+atexit.register(shutil.rmtree, _DATA, ignore_errors=True)
+
+schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
+#: A synchronous simulation runs the whole closed loop (knee fits, inverse plant, oracle) for
+#: every generated case, and schemathesis' coverage phase adds boundary cases beyond
+#: max_examples: POST .../simulations is left to tests/app/test_simulations.py (its request
+#: validation is FastAPI's, as everywhere else). The job route GET /api/simulations/{id} is
+#: fuzzed. Fuzzing the POST once found a 500 (job pool gone after a lifespan restart), fixed in
+#: app.services.jobs and tested there.
+FUZZED = schema.exclude(method="POST", path_regex="/simulations$")
 
 
-@schema.parametrize()
-@settings(
-    max_examples=15,
-    deadline=None,
-    suppress_health_check=list(HealthCheck),
-    derandomize=True,
-)
+@FUZZED.parametrize()
+@settings(max_examples=15, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
 def test_api_conforms_to_its_schema(case: schemathesis.Case) -> None:
     case.call_and_validate(
         headers={"Authorization": f"Bearer {KEY}"},
