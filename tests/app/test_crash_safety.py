@@ -92,3 +92,15 @@ def test_sigkill_during_saves_loses_no_acknowledged_version(tmp_path: Path) -> N
     assert len(acknowledged) >= KILLS
     assert set(acknowledged) <= stored
     assert stored == set(range(1, head + 1))  # no gaps, no half-written version
+    # and the app carries on: every stored version reads back, the next save lands
+    db = Database.from_url(url)
+    try:
+        service = ProfileService(db)
+        current = service.get_profile(principal, "P-0001")
+        assert current["version"] == head
+        for version in sorted(stored):
+            assert service.get_version(principal, "P-0001", version)["version"] == version
+        saved = service.save_profile(principal, "P-0001", ProfileData(), current["etag"])
+        assert saved["version"] == head + 1
+    finally:
+        db.dispose()
