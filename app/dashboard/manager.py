@@ -200,6 +200,10 @@ class DashboardManager:
         patient, etag, codes = self._patient_for(principal, code)
         session = DashboardSession(patient, owner=principal_key(principal))
         entry = _Entry(session=session, principal=principal, etag=etag, view_patients=tuple(codes))
+        with self._lock:
+            old = self._entries.get(client.client_id)
+        if old is not None and old.loop is not None:
+            old.loop.stop()  # before the reset: the old view must not draw on removed handles
         client.scene.reset()
         client.gui.reset()
         entry.view = DashboardView(
@@ -214,10 +218,7 @@ class DashboardManager:
             session, view.render, push_rate_hz=self.push_rate_hz, scheduler=self.scheduler
         )
         with self._lock:
-            old = self._entries.pop(client.client_id, None)
             self._entries[client.client_id] = entry
-        if old is not None and old.loop is not None:
-            old.loop.stop()
         entry.loop.start()
 
     def _switch(self, client: viser.ClientHandle, code: str) -> None:

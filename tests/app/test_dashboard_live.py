@@ -87,8 +87,8 @@ class Live:
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
-    """The real app under uvicorn: clinic A (clinician_a, admin_a, patient PA-1), clinic B
-    (clinician_b, patient PB-1)."""
+    """The real app under uvicorn: clinic A (clinician_a, admin_a, patients PA-1 and PA-2),
+    clinic B (clinician_b, patient PB-1)."""
     import uvicorn
 
     from app.main import create_app
@@ -132,6 +132,7 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
         profiles.create_patient(
             principals[f"clinician_{clinic.lower()}"], f"P{clinic}-1", patients[clinic]
         )
+    profiles.create_patient(principals["clinician_a"], "PA-2", ProfileData(body_weight_kg=80.0))
     cookies = {}
     for name in principals:
         response = httpx.post(
@@ -287,7 +288,7 @@ def test_tabs_are_isolated_and_rest_lists_only_the_callers_sessions(live: Live) 
         assert [s["session_id"] for s in live.sessions("clinician_b")] == [ids["b1"]]
         assert live.sessions("admin_a") == []  # same clinic, other user: not theirs
         # Each tab is drawn for its own clinic's patient only.
-        assert a1.component("patient")["props"]["options"] == ["PA-1"]
+        assert a1.component("patient")["props"]["options"] == ["PA-1", "PA-2"]
         assert b1.component("patient")["props"]["options"] == ["PB-1"]
         assert "PB-1" not in json.dumps(a1.messages, default=str)
         assert "PA-1" not in json.dumps(b1.messages, default=str)
@@ -501,6 +502,47 @@ def test_laxity_upload_through_the_gui_shows_row_and_column_and_changes_nothing(
         await tab.upload("Upload deficient laxity CSV", "mine.csv", good)
         await _until(lambda: session.state_dict()["laxity_source"]["ap"] == "mine.csv")
         assert session.engine.plant is not plant
+        await _close(tab)
+
+    _run(scenario)
+
+
+def test_patient_and_gait_choice_through_the_gui(live: Live) -> None:
+    rows = ["time_s,flexion_deg,ap_force_pct_bw,ie_torque_pct_bw_m"]
+    rows += [f"{t / 100:.2f},{30 + 20 * np.sin(t / 10):.3f},5,0.1" for t in range(100)]
+    gait_csv = ("\n".join(rows) + "\n").encode()
+
+    async def scenario() -> None:
+        tab = await _open_tab(live, "clinician_a")
+        sid = tab.client_id
+        first = live.manager._entries[int(sid)]
+        assert first.session.patient.patient_code == "PA-1"
+        await tab.set_value("patient", "PA-2")
+        await _until(lambda: live.manager._entries[int(sid)] is not first)
+        state = live.session("clinician_a", sid)
+        assert state is not None and state["patient_code"] == "PA-2"
+        assert state["settings"]["body_weight_kg"] == 80.0
+        assert not first.loop.running  # the previous patient's loop stopped
+        assert len(live.sessions("clinician_a")) == 1  # still one session for the one tab
+        # A fresh GUI was drawn for PA-2: use its controls from here on.
+        await _until(lambda: tab.component("patient")["value"] == "PA-2")
+        session = live.manager._entries[int(sid)].session
+        await tab.upload("Upload gait CSV", "walk.csv", gait_csv)
+        await _until(lambda: session.gait == "walk.csv")
+        await _until(
+            lambda: any(
+                m.get("type") == "GuiUpdateMessage"
+                and m["uuid"] == tab.component("gait")["uuid"]
+                and m["updates"].get("value") == "uploaded"
+                for m in tab.messages
+            )
+        )
+        await tab.set_value("gait", "normative level walking")
+        await _until(lambda: session.gait == "normative level walking")
+        await tab.set_value("gait", "uploaded")
+        await _until(lambda: session.gait == "walk.csv")
+        # %BW loads at PA-2's 80 kg reach the loop (the next samples step the uploaded cycle).
+        await _until(lambda: abs(session.latest.ap_force_n[-1] - 0.05 * 80.0 * 9.81) < 1e-6)
         await _close(tab)
 
     _run(scenario)

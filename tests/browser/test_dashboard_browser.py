@@ -203,6 +203,9 @@ def test_dashboard_in_a_real_browser(live_app: LiveApp, tmp_path: Path) -> None:
             _wait_for(lambda: not _sessions(page, base)[0]["paused"])
             page.wait_for_timeout(300)
             page.screenshot(path=str(ARTIFACTS / "dashboard.png"))
+            # Paused again: software WebGL of a running scene takes a core from the rest.
+            page.get_by_text("Pause", exact=True).click(force=True)
+            _wait_for(lambda: _sessions(page, base)[0]["paused"])
 
             # A second tab of the same clinician is a session of its own.
             second = context.new_page()
@@ -214,6 +217,9 @@ def test_dashboard_in_a_real_browser(live_app: LiveApp, tmp_path: Path) -> None:
             assert by_id[first_id]["settings"]["priority_r"] == pytest.approx(0.8)
             assert by_id[second_id]["settings"]["priority_r"] == 1.0
             assert by_id[second_id]["laxity_source"]["ap"] != "my_laxity.csv"
+            assert by_id[first_id]["paused"] and not by_id[second_id]["paused"]
+            second.close()  # its session goes with the tab
+            _wait_for(lambda: [s["session_id"] for s in _sessions(page, base)] == [first_id])
 
             # A clinician of another clinic (own browser context) sees only their own session,
             # and the first clinician's REST state does not list it.
@@ -227,7 +233,7 @@ def test_dashboard_in_a_real_browser(live_app: LiveApp, tmp_path: Path) -> None:
             assert len(theirs) == 1 and theirs[0]["session_id"] not in by_id
             assert theirs[0]["patient_code"] != "DEMO-001"  # clinic B has no stored patient
             assert theirs[0]["settings"]["priority_r"] == 1.0
-            assert {s["session_id"] for s in _sessions(page, base)} == {first_id, second_id}
+            assert [s["session_id"] for s in _sessions(page, base)] == [first_id]
             assert other.get_by_text("DEMO-001").count() == 0
         finally:
             browser.close()
