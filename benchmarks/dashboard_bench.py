@@ -146,6 +146,7 @@ def run(sessions: int, seconds: float) -> dict[str, Any]:
                 "push_rate_hz": round((b["pushes"] - a["pushes"]) / wall, 2),
                 "simulated_per_wall": round((b["samples"] - a["samples"]) / 1000.0 / wall, 3),
                 "skipped_rounds": b.get("skipped", 0) - a.get("skipped", 0),
+                "dropped_samples": b.get("dropped_samples", 0) - a.get("dropped_samples", 0),
                 "step_share_of_wall": round(b["busy_fraction"] - b.get("push_fraction", 0.0), 3),
                 "push_share_of_wall": round(b.get("push_fraction", 0.0), 3),
             }

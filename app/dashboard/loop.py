@@ -13,12 +13,14 @@ ends less than one period late is made up by starting the next round at once (so
 does not cost simulated time); a round more than one period late re-synchronises instead of
 bursting to catch up, so after a stall simulated time slips rather than the browser freezing.
 A session whose lock is held (an upload being refitted, about 50 ms) is skipped for that
-round rather than stalling every other tab.
+round rather than stalling every other tab. A tab faster than 1x gets its extra samples only
+while its share of the round (``period / tabs``) lasts, so one 10x tab cannot slow the others.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -38,6 +40,7 @@ class LoopStats:
     samples: int = 0
     deadline_misses: int = 0
     skipped: int = 0
+    dropped: int = 0
     busy_s: float = 0.0
     push_s: float = 0.0
     started_at: float = 0.0
@@ -50,6 +53,7 @@ class LoopStats:
             "samples": self.samples,
             "deadline_misses": self.deadline_misses,
             "skipped": self.skipped,
+            "dropped_samples": self.dropped,
             "push_rate_hz": self.pushes / elapsed,
             "busy_fraction": self.busy_s / elapsed,
             "push_fraction": self.push_s / elapsed,
@@ -119,7 +123,7 @@ class LoopScheduler:
                         continue  # removed while we were visiting the previous one
                     begin = time.monotonic()
                     try:
-                        loop.tick()
+                        loop.tick(budget_s=self.period_s / len(loops))
                     except Exception as error:  # one broken tab must not stop the others
                         log.exception("dashboard session loop stopped")
                         loop.error = error
@@ -183,19 +187,23 @@ class SessionLoop:
     def running(self) -> bool:
         return self in self.scheduler and self.scheduler.alive
 
-    def tick(self) -> int:
-        """One loop iteration without sleeping: step the owed samples, push. Returns samples."""
+    def tick(self, *, budget_s: float | None = None) -> int:
+        """One loop iteration without sleeping: step the owed samples, push. Returns samples.
+
+        ``budget_s`` bounds the stepping beyond one real-time share (``rate * period``, 33
+        samples at 30 Hz): a tab faster than 1x steps its extra samples in 1x-sized chunks while
+        the budget lasts and drops the rest (``LoopStats.dropped``), so a 10x tab cannot starve
+        the 1x tabs sharing the scheduler. The first 1x share is always stepped.
+        """
         session = self.session
         n = 0
         if not session.paused:
             rate = session.engine.sample_rate_hz
             self._owed_samples += session.speed * rate * self.period_s
-            n = int(self._owed_samples)
-            if n:
-                if session.try_advance(n) is None:
-                    self.stats.skipped += 1  # busy (an upload refit): time slips, no burst
-                    n = 0
-                self._owed_samples -= int(self._owed_samples)
+            owed = int(self._owed_samples)
+            self._owed_samples -= owed
+            if owed:
+                n = self._step(owed, max(1, math.ceil(rate * self.period_s)), budget_s)
         begin = time.monotonic()
         self.push()
         self.stats.push_s += time.monotonic() - begin
@@ -203,3 +211,19 @@ class SessionLoop:
         self.stats.pushes += 1
         self.stats.samples += n
         return n
+
+    def _step(self, owed: int, share: int, budget_s: float | None) -> int:
+        session = self.session
+        begin = time.monotonic()
+        first = min(owed, share)
+        if session.try_advance(first) is None:
+            self.stats.skipped += 1  # busy (an upload refit): time slips, no burst
+            return 0
+        done = first
+        while done < owed and (budget_s is None or time.monotonic() - begin < budget_s):
+            chunk = min(owed - done, share)
+            if session.try_advance(chunk) is None:
+                break
+            done += chunk
+        self.stats.dropped += owed - done
+        return done

@@ -480,6 +480,20 @@ def test_a_busy_session_is_skipped_not_waited_for_and_owes_no_burst() -> None:
     assert session.engine.sample_index == loop.stats.samples
 
 
+def test_a_fast_tab_gets_its_extra_samples_only_within_its_budget() -> None:
+    session = _session()
+    session.set_value("speed", 10.0)
+    loop = SessionLoop(session, lambda: None, push_rate_hz=30.0)
+    # No budget left: one real-time share (34 samples at 30 Hz) is stepped, the rest dropped.
+    assert loop.tick(budget_s=0.0) == 34
+    assert loop.stats.dropped == 333 - 34
+    # Unbounded (a tab alone, or no scheduler): all 10x samples.
+    assert loop.tick(budget_s=None) == 333
+    session.set_value("speed", 1.0)  # a 1x tab is never cut, whatever the budget
+    assert sum(loop.tick(budget_s=0.0) for _ in range(30)) in (999, 1000, 1001)
+    assert session.engine.sample_index == loop.stats.samples
+
+
 def test_export_report_contains_csv_png_and_json() -> None:
     session = _session()
     session.advance(session.engine.cycle_samples + 5)
