@@ -269,7 +269,7 @@ def test_viser_listens_on_loopback_on_an_app_chosen_port_and_fails_loudly(live: 
 
     manager = live.manager
     assert manager.server.get_host() == "127.0.0.1"
-    assert manager.port > 0 and str(manager.port) not in live.base
+    assert manager.port > 0 and manager.port != int(live.base.rsplit(":", 1)[1])
     with pytest.raises(RuntimeError, match="could not bind"):
         DashboardManager(viser_port=manager.port)  # taken: refused, not moved elsewhere
 
