@@ -203,7 +203,6 @@ def _mount_dashboard(app: FastAPI, settings: Settings) -> None:
     mount = getattr(module, "mount_dashboard", None)
     if mount is None:
         return
-    try:
-        mount(app, settings)
-    except Exception:  # the REST API stays usable; the failure is logged loudly
-        log.exception("the dashboard could not be mounted")
+    # No try/except: a dashboard that cannot start (e.g. viser cannot bind its loopback port)
+    # stops the server loudly instead of leaving a product without its face.
+    mount(app, settings)

@@ -13,6 +13,7 @@ from typing import Any
 
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.responses import JSONResponse, Response
+from fastapi.routing import iter_route_contexts
 from starlette.requests import HTTPConnection
 
 from app.dashboard.manager import DashboardManager, PatientSource
@@ -82,12 +83,13 @@ def mount_dashboard(
             raise HTTPException(status_code=401, detail="sign in first")
         return principal
 
-    existing = {getattr(r, "path", None) for r in app.router.routes}
+    # FastAPI keeps included routers lazily; iter_route_contexts sees their routes too.
+    existing = {context.path for context in iter_route_contexts(app.router.routes)}
     if "/api/dashboard/sessions" not in existing:
 
         @app.get("/api/dashboard/sessions", tags=["dashboard"])
         async def dashboard_sessions(request: Request) -> JSONResponse:
-            """Live dashboard sessions of the caller's clinic."""
+            """The caller's own live dashboard sessions."""
             return JSONResponse(manager.sessions_for(await _principal(request)))
 
     if "/api/dashboard/sessions/{session_id}/faults" not in existing:
