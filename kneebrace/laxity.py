@@ -808,6 +808,14 @@ class KneeLaxityModel:
                     / (base.displacement[k] - base.displacement[zero])
                 )
             curves[dof], ratios[dof] = tuple(dof_curves), tuple(dof_ratios)
+        own, extra = self._injured_tables(curves, reference)
+        return replace(self, curves=curves, extra_laxity_ratio=ratios, _own=own, _extra=extra)
+
+    def _injured_tables(
+        self, curves: Mapping[str, tuple[MonotoneCurve, ...]], reference: KneeLaxityModel
+    ) -> tuple[dict[str, _Tables], dict[str, _Tables]]:
+        """Evaluation tables of injured-knee curves and of their extra laxity over
+        ``reference`` (what load mode adds to the reference's load-mode surface)."""
         own = {
             dof: _Tables.from_curves(self.flexion_deg_by_dof[dof], curves[dof]) for dof in curves
         }
@@ -820,7 +828,7 @@ class KneeLaxityModel:
             )
             for dof in curves
         }
-        return replace(self, curves=curves, extra_laxity_ratio=ratios, _own=own, _extra=extra)
+        return own, extra
 
     def with_reference(self, reference: KneeLaxityModel) -> KneeLaxityModel:
         """This injured knee's ratio-g extra laxity on another reference knee, g not refitted.
@@ -850,18 +858,7 @@ class KneeLaxityModel:
                 _extra_laxity_curve(base, g, self.min_stiffness.for_dof(dof))
                 for base, g in zip(reference.curves[dof], self.extra_laxity_ratio[dof], strict=True)
             )
-        own = {
-            dof: _Tables.from_curves(self.flexion_deg_by_dof[dof], curves[dof]) for dof in curves
-        }
-        extra = {
-            dof: _Tables(
-                reference._own[dof].angles,
-                reference._own[dof].knots,
-                own[dof].disp - reference._own[dof].disp,
-                own[dof].comp - reference._own[dof].comp,
-            )
-            for dof in curves
-        }
+        own, extra = self._injured_tables(curves, reference)
         return replace(self, reference=reference, curves=curves, _own=own, _extra=extra)
 
     @property

@@ -91,41 +91,33 @@ def test_every_delivered_force_is_within_limits_and_slew() -> None:
     assert steps.max() <= limits.rise_rate_n_per_s * 0.001 + 1e-9
 
 
-def test_nan_sensor_data_ramps_the_brace_to_zero_and_latches() -> None:
-    plant, _ = default_plant()
-    supervisor = SafetySupervisor(simulation_safety_limits(80.0), dt_s=0.001)
-    loop = _loop(supervisor)
-    for _ in range(200):
-        loop.step(
-            flexion_deg=30.0,
-            ap_force_n=80.0,
-            ie_torque_nmm=0.0,
-            reference_ap_mm=2.0,
-            reference_ie_deg=0.0,
-        )
-    assert max(loop._delivered) > 0.0
-    loop.sensor = lambda k, ap, ie: (float("nan"), ie)  # the sensor returns garbage
-    faults = []
-    for _ in range(100):
-        step = loop.step(
-            flexion_deg=30.0,
-            ap_force_n=80.0,
-            ie_torque_nmm=0.0,
-            reference_ap_mm=2.0,
-            reference_ie_deg=0.0,
-        )
-        faults.append(step.fault)
-        assert np.isfinite(step.delivered_medial_n) and np.isfinite(step.delivered_lateral_n)
-    assert faults[0] is not None and faults[-1] is not None
-    assert step.delivered_medial_n == 0.0 and step.delivered_lateral_n == 0.0
-    loop.sensor = lambda k, ap, ie: (ap, ie)  # fresh data again: still latched until reset
-    step = loop.step(
+def _hold(loop: ClosedLoop):
+    """One sample of a steady anterior load at 30 deg, the brace asked to hold 2 mm."""
+    return loop.step(
         flexion_deg=30.0,
         ap_force_n=80.0,
         ie_torque_nmm=0.0,
         reference_ap_mm=2.0,
         reference_ie_deg=0.0,
     )
+
+
+def test_nan_sensor_data_ramps_the_brace_to_zero_and_latches() -> None:
+    supervisor = SafetySupervisor(simulation_safety_limits(80.0), dt_s=0.001)
+    loop = _loop(supervisor)
+    for _ in range(200):
+        _hold(loop)
+    assert max(loop._delivered) > 0.0
+    loop.sensor = lambda k, ap, ie: (float("nan"), ie)  # the sensor returns garbage
+    faults = []
+    for _ in range(100):
+        step = _hold(loop)
+        faults.append(step.fault)
+        assert np.isfinite(step.delivered_medial_n) and np.isfinite(step.delivered_lateral_n)
+    assert faults[0] is not None and faults[-1] is not None
+    assert step.delivered_medial_n == 0.0 and step.delivered_lateral_n == 0.0
+    loop.sensor = lambda k, ap, ie: (ap, ie)  # fresh data again: still latched until reset
+    step = _hold(loop)
     assert step.fault is not None and step.delivered_medial_n == 0.0
     assert supervisor.reset()
 
@@ -134,23 +126,11 @@ def test_sensor_dropout_trips_the_watchdog() -> None:
     supervisor = SafetySupervisor(simulation_safety_limits(80.0), dt_s=0.001)
     loop = _loop(supervisor)
     for _ in range(100):
-        loop.step(
-            flexion_deg=30.0,
-            ap_force_n=80.0,
-            ie_torque_nmm=0.0,
-            reference_ap_mm=2.0,
-            reference_ie_deg=0.0,
-        )
+        _hold(loop)
     loop.sensor = lambda k, ap, ie: (None, None)
     kinds = set()
     for _ in range(200):
-        step = loop.step(
-            flexion_deg=30.0,
-            ap_force_n=80.0,
-            ie_torque_nmm=0.0,
-            reference_ap_mm=2.0,
-            reference_ie_deg=0.0,
-        )
+        step = _hold(loop)
         kinds.add(step.fault)
     assert "watchdog_missing" in kinds
     assert step.delivered_medial_n == 0.0 and step.delivered_lateral_n == 0.0
