@@ -114,6 +114,8 @@ class LoopScheduler:
                 while not self._loops and not self._stop.is_set():
                     self._wake.wait()
                     deadline = time.monotonic() + self.period_s
+                if not self._loops:  # woken by stop() with no tab left
+                    break
                 # Start each round at the next tab, so lateness is shared, not always the last's.
                 k = self.rounds % len(self._loops)
                 loops = self._loops[k:] + self._loops[:k]
