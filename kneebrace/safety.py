@@ -61,6 +61,9 @@ FAULT_KINDS: Final = (
 
 
 def _is_real(value: object) -> bool:
+    kind = type(value)
+    if kind is float or kind is int:  # the common case, without the slow ABC check
+        return True
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
@@ -784,6 +787,8 @@ class SafetySupervisor:
 
 def _finite_real(value: object) -> bool:
     """A real, non-bool number whose float is finite (huge ints overflow: not finite)."""
+    if type(value) is float:  # the common case, checked first (once per value per sample)
+        return math.isfinite(value)
     if not _is_real(value):
         return False
     try:

@@ -87,15 +87,29 @@ class InversePlantTables:
 
     def force_component_scalar(self, dof: str, value: float, flexion_deg: float) -> float:
         """:meth:`f_ap` (``dof="ap"``) or :meth:`g_ie` (``"ie"``) for one sample, plain Python."""
+        return self.force_differences_scalar(dof, value, None, flexion_deg)
+
+    def force_differences_scalar(
+        self, dof: str, reference: float, measured: float | None, flexion_deg: float
+    ) -> float:
+        """``f(reference) - f(measured)`` (Eq. 4.1-4.2) for one sample, the flexion weights
+        found once; ``measured=None`` gives ``f(reference)``."""
         angles, xs, ys = self._lists[dof]
         if len(angles) == 1:
-            return _interp_scalar(value, xs[0], ys[0])
-        j = min(max(bisect.bisect_right(angles, flexion_deg) - 1, 0), len(angles) - 2)
-        w = min(max((flexion_deg - angles[j]) / (angles[j + 1] - angles[j]), 0.0), 1.0)
-        low = _interp_scalar(value, xs[j], ys[j])
-        return (
-            low if w == 0.0 else (1.0 - w) * low + w * _interp_scalar(value, xs[j + 1], ys[j + 1])
-        )
+            rows: tuple[tuple[float, list[float], list[float]], ...] = ((1.0, xs[0], ys[0]),)
+        else:
+            j = min(max(bisect.bisect_right(angles, flexion_deg) - 1, 0), len(angles) - 2)
+            w = min(max((flexion_deg - angles[j]) / (angles[j + 1] - angles[j]), 0.0), 1.0)
+            rows = ((1.0 - w, xs[j], ys[j]), (w, xs[j + 1], ys[j + 1]))
+        total = 0.0
+        for weight, x, y in rows:
+            if weight == 0.0:
+                continue
+            value = _interp_scalar(reference, x, y)
+            if measured is not None:
+                value -= _interp_scalar(measured, x, y)
+            total += weight * value
+        return total
 
     def _evaluate(
         self, xs: Array, ys: Array, value: npt.ArrayLike, flexion_deg: npt.ArrayLike
@@ -230,11 +244,9 @@ class InversePlantFeedforward:
         if not self.enabled:
             self._ap_n = self._ie_n = 0.0
             return 0.0, 0.0
-        force = self.tables.force_component_scalar
-        f_ap = force("ap", reference_ap_mm, flexion_deg) - force("ap", measured_ap_mm, flexion_deg)
-        f_ie = force("ie", reference_ie_deg, flexion_deg) - force(
-            "ie", measured_ie_deg, flexion_deg
-        )
+        difference = self.tables.force_differences_scalar
+        f_ap = difference("ap", reference_ap_mm, measured_ap_mm, flexion_deg)
+        f_ie = difference("ie", reference_ie_deg, measured_ie_deg, flexion_deg)
         alpha = self.relaxation
         self._ap_n = (1.0 - alpha) * self._ap_n + alpha * f_ap
         self._ie_n = (1.0 - alpha) * self._ie_n + alpha * f_ie

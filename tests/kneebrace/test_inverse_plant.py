@@ -80,3 +80,17 @@ def test_scalar_path_matches_the_tables_on_the_real_brace() -> None:
     scalar_ie = [tables.force_component_scalar("ie", a, b) for a, b in zip(x, flexion, strict=True)]
     assert_close(scalar_ap, tables.f_ap(x, flexion), atol=1e-9)
     assert_close(scalar_ie, tables.g_ie(x, flexion), atol=1e-9)
+
+
+def test_scalar_differences_are_eq_4_1_on_the_tables() -> None:
+    from kneebrace.model import default_plant
+
+    plant, _ = default_plant()
+    tables = identify_inverse_plant(plant)
+    rng = np.random.default_rng(9)
+    for _ in range(100):
+        ref, meas, flexion = rng.uniform(-15, 20), rng.uniform(-15, 20), rng.uniform(0, 90)
+        for dof, table in (("ap", tables.f_ap), ("ie", tables.g_ie)):
+            expected = float(table(ref, flexion) - table(meas, flexion))
+            got = tables.force_differences_scalar(dof, ref, meas, flexion)
+            assert_close(got, expected, atol=1e-9)
