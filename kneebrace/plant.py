@@ -330,7 +330,6 @@ class KneeBracePlant:
         self.intact = intact
         self.deficient = deficient
         self.brace = brace
-        self._intact = _ExtendedKnee(intact)
         self._deficient = _ExtendedKnee(deficient)
         self.tolerance_mm = tolerance_mm
         self.tolerance_deg = tolerance_deg
