@@ -169,6 +169,15 @@ class ProfileService:
         shas = list(ds.referenced_files(profile))
         ds.validate_profile_data(profile, ds.blob_lookup(self._blobs_of(session, clinic_id, shas)))
 
+    @staticmethod
+    def _check_revision(patient: Patient, wanted: list[int]) -> None:
+        """412 (with the current ETag) unless the patient's revision is one of ``wanted``."""
+        if patient.revision not in wanted:
+            raise PreconditionFailed(
+                "the profile changed since it was read",
+                headers={"ETag": etag_for(patient.revision)},
+            )
+
     def _bump(
         self,
         session: Session,
@@ -186,11 +195,7 @@ class ProfileService:
         patient = self._patient(session, principal, code)
         if patient.archived and archived is None:
             raise Conflict("the patient is archived")
-        if patient.revision not in wanted:
-            raise PreconditionFailed(
-                "the profile changed since it was read",
-                headers={"ETag": etag_for(patient.revision)},
-            )
+        self._check_revision(patient, wanted)
         head = patient.head_version + (1 if new_data is not None else 0)
         values: dict[str, Any] = {
             "revision": patient.revision + 1,
@@ -491,17 +496,13 @@ class ProfileService:
         action: str,
     ) -> dict[str, Any]:
         self._require_write(principal)
-        parse_if_match(if_match)
+        wanted = parse_if_match(if_match)
         if len(content) > self.max_upload_bytes:
             raise_too_large(self.max_upload_bytes)
         digest = hashlib.sha256(content).hexdigest()
         with self.db.read() as session:
             patient = self._patient(session, principal, patient_code)
-            if patient.revision not in parse_if_match(if_match):
-                raise PreconditionFailed(
-                    "the profile changed since it was read",
-                    headers={"ETag": etag_for(patient.revision)},
-                )
+            self._check_revision(patient, wanted)
             current = ProfileData.model_validate(self._current(session, patient))
             profile = change(current, digest)
             shas = [s for s in ds.referenced_files(profile) if s != digest]
