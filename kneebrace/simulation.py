@@ -138,7 +138,6 @@ class ClosedLoop:
         self.dt_s = dt_s
         self._sequence = 0
         self._pose: tuple[float, float] | None = None
-        self._delivered = (0.0, 0.0)
         #: What the sensors report, given the sample number and the true pose (mm, deg); replace
         #: it to inject noise, dropouts (None) or NaN. The default reports the pose exactly.
         self.sensor: Sensor = _perfect_sensor
@@ -148,7 +147,6 @@ class ClosedLoop:
         """Back to an unactuated knee: forget the measurement and the actuator state."""
         self._sequence = 0
         self._pose = None
-        self._delivered = (0.0, 0.0)
         self.actuators = PamActuators(self.actuators.limits, self.actuators.model)
 
     def step(
@@ -207,7 +205,6 @@ class ClosedLoop:
             flexion_deg, ap_force_n, ie_torque_nmm, delivered_m, delivered_l, start=self._pose
         )
         self._pose = (ap, ie)
-        self._delivered = (delivered_m, delivered_l)
         return StepResult(
             request=request,
             commanded_medial_n=commanded[0],

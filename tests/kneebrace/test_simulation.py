@@ -106,8 +106,8 @@ def test_nan_sensor_data_ramps_the_brace_to_zero_and_latches() -> None:
     supervisor = SafetySupervisor(simulation_safety_limits(80.0), dt_s=0.001)
     loop = _loop(supervisor)
     for _ in range(200):
-        _hold(loop)
-    assert max(loop._delivered) > 0.0
+        step = _hold(loop)
+    assert max(step.delivered_medial_n, step.delivered_lateral_n) > 0.0
     loop.sensor = lambda k, ap, ie: (float("nan"), ie)  # the sensor returns garbage
     faults = []
     for _ in range(100):
