@@ -228,6 +228,55 @@ class ProfileService:
         session.refresh(patient)
         return patient
 
+    @staticmethod
+    def _check_new_code(code: str) -> None:
+        if not _CODE_RE.match(code):
+            raise InvalidData(
+                "invalid patient code", problems=[DataProblem("invalid patient code")]
+            )
+
+    @staticmethod
+    def _refuse_existing(session: Session, principal: Principal, code: str) -> None:
+        exists = session.scalars(
+            select(Patient.id).where(Patient.clinic_id == principal.clinic_id, Patient.code == code)
+        ).first()
+        if exists is not None:
+            raise Conflict("a patient with this code exists in your clinic")
+
+    def _add_patient(
+        self,
+        session: Session,
+        principal: Principal,
+        code: str,
+        data: dict[str, Any],
+        *,
+        comment: str,
+        action: str,
+    ) -> dict[str, Any]:
+        """A new patient with ``data`` as version 1 (create and import), audited as ``action``."""
+        patient = Patient(clinic_id=principal.clinic_id, code=code)
+        session.add(patient)
+        session.flush()
+        session.add(
+            ProfileVersion(
+                patient_id=patient.id,
+                version=1,
+                data=data,
+                comment=comment,
+                created_by=principal.actor,
+            )
+        )
+        audit.record(
+            session,
+            actor=principal.actor,
+            action=action,
+            outcome="ok",
+            clinic_id=principal.clinic_id,
+            target=f"patient:{code}",
+        )
+        session.flush()
+        return self._out(session, patient, data)
+
     def _current(self, session: Session, patient: Patient) -> dict[str, Any]:
         return dict(self._version(session, patient, patient.head_version).data)
 
@@ -282,42 +331,18 @@ class ProfileService:
         self, principal: Principal, patient_code: str, profile: ProfileData, *, comment: str = ""
     ) -> dict[str, Any]:
         self._require_write(principal)
-        if not _CODE_RE.match(patient_code):
-            raise InvalidData(
-                "invalid patient code", problems=[DataProblem("invalid patient code")]
-            )
+        self._check_new_code(patient_code)
         with self.db.write() as session:
-            exists = session.scalars(
-                select(Patient.id).where(
-                    Patient.clinic_id == principal.clinic_id, Patient.code == patient_code
-                )
-            ).first()
-            if exists is not None:
-                raise Conflict("a patient with this code exists in your clinic")
+            self._refuse_existing(session, principal, patient_code)
             self._validate(session, principal.clinic_id, profile)
-            patient = Patient(clinic_id=principal.clinic_id, code=patient_code)
-            session.add(patient)
-            session.flush()
-            data = profile.model_dump(mode="json")
-            session.add(
-                ProfileVersion(
-                    patient_id=patient.id,
-                    version=1,
-                    data=data,
-                    comment=comment or "created",
-                    created_by=principal.actor,
-                )
-            )
-            audit.record(
+            return self._add_patient(
                 session,
-                actor=principal.actor,
+                principal,
+                patient_code,
+                profile.model_dump(mode="json"),
+                comment=comment or "created",
                 action="patient.create",
-                outcome="ok",
-                clinic_id=principal.clinic_id,
-                target=f"patient:{patient_code}",
             )
-            session.flush()
-            return self._out(session, patient, data)
 
     def save_profile(
         self,
@@ -664,10 +689,7 @@ class ProfileService:
         """Create a patient from an export; validates every file before storing anything."""
         self._require_write(principal)
         patient_code = code or document.code
-        if not _CODE_RE.match(patient_code):
-            raise InvalidData(
-                "invalid patient code", problems=[DataProblem("invalid patient code")]
-            )
+        self._check_new_code(patient_code)
         refs = ds.referenced_files(document.profile)
         problems = check_embedded_files(refs, document.files, self.max_upload_bytes)
         if problems:
@@ -675,38 +697,17 @@ class ProfileService:
         contents = {sha: f.content.encode("utf-8") for sha, f in document.files.items()}
         ds.validate_profile_data(document.profile, ds.blob_lookup(contents))
         with self.db.write() as session:
-            exists = session.scalars(
-                select(Patient.id).where(
-                    Patient.clinic_id == principal.clinic_id, Patient.code == patient_code
-                )
-            ).first()
-            if exists is not None:
-                raise Conflict("a patient with this code exists in your clinic")
+            self._refuse_existing(session, principal, patient_code)
             for sha, exported in document.files.items():
                 self._store_blob(session, principal.clinic_id, exported.kind, contents[sha])
-            patient = Patient(clinic_id=principal.clinic_id, code=patient_code)
-            session.add(patient)
-            session.flush()
-            data = document.profile.model_dump(mode="json")
-            session.add(
-                ProfileVersion(
-                    patient_id=patient.id,
-                    version=1,
-                    data=data,
-                    comment=f"imported (exported version {document.version})",
-                    created_by=principal.actor,
-                )
-            )
-            audit.record(
+            return self._add_patient(
                 session,
-                actor=principal.actor,
+                principal,
+                patient_code,
+                document.profile.model_dump(mode="json"),
+                comment=f"imported (exported version {document.version})",
                 action="profile.import",
-                outcome="ok",
-                clinic_id=principal.clinic_id,
-                target=f"patient:{patient_code}",
             )
-            session.flush()
-            return self._out(session, patient, data)
 
     def patients_csv(self, principal: Principal, *, include_archived: bool = False) -> str:
         """The patient list as CSV, every cell formula-escaped (:func:`escape_csv_cell`)."""
