@@ -251,7 +251,8 @@ def _recovery_summary(
     intact_ie: Array,
     deficient_ap: Array,
     deficient_ie: Array,
-) -> dict[str, float]:
+) -> dict[str, object]:
+    """Eq. 5.1 over the last two seconds, and the first two under ``"first_window"``."""
     end = float(time_s[-1])
     start = float(time_s[0])
     return {
@@ -261,12 +262,14 @@ def _recovery_summary(
         "recovery_ie_pct": recovery_over_window(
             time_s, braced_ie, intact_ie, deficient_ie, end - WINDOW_S, end
         ),
-        "first_recovery_ap_pct": recovery_over_window(
-            time_s, braced_ap, intact_ap, deficient_ap, start, start + WINDOW_S
-        ),
-        "first_recovery_ie_pct": recovery_over_window(
-            time_s, braced_ie, intact_ie, deficient_ie, start, start + WINDOW_S
-        ),
+        "first_window": {
+            "recovery_ap_pct": recovery_over_window(
+                time_s, braced_ap, intact_ap, deficient_ap, start, start + WINDOW_S
+            ),
+            "recovery_ie_pct": recovery_over_window(
+                time_s, braced_ie, intact_ie, deficient_ie, start, start + WINDOW_S
+            ),
+        },
     }
 
 
@@ -444,12 +447,7 @@ def summarize(
         for cycle in np.unique(cycles)
     ]
     return {
-        "recovery_ap_pct": rec["recovery_ap_pct"],
-        "recovery_ie_pct": rec["recovery_ie_pct"],
-        "first_window": {
-            "recovery_ap_pct": rec["first_recovery_ap_pct"],
-            "recovery_ie_pct": rec["first_recovery_ie_pct"],
-        },
+        **rec,
         "per_cycle": per_cycle,
         "peak_force_n": {
             "medial": float(series["medial_n"].max()),
@@ -481,7 +479,7 @@ def _cycle_recovery(series: pd.DataFrame, mask: npt.NDArray[np.bool_], suffix: s
 
 def compute_oracle(
     plant: KneeBracePlant, series: pd.DataFrame, *, priority_r: float, f_max_n: float
-) -> dict[str, float]:
+) -> dict[str, object]:
     """Oracle recovery (last and first window) for the conditions of ``series``."""
     t = series["time_s"].to_numpy()
     intact_ap = series["intact_ap_mm"].to_numpy()
@@ -512,13 +510,8 @@ def compute_oracle(
         deficient_ie,
     )
     return {
-        "recovery_ap_pct": rec["recovery_ap_pct"],
-        "recovery_ie_pct": rec["recovery_ie_pct"],
-        "first_window": {  # type: ignore[dict-item]
-            "recovery_ap_pct": rec["first_recovery_ap_pct"],
-            "recovery_ie_pct": rec["first_recovery_ie_pct"],
-        },
-        "peak_force_n": {  # type: ignore[dict-item]
+        **rec,
+        "peak_force_n": {
             "medial": float(solution.f_medial_n.max()),
             "lateral": float(solution.f_lateral_n.max()),
         },
