@@ -15,7 +15,7 @@ import math
 import re
 from collections.abc import Mapping
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, NoReturn
 
 from pydantic import ValidationError
 from sqlalchemy import func, select, update
@@ -40,6 +40,7 @@ from app.services.errors import (
     Forbidden,
     InvalidData,
     NotFound,
+    PayloadTooLarge,
     PreconditionFailed,
     PreconditionRequired,
 )
@@ -749,9 +750,7 @@ def safe_file_name(file_name: str | None) -> str:
     return name if name not in ("", ".", "..") else "upload"
 
 
-def raise_too_large(limit: int) -> None:
-    from app.services.errors import PayloadTooLarge
-
+def raise_too_large(limit: int) -> NoReturn:
     raise PayloadTooLarge(f"the upload is larger than {limit} bytes")
 
 

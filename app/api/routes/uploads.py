@@ -7,7 +7,7 @@ from fastapi import APIRouter, Path, Query, Request, Response
 from app.api.deps import CurrentPrincipal, IfMatch, ProfilesDep, SettingsDep, WritePrincipal
 from app.api.routes.patients import CodePath
 from app.schemas import UploadOut
-from app.services.errors import PayloadTooLarge
+from app.services.profiles import raise_too_large
 
 router = APIRouter(prefix="/patients", tags=["uploads"])
 FileName = Annotated[
@@ -30,13 +30,13 @@ async def read_limited(request: Request, limit: int) -> bytes:
     Content-Length is checked first, and a chunked body is counted while it streams in."""
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:
-        raise PayloadTooLarge(f"the upload is larger than {limit} bytes")
+        raise_too_large(limit)
     chunks: list[bytes] = []
     size = 0
     async for chunk in request.stream():
         size += len(chunk)
         if size > limit:
-            raise PayloadTooLarge(f"the upload is larger than {limit} bytes")
+            raise_too_large(limit)
         chunks.append(chunk)
     return b"".join(chunks)
 
