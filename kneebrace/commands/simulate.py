@@ -9,7 +9,7 @@ from pathlib import Path
 
 from kneebrace.actuators import PamLimits
 from kneebrace.control.controller import ControllerSettings
-from kneebrace.conventions import DEFAULT_BODY_WEIGHT_KG
+from kneebrace.conventions import DEFAULT_BODY_WEIGHT_KG, FLEXION_MAX_DEG, FLEXION_MIN_DEG
 from kneebrace.errors import KneebraceDataError, OperatingRangeError
 from kneebrace.gait import GaitProfile, normative_gait
 from kneebrace.gait_import import read_gait_csv, read_opensim_mot
@@ -25,8 +25,10 @@ def _flexion(text: str) -> float | str:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError("expected an angle in deg (0-90) or 'gait'") from None
-    if not 0.0 <= value <= 90.0:
-        raise argparse.ArgumentTypeError(f"flexion {value:g} deg is outside 0-90 deg")
+    if not FLEXION_MIN_DEG <= value <= FLEXION_MAX_DEG:
+        raise argparse.ArgumentTypeError(
+            f"flexion {value:g} deg is outside {FLEXION_MIN_DEG:g}-{FLEXION_MAX_DEG:g} deg"
+        )
     return value
 
 
