@@ -14,7 +14,7 @@ from typing import Any
 from fastapi import FastAPI
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from app.api.errors import install_error_handlers, status_code_name
+from app.api.errors import error_body, install_error_handlers, status_code_name
 from app.api.routes import api_router, health
 from app.core.config import Settings
 from app.db.session import Database
@@ -61,15 +61,8 @@ class BodySizeLimit:
 
 
 async def _too_large(send: Send, limit: int) -> None:
-    body = json.dumps(
-        {
-            "error": {
-                "code": "payload_too_large",
-                "message": f"the request body is larger than {limit} bytes",
-                "problems": [],
-            }
-        }
-    ).encode()
+    message = f"the request body is larger than {limit} bytes"
+    body = json.dumps(error_body(status_code_name(413), message)).encode()
     await send(
         {
             "type": "http.response.start",
@@ -118,13 +111,7 @@ class ErrorModelGuard:
                     return  # the original body is dropped
                 status = held["status"]
                 body = json.dumps(
-                    {
-                        "error": {
-                            "code": status_code_name(status),
-                            "message": _status_message(status),
-                            "problems": [],
-                        }
-                    }
+                    error_body(status_code_name(status), _status_message(status))
                 ).encode()
                 await send(
                     {

@@ -39,6 +39,13 @@ def status_code_name(status: int) -> str:
         return "error"
 
 
+def error_body(
+    code: str, message: str, problems: list[dict[str, Any]] | None = None
+) -> dict[str, Any]:
+    """The one error model ``{"error": {"code", "message", "problems"}}``."""
+    return {"error": {"code": code, "message": message, "problems": problems or []}}
+
+
 def error_response(
     status: int,
     message: str,
@@ -47,13 +54,7 @@ def error_response(
     problems: list[dict[str, Any]] | None = None,
     headers: dict[str, str] | None = None,
 ) -> JSONResponse:
-    body = {
-        "error": {
-            "code": code or status_code_name(status),
-            "message": message,
-            "problems": problems or [],
-        }
-    }
+    body = error_body(code or status_code_name(status), message, problems)
     return JSONResponse(body, status_code=status, headers=headers)
 
 
