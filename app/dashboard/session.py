@@ -218,7 +218,7 @@ class DashboardSession:
         try:
             self.engine.configure(new)
         except (OperatingRangeError, KneebraceDataError) as error:
-            detail = str(error)
+            detail = logged = str(error)
             if "body_weight_kg" in changes:
                 detail = (
                     f"body weight {changes['body_weight_kg']:g} kg refused (still "
@@ -226,9 +226,8 @@ class DashboardSession:
                     f"model's operating range (thesis Sec. 3.7). The normative gait's loads fit "
                     f"up to {normative_max_body_weight_kg():.1f} kg."
                 )
-                self._error("setting_refused", f"{detail} ({error})")
-                raise SettingRefused(detail) from None
-            self._error("setting_refused", detail)
+                logged = f"{detail} ({error})"
+            self._error("setting_refused", logged)
             raise SettingRefused(detail) from None
         self.control = new
 
