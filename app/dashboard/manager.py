@@ -279,8 +279,6 @@ class DashboardManager:
             out.append(state)
         return out
 
-    list_sessions = sessions_for
-
     def session_for(self, principal: Any, session_id: str) -> DashboardSession | None:
         for cid, entry in self._visible(principal):
             if str(cid) == session_id:
