@@ -13,7 +13,7 @@ import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +51,16 @@ class Run:
     settings: ControllerSettings
     slew_rate_nmax_per_s: float | None = None
     keep_series: bool = False
+    perturbation_seed: int | None = None
+    """If set, the AP load is multiplied by ``1 + 1e-12 * noise`` (seeded): a replicate that
+    differs from the base run only at round-off level, to measure the loop's sensitivity."""
+
+
+#: Relative size of the round-off-level load perturbation of sensitivity replicates.
+PERTURBATION = 1e-12
+#: Runs replicated with perturbed loads, and how many replicates each.
+SENSITIVITY_RUNS = ("gait_r1", "gait_r0")
+REPLICATES = 2
 
 
 @dataclass
@@ -88,6 +98,10 @@ def experiment_plan() -> list[Run]:
         add(Run(f"slew_{rate:g}", 30.0, full.replace(priority_r=1.0), slew_rate_nmax_per_s=rate))
     add(Run("gait_r1", "gait", full.replace(priority_r=1.0), keep_series=True))
     add(Run("gait_r0", "gait", full.replace(priority_r=0.0), keep_series=True))
+    for key in SENSITIVITY_RUNS:
+        base = runs[key]
+        for seed in range(1, REPLICATES + 1):
+            add(Run(f"{key}_rep{seed}", base.flexion, base.settings, perturbation_seed=seed))
     return list(runs.values())
 
 
@@ -160,10 +174,14 @@ def _worker_init() -> None:
 def _execute(run: Run, duration_s: float) -> RunResult:
     plant, geometry = _WORKER_PLANT or default_plant()
     start = time.perf_counter()
+    gait = normative_gait(duration_s=duration_s)
+    if run.perturbation_seed is not None:
+        noise = np.random.default_rng(run.perturbation_seed).standard_normal(gait.n_samples)
+        gait = replace(gait, ap_force_n=gait.ap_force_n * (1.0 + PERTURBATION * noise))
     result = simulate(
         plant=plant,
         geometry=geometry,
-        gait=normative_gait(duration_s=duration_s),
+        gait=gait,
         flexion=run.flexion,  # type: ignore[arg-type]
         settings=run.settings,
         pam_limits=PamLimits(
@@ -300,6 +318,21 @@ def _row(name: str, ours: float, thesis: float | None, oracle: float, *, bound: 
     return f"| {name} | {ours:.1f} | {thesis_text} | {oracle:.1f} | {pct_text} | {gap:+.1f} |"
 
 
+def _sensitivity_rows(results: dict[str, RunResult]) -> list[str]:
+    rows = []
+    for key in SENSITIVITY_RUNS:
+        base = _get(results, key)
+        reps = [results[f"{key}_rep{i}"] for i in range(1, REPLICATES + 1)]
+        rows.append(
+            f"| {key} | {_rec(base, 'ap'):.1f} | "
+            + ", ".join(f"{_rec(r, 'ap'):.1f}" for r in reps)
+            + f" | {_rec(base, 'ie'):.1f} | "
+            + ", ".join(f"{_rec(r, 'ie'):.1f}" for r in reps)
+            + " |"
+        )
+    return rows
+
+
 def _prioritized(result: RunResult, dof: str) -> bool:
     r = float(result.summary["settings"]["priority_r"])  # type: ignore[index]
     return r >= 0.5 if dof == "ap" else r <= 0.5
@@ -431,6 +464,17 @@ def write_report(results: dict[str, RunResult], out: Path, *, duration_s: float)
     literal = _get(results, "inverse_plant_literal_r1")
     relaxed = _get(results, "inverse_plant_r1")
     lines += [
+        "",
+        "### Round-off sensitivity of the gait runs",
+        "",
+        f"Each gait run repeated with the AP load perturbed by a relative {PERTURBATION:g} "
+        "(seeded noise): the Appendix E state machine switches discontinuously, and the ILC "
+        "accumulates the switches, so round-off-level differences move the learned signal. "
+        "Read the gait numbers with this spread.",
+        "",
+        "| run | AP base | AP replicates | IE base | IE replicates |",
+        "|---|---|---|---|---|",
+        *_sensitivity_rows(results),
         "",
         "### The literal one-sample Eq. 4.1",
         "",

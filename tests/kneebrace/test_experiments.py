@@ -121,3 +121,47 @@ def test_ilc_alternation_flags_a_zig_zag_only() -> None:
     assert not ilc_alternation(growing, stride).any()
     zigzag = np.concatenate([np.full(stride, 10.0 * (k % 2)) for k in range(6)])
     assert ilc_alternation(zigzag, stride).all()
+
+
+def test_report_puts_ours_beside_the_thesis_and_the_oracle(tmp_path) -> None:
+    from kneebrace.experiments import THESIS, RunResult, write_report
+
+    def fake(run: Run) -> RunResult:
+        return RunResult(
+            key=run.key,
+            summary={
+                "recovery_ap_pct": 42.0,
+                "recovery_ie_pct": 17.0,
+                "first_window": {"recovery_ap_pct": 5.0, "recovery_ie_pct": 1.0},
+                "oracle": {
+                    "recovery_ap_pct": 84.0,
+                    "recovery_ie_pct": 34.0,
+                    "first_window": {"recovery_ap_pct": 84.0, "recovery_ie_pct": 34.0},
+                },
+                "settings": {"priority_r": run.settings.priority_r},
+            },
+            seconds=0.0,
+            chatter={
+                "ie_excess_step_deg": 0.01,
+                "force_step_n": 1.0,
+                "ilc_ap_alternating_pct": 0.0,
+                "ilc_ie_alternating_pct": 2.0,
+                "ilc_ap_alternating_phase_pct": [],
+                "ilc_ie_alternating_phase_pct": [[32.0, 33.0]],
+            },
+        )
+
+    results = {run.key: fake(run) for run in experiment_plan()}
+    text = write_report(results, tmp_path, duration_s=12.0).read_text()
+    # Every thesis number stands in a row beside ours (42.0 / 17.0) and the oracle's.
+    assert (
+        f"| 5.2 ILC only, r = 1: AP | 42.0 | {THESIS['ilc_only_r1']['ap']:.1f} | 84.0 | 50 |"
+        in text
+    )
+    assert (
+        f"| 5.3 ILC only, r = 0: IE | 17.0 | {THESIS['ilc_only_r0']['ie']:.1f} | 34.0 | 50 |"
+        in text
+    )
+    assert "| gait_r0 | 42.0 | 42.0, 42.0 | 17.0 | 17.0, 17.0 |" in text
+    assert "IE 32.0-33.0 %" in text
+    assert (tmp_path / "fig_5_9.png").is_file()
