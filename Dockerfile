@@ -7,7 +7,7 @@ WORKDIR /srv/kneebrace
 COPY . .
 # Editable, as `make venv` installs it: assets/meshes and patient_profiles/examples (the demo
 # patient) resolve from the source tree exactly as in a checkout.
-RUN pip install --no-cache-dir -e .
+RUN pip install --no-cache-dir -c constraints.txt -e .
 # Database and first-start state outside the image; the one-time admin password is printed to the
 # container log on the first start.
 ENV KNEEBRACE_DATA_DIR=/data

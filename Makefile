@@ -4,12 +4,17 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint venv clean bench experiments
+.PHONY: run test lint venv clean bench experiments lock
 
-$(STAMP): pyproject.toml
+# Every install takes its versions from the lock file (constraints.txt); `make lock` refreshes it
+# from what PyPI offers today (then run `make test` and commit both).
+LOCK := constraints.txt
+PIP_VERSION := 26.3.1
+
+$(STAMP): pyproject.toml $(LOCK)
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet --upgrade pip==$(PIP_VERSION)
+	$(BIN)/pip install --quiet -c $(LOCK) -e '.[test]'
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -33,3 +38,13 @@ experiments: $(STAMP)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
+
+lock:
+	rm -rf .lock-venv
+	$(PYTHON) -m venv .lock-venv
+	.lock-venv/bin/pip install --quiet --upgrade pip==$(PIP_VERSION)
+	.lock-venv/bin/pip install --quiet -e '.[test]'
+	( echo "# kneebrace lock file: exact versions for every install (make venv, CI, Dockerfile)."; \
+	  echo "# Refresh with 'make lock' (resolves pyproject.toml against PyPI today)."; \
+	  .lock-venv/bin/pip freeze --exclude-editable | grep -v '^-e ' ) > $(LOCK)
+	rm -rf .lock-venv

@@ -205,9 +205,11 @@ class MonotoneCurve:
         if extrapolate:
             disp = np.asarray(displacement, dtype=float)
         else:
-            disp = _within(
-                displacement, self.displacement[0], self.displacement[-1], what="displacement"
-            )
+            lo, hi = float(self.displacement[0]), float(self.displacement[-1])
+            # The range ends are sums of segment integrals; a value typed at the documented
+            # limit (e.g. 21 mm where the sum gives 20.999999999999993) is inside.
+            slack = 1e-9 * (hi - lo)
+            disp = _within(displacement, lo - slack, hi + slack, what="displacement")
         return _inverse_rows(self.knots_load, self.displacement, self.compliance, disp)
 
 

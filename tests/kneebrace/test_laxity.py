@@ -343,3 +343,22 @@ def test_report_rmse_is_recomputed_from_the_data():
     loads, disps, _ = data.block("ap", 60.0)
     expected = np.sqrt(np.mean((models["intact"].ap_displacement_mm(loads, 60.0) - disps) ** 2))
     assert_close(entry["rmse"], expected)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    stiffness=st.floats(min_value=2.0, max_value=500.0),
+    offset=st.floats(min_value=-5.0, max_value=5.0),
+)
+def test_curve_inverse_accepts_values_exactly_at_the_stated_range_ends(stiffness, offset):
+    """The range ends a curve states are inside: load_at(end) answers the end load."""
+    loads = np.array([-80.0, -20.0, 0.0, 30.0, 90.0])
+    curve = fit_monotone_curve(
+        loads, loads / stiffness + offset, min_stiffness=1.0, load_limit=400.0
+    )
+    lo, hi = (float(v) for v in curve.displacement_at([-400.0, 400.0]))
+    # The ends as stated to the user (rounded to 12 significant digits) and as computed.
+    for end, load in ((lo, -400.0), (hi, 400.0), (float(f"{lo:.12g}"), -400.0)):
+        assert_close(curve.load_at(end), load, atol=1e-6)
+    with pytest.raises(OperatingRangeError):
+        curve.load_at(hi + 1e-6 * (hi - lo))
