@@ -4,18 +4,38 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
+from types import ModuleType
 
-from kneebrace.cli import SCIENCE_COMMANDS
+from kneebrace.cli import SCIENCE_COMMANDS, Command
 from kneebrace.cli import main as science_main
 
-APP_COMMANDS: dict[str, tuple[str, str]] = {
-    "serve": ("app.commands.serve", "start the clinician dashboard and REST API"),
-    "users": ("app.commands.users", "manage clinician accounts"),
-    "apikeys": ("app.commands.apikeys", "manage API keys for clinic software"),
+
+def _serve() -> ModuleType:
+    from app.commands import serve
+
+    return serve
+
+
+def _users() -> ModuleType:
+    from app.commands import users
+
+    return users
+
+
+def _apikeys() -> ModuleType:
+    from app.commands import apikeys
+
+    return apikeys
+
+
+APP_COMMANDS: dict[str, Command] = {
+    "serve": (_serve, "start the clinician dashboard and REST API"),
+    "users": (_users, "manage clinician accounts"),
+    "apikeys": (_apikeys, "manage API keys for clinic software"),
 }
 
 
-def available_commands() -> dict[str, tuple[str, str]]:
+def available_commands() -> dict[str, Command]:
     """Science commands plus the product commands."""
     return {**SCIENCE_COMMANDS, **APP_COMMANDS}
 

@@ -5,4 +5,6 @@ Using Iterative Learning* (MSc thesis, University of Twente). Conventions: see
 :mod:`kneebrace.conventions`.
 """
 
-__version__ = "0.1.0"
+from kneebrace.version import __version__
+
+__all__ = ["__version__"]

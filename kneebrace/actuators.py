@@ -23,9 +23,9 @@ reach (pressure above :attr:`PamModel.max_pressure_kpa`, or contraction at or be
 
 Examples
 --------
->>> limits = PamLimits(rise_rate_nmax_per_s=2.0, fall_rate_nmax_per_s=2.0)
->>> limits.rise_rate_n_per_s
-160.0
+>>> limits = PamLimits(rise_rate_n_per_s=160.0, fall_rate_n_per_s=160.0)  # 2 N_max/s
+>>> limits.rise_rate_n_per_s / limits.f_max_n
+2.0
 >>> out = pam_output(80.0, 90.0)  # the default muscle at a 90 mm line: 10 % contraction
 >>> bool(out.reachable), round(float(out.pressure_kpa), 1)
 (True, 71.4)
@@ -55,9 +55,9 @@ def _finite(values: ArrayLike, name: str) -> Array:
     return array
 
 
-def _positive_rate(value: float | None, name: str) -> None:
-    if value is not None and not (np.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be None (ideal) or a finite rate > 0, got {value!r}")
+def _positive_rate(value: float, name: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
+        raise ValueError(f"{name} must be a rate > 0 N/s (inf = no limit), got {value!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -68,39 +68,30 @@ class PamLimits:
     ----------
     f_max_n:
         Maximum PAM force, N, finite and > 0 (thesis: 80 N, Ganesh 2020b).
-    rise_rate_nmax_per_s:
-        Largest rate of force increase in multiples of ``f_max_n`` per second (N_max/s), > 0,
-        or ``None`` for no limit (ideal actuator, the thesis default).
-    fall_rate_nmax_per_s:
-        Largest rate of force decrease, N_max/s, > 0, or ``None`` for no limit.
+    rise_rate_n_per_s:
+        Largest rate of force increase, N/s, > 0; ``inf`` (the default) for no limit, the
+        thesis's ideal actuator. The thesis states rates in N_max/s (Sec. 5.5): multiply by
+        ``f_max_n``.
+    fall_rate_n_per_s:
+        Largest rate of force decrease, N/s, > 0; ``inf`` for no limit.
     """
 
     f_max_n: float = PAM_MAX_FORCE_N
-    rise_rate_nmax_per_s: float | None = None
-    fall_rate_nmax_per_s: float | None = None
+    rise_rate_n_per_s: float = math.inf
+    fall_rate_n_per_s: float = math.inf
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.f_max_n) and self.f_max_n > 0):
             raise ValueError(f"f_max_n must be finite and > 0, got {self.f_max_n!r}")
-        _positive_rate(self.rise_rate_nmax_per_s, "rise_rate_nmax_per_s")
-        _positive_rate(self.fall_rate_nmax_per_s, "fall_rate_nmax_per_s")
-
-    @property
-    def rise_rate_n_per_s(self) -> float:
-        """Rising slew rate in N/s (``inf`` when unlimited)."""
-        rate = self.rise_rate_nmax_per_s
-        return np.inf if rate is None else float(rate * self.f_max_n)
-
-    @property
-    def fall_rate_n_per_s(self) -> float:
-        """Falling slew rate in N/s (``inf`` when unlimited)."""
-        rate = self.fall_rate_nmax_per_s
-        return np.inf if rate is None else float(rate * self.f_max_n)
+        _positive_rate(self.rise_rate_n_per_s, "rise_rate_n_per_s")
+        _positive_rate(self.fall_rate_n_per_s, "fall_rate_n_per_s")
+        object.__setattr__(self, "rise_rate_n_per_s", float(self.rise_rate_n_per_s))
+        object.__setattr__(self, "fall_rate_n_per_s", float(self.fall_rate_n_per_s))
 
     @property
     def is_ideal(self) -> bool:
         """True when neither slew rate is limited."""
-        return self.rise_rate_nmax_per_s is None and self.fall_rate_nmax_per_s is None
+        return math.isinf(self.rise_rate_n_per_s) and math.isinf(self.fall_rate_n_per_s)
 
     def clip(self, command_n: ArrayLike) -> Array:
         """Force commands clipped to ``[0, f_max_n]``, N.
@@ -231,7 +222,7 @@ def apply_slew_limits(
 
     Examples
     --------
-    >>> limits = PamLimits(rise_rate_nmax_per_s=2.0, fall_rate_nmax_per_s=2.0)
+    >>> limits = PamLimits(rise_rate_n_per_s=160.0, fall_rate_n_per_s=160.0)
     >>> apply_slew_limits([80.0] * 6, 0.1, limits).tolist()
     [16.0, 32.0, 48.0, 64.0, 80.0, 80.0]
     """
@@ -497,6 +488,13 @@ class PamActuators:
         self.limits = PamLimits() if limits is None else limits
         self.model = model
         self._limiter = SlewLimiter(self.limits, initial_n=initial_n)
+
+    def set_limits(self, limits: PamLimits) -> None:
+        """New force range and slew rates from the next sample on; the delivered force stays
+        (clipped into the new range)."""
+        state = np.clip(self._limiter.delivered_n, 0.0, limits.f_max_n)
+        self.limits = limits
+        self._limiter = SlewLimiter(limits, initial_n=state)
 
     def step(self, command_n: ArrayLike, length_mm: ArrayLike, dt_s: float) -> PamOutput:
         """One sample: commanded forces (N) at the current PAM lengths (mm) over ``dt_s`` (s)."""

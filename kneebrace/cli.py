@@ -8,55 +8,78 @@ Each command lives in its own module under :mod:`kneebrace.commands` with two fu
 from __future__ import annotations
 
 import argparse
-import importlib
-import importlib.util
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from types import ModuleType
 
-#: command name -> (module, one-line help). Modules are imported only when their command runs.
-SCIENCE_COMMANDS: dict[str, tuple[str, str]] = {
-    "validate": ("kneebrace.commands.validate", "laxity fit and brace calibration errors"),
-    "gait": ("kneebrace.commands.gait", "write the default normative gait profile as CSV"),
-    "bench": ("kneebrace.commands.bench", "speed of the plant solver against a naive baseline"),
-    "simulate": ("kneebrace.commands.simulate", "run the braced knee with the thesis controller"),
-    "experiments": ("kneebrace.commands.experiments", "reproduce thesis Chapter 5"),
+
+def _validate() -> ModuleType:
+    from kneebrace.commands import validate
+
+    return validate
+
+
+def _gait() -> ModuleType:
+    from kneebrace.commands import gait
+
+    return gait
+
+
+def _bench() -> ModuleType:
+    from kneebrace.commands import bench
+
+    return bench
+
+
+def _simulate() -> ModuleType:
+    from kneebrace.commands import simulate
+
+    return simulate
+
+
+def _experiments() -> ModuleType:
+    from kneebrace.commands import experiments
+
+    return experiments
+
+
+#: A command: (loader of its module, one-line help). A module is imported only when its command
+#: is parsed, so ``kneebrace --help`` stays quick.
+Command = tuple[Callable[[], ModuleType], str]
+
+SCIENCE_COMMANDS: dict[str, Command] = {
+    "validate": (_validate, "laxity fit and brace calibration errors"),
+    "gait": (_gait, "write the default normative gait profile as CSV"),
+    "bench": (_bench, "speed of the plant solver against a naive baseline"),
+    "simulate": (_simulate, "run one patient's braced knee through gait"),
+    "experiments": (_experiments, "reproduce thesis Chapter 5"),
 }
 
 
-def available(commands: dict[str, tuple[str, str]]) -> dict[str, tuple[str, str]]:
-    """The commands whose modules are importable in this installation."""
-    return {
-        name: entry
-        for name, entry in commands.items()
-        if importlib.util.find_spec(entry[0]) is not None
-    }
-
-
-def build_parser(commands: dict[str, tuple[str, str]] | None = None) -> argparse.ArgumentParser:
-    commands = available(SCIENCE_COMMANDS if commands is None else commands)
+def build_parser(
+    commands: dict[str, Command] | None = None, argv: Sequence[str] | None = None
+) -> argparse.ArgumentParser:
+    """The parser; with ``argv``, only the named command's options are loaded (the others'
+    modules stay unimported)."""
+    commands = SCIENCE_COMMANDS if commands is None else commands
     parser = argparse.ArgumentParser(
         prog="kneebrace", description="Soft robotic knee brace: simulation and control."
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name, (module_name, help_text) in commands.items():
+    chosen = None if argv is None else next((a for a in argv if a in commands), None)
+    for name, (load, help_text) in commands.items():
         command_parser = sub.add_parser(name, help=help_text, description=help_text)
-        command_parser.set_defaults(_module=module_name)
-        _add_arguments(module_name, command_parser)
+        command_parser.set_defaults(_load=load)
+        if chosen is None or name == chosen:
+            load().add_arguments(command_parser)
     return parser
 
 
-def _add_arguments(module_name: str, parser: argparse.ArgumentParser) -> None:
-    module = importlib.import_module(module_name)
-    module.add_arguments(parser)
-
-
-def main(
-    argv: Sequence[str] | None = None, commands: dict[str, tuple[str, str]] | None = None
-) -> int:
-    parser = build_parser(commands)
+def main(argv: Sequence[str] | None = None, commands: dict[str, Command] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(commands, argv)
     args = parser.parse_args(argv)
-    module = importlib.import_module(args._module)
-    return int(module.run(args) or 0)
+    return int(args._load().run(args) or 0)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -16,7 +16,10 @@ than the lateral one, applies an internal (positive) torque.
 
 from __future__ import annotations
 
-from typing import Final
+from typing import Final, Literal
+
+#: Side of the patient's knee (mirrors the brace drawing; picks a motion file's knee column).
+KneeSide = Literal["left", "right"]
 
 FLEXION_MIN_DEG: Final = 0.0
 FLEXION_MAX_DEG: Final = 90.0

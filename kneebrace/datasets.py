@@ -136,6 +136,14 @@ class LaxityData:
         )
 
 
+def default_laxity_file(knee: Knee, dof: Dof) -> tuple[str, bytes]:
+    """File name and bytes of one shipped cadaver C926B_R laxity table."""
+    file_name = _DEFAULT_FILES[(knee, dof)]
+    return file_name, resources.files("kneebrace").joinpath(
+        "data", "laxity", file_name
+    ).read_bytes()
+
+
 def load_default_laxity(knee: Knee) -> LaxityData:
     """The thesis laxity data of cadaver C926B_R (App. F intact, App. G augmented deficient).
 
@@ -156,9 +164,8 @@ def load_default_laxity(knee: Knee) -> LaxityData:
         raise ValueError(f"knee must be 'intact' or 'deficient', got {knee!r}")
     tables = {}
     for dof in ("ap", "ie"):
-        file_name = _DEFAULT_FILES[(knee, dof)]
-        resource = resources.files("kneebrace").joinpath("data", "laxity", file_name)
-        tables[dof] = read_laxity_csv(resource.read_bytes(), file_name=file_name, dof=dof)
+        file_name, content = default_laxity_file(knee, dof)
+        tables[dof] = read_laxity_csv(content, file_name=file_name, dof=dof)
     return LaxityData(
         name=DEFAULT_DATASET_NAME,
         ap=tables["ap"],

@@ -20,11 +20,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from kneebrace.actuators import PamLimits
-from kneebrace.control.controller import ControllerSettings
+from kneebrace.conventions import PAM_MAX_FORCE_N
 from kneebrace.gait import normative_gait
 from kneebrace.model import default_plant
-from kneebrace.plots import plot_forces, plot_motion, plot_sweep
+from kneebrace.plots import plot_forces, plot_motion, plot_sweep, save_figure
+from kneebrace.safety import MAX_SLEW_RATE_N_PER_S
+from kneebrace.settings import BraceSettings
 from kneebrace.simulation import simulate
 
 GAMMAS = (1.0, 2.0, 4.0, 6.0, 8.0)
@@ -48,13 +49,21 @@ class Run:
 
     key: str
     flexion: float | str
-    settings: ControllerSettings
+    settings: BraceSettings
     slew_rate_nmax_per_s: float | None = None
+    """PAM slew rate in N_max/s (thesis Sec. 5.5); None = the thesis's ideal actuator (the
+    supervisor's 5120 N/s ceiling is then the only rate limit)."""
+    relaxation: float = 0.5
+    """Inverse-plant relaxation (1 = literal Eq. 4.1)."""
     keep_series: bool = False
     perturbation_seed: int | None = None
     """If set, the AP load is multiplied by ``1 + 1e-12 * noise`` (seeded): a replicate that
     differs from the base run only at round-off level, to measure the loop's sensitivity."""
 
+
+#: The thesis's Chapter 5 set-up: ideal actuators (the supervisor's 5120 N/s ceiling is the only
+#: rate limit) and the unbounded ILC.
+THESIS_SETTINGS = BraceSettings(slew_rate_n_per_s=MAX_SLEW_RATE_N_PER_S, anti_windup=False)
 
 #: Relative size of the round-off-level load perturbation of sensitivity replicates.
 PERTURBATION = 1e-12
@@ -74,8 +83,8 @@ class RunResult:
 
 def experiment_plan() -> list[Run]:
     """Every run of Chapter 5, each once (shared runs are not repeated)."""
-    ilc = ControllerSettings(inverse_plant=False)
-    full = ControllerSettings(inverse_plant=True)
+    ilc = THESIS_SETTINGS.replace(inverse_plant=False)
+    full = THESIS_SETTINGS.replace(inverse_plant=True)
     runs: dict[str, Run] = {}
 
     aliases = _aliases()
@@ -93,7 +102,7 @@ def experiment_plan() -> list[Run]:
         add(Run(f"priority_{r:g}", 30.0, ilc.replace(priority_r=r)))
     add(Run("inverse_plant_r1", 30.0, full.replace(priority_r=1.0), keep_series=True))
     add(Run("inverse_plant_r0", 30.0, full.replace(priority_r=0.0)))
-    add(Run("inverse_plant_literal_r1", 30.0, full.replace(relaxation=1.0), keep_series=True))
+    add(Run("inverse_plant_literal_r1", 30.0, full, relaxation=1.0, keep_series=True))
     for rate in SLEW_RATES_NMAX_PER_S:
         add(Run(f"slew_{rate:g}", 30.0, full.replace(priority_r=1.0), slew_rate_nmax_per_s=rate))
     add(Run("gait_r1", "gait", full.replace(priority_r=1.0), keep_series=True))
@@ -101,7 +110,7 @@ def experiment_plan() -> list[Run]:
     for key in SENSITIVITY_RUNS:
         base = runs[key]
         for seed in range(1, REPLICATES + 1):
-            add(Run(f"{key}_rep{seed}", base.flexion, base.settings, perturbation_seed=seed))
+            add(replace(base, key=f"{key}_rep{seed}", keep_series=False, perturbation_seed=seed))
     return list(runs.values())
 
 
@@ -178,26 +187,22 @@ def _execute(run: Run, duration_s: float) -> RunResult:
     if run.perturbation_seed is not None:
         noise = np.random.default_rng(run.perturbation_seed).standard_normal(gait.n_samples)
         gait = replace(gait, ap_force_n=gait.ap_force_n * (1.0 + PERTURBATION * noise))
+    settings = run.settings
+    if run.slew_rate_nmax_per_s is not None:
+        settings = settings.replace(slew_rate_n_per_s=run.slew_rate_nmax_per_s * PAM_MAX_FORCE_N)
     result = simulate(
         plant=plant,
         geometry=geometry,
         gait=gait,
         flexion=run.flexion,  # type: ignore[arg-type]
-        settings=run.settings,
-        pam_limits=PamLimits(
-            rise_rate_nmax_per_s=run.slew_rate_nmax_per_s,
-            fall_rate_nmax_per_s=run.slew_rate_nmax_per_s,
-        ),
+        settings=settings,
+        inverse_plant_relaxation=run.relaxation,
     )
     return RunResult(
         key=run.key,
-        summary=result.summary,
+        summary=result.summary.to_dict(),
         seconds=time.perf_counter() - start,
-        chatter=_chatter(
-            result.series,
-            duration_s - 2.0,
-            int(result.summary["stride_samples"]),  # type: ignore[call-overload]
-        ),
+        chatter=_chatter(result.series, duration_s - 2.0, result.summary.stride_samples),
         series=result.series if run.keep_series else None,
     )
 
@@ -244,14 +249,13 @@ def _get(results: dict[str, RunResult], key: str) -> RunResult:
 
 
 def _rec(result: RunResult, dof: str, *, first: bool = False) -> float:
-    source = result.summary["first_window"] if first else result.summary
+    source = result.summary["first_window" if first else "last_window"]
     return float(source[f"recovery_{dof}_pct"])  # type: ignore[index]
 
 
 def _oracle(result: RunResult, dof: str, *, first: bool = False) -> float:
-    oracle = result.summary["oracle"]
-    source = oracle["first_window"] if first else oracle  # type: ignore[index]
-    return float(source[f"recovery_{dof}_pct"])  # type: ignore[index]
+    oracle: dict[str, Any] = result.summary["oracle"]  # type: ignore[assignment]
+    return float(oracle["first_window" if first else "last_window"][f"recovery_{dof}_pct"])
 
 
 def check_claims(results: dict[str, RunResult]) -> dict[str, dict[str, object]]:
@@ -353,8 +357,8 @@ def write_report(results: dict[str, RunResult], out: Path, *, duration_s: float)
         series = _get(results, key).series
         if series is None:
             continue
-        plot_motion(series, out / f"{key}_motion.png", title=title)
-        plot_forces(series, out / f"{key}_forces.png", title=title)
+        save_figure(plot_motion(series, title=title), out / f"{key}_motion.png")
+        save_figure(plot_forces(series, title=title), out / f"{key}_forces.png")
         figures.append(f"![{title}]({key}_motion.png)\n![{title}: forces]({key}_forces.png)")
     sweeps = (
         ("gamma_ap", GAMMAS, "gamma_AP [N/mm] (r = 1, ILC only)", "fig_5_3_gamma_ap.png"),
@@ -369,7 +373,7 @@ def write_report(results: dict[str, RunResult], out: Path, *, duration_s: float)
     )
     for prefix, values, xlabel, name in sweeps:
         runs = [_get(results, f"{prefix}_{v:g}") for v in values]
-        plot_sweep(
+        figure = plot_sweep(
             list(values),
             {
                 "AP": [_rec(r, "ap") for r in runs],
@@ -377,9 +381,9 @@ def write_report(results: dict[str, RunResult], out: Path, *, duration_s: float)
                 "AP oracle": [_oracle(r, "ap") for r in runs],
                 "IE oracle": [_oracle(r, "ie") for r in runs],
             },
-            out / name,
             xlabel=xlabel,
         )
+        save_figure(figure, out / name)
         figures.append(f"![{xlabel}]({name})")
 
     lines = [

@@ -483,6 +483,162 @@ def normative_gait(
     )
 
 
+# --- the walking pattern a closed loop repeats ----------------------------------------------
+
+#: Name of the normative walking pattern, as shown to users.
+NORMATIVE_GAIT_NAME: Final = "normative level walking"
+#: Control rate of the simulated brace, Hz (thesis Sec. 4.2: the loop runs at 1 kHz).
+CONTROL_RATE_HZ: Final = 1000.0
+#: Duration one stride of a gait file may have, s.
+STRIDE_RANGE_S: Final = (0.5, 3.0)
+
+
+@dataclass(frozen=True)
+class GaitCycle:
+    """Whole strides at the control rate that a closed loop plays again and again.
+
+    Every interface runs the same sample stream: sample ``k`` of a run is sample
+    ``k % n_samples`` of the cycle (:meth:`profile` for a batch run, :meth:`sample_index` for the
+    live dashboard). The normative gait is one stride; a measured file keeps its complete
+    strides, heel strike to heel strike (``kneebrace.gait_import.read_gait_file``).
+
+    Attributes
+    ----------
+    name:
+        Shown to people: :data:`NORMATIVE_GAIT_NAME` or the file name.
+    rate_hz:
+        Sample rate, Hz (> 0).
+    flexion_deg, ap_force_n, ie_torque_nmm:
+        One value per sample (deg, N positive anterior, N*mm positive internal), read-only.
+    stride_starts:
+        Sample indices where strides start, first 0, increasing (heel strikes).
+    body_weight_kg:
+        Body weight the loads were scaled with, kg, or None if the loads were given in N.
+    details:
+        How the cycle was made (file type, knee side, where the loads come from), for people.
+    """
+
+    name: str
+    rate_hz: float
+    flexion_deg: FloatArray
+    ap_force_n: FloatArray
+    ie_torque_nmm: FloatArray
+    stride_starts: tuple[int, ...] = (0,)
+    body_weight_kg: float | None = None
+    details: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("flexion_deg", "ap_force_n", "ie_torque_nmm"):
+            object.__setattr__(self, name, _read_only(getattr(self, name), name))
+        n = self.flexion_deg.size
+        if not (self.ap_force_n.size == self.ie_torque_nmm.size == n >= 2):
+            raise ValueError("flexion_deg, ap_force_n and ie_torque_nmm need one length >= 2")
+        for name in ("flexion_deg", "ap_force_n", "ie_torque_nmm"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"{name} contains non-finite values")
+        if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
+        starts = tuple(int(i) for i in self.stride_starts)
+        if (
+            not starts
+            or starts[0] != 0
+            or any(b <= a for a, b in zip(starts, starts[1:], strict=False))
+        ):
+            raise ValueError(f"stride_starts must start at 0 and increase, got {starts}")
+        if starts[-1] >= n:
+            raise ValueError(f"stride_starts {starts} run past the {n} samples")
+        object.__setattr__(self, "stride_starts", starts)
+
+    @property
+    def n_samples(self) -> int:
+        """Samples before the pattern repeats."""
+        return int(self.flexion_deg.size)
+
+    @property
+    def n_strides(self) -> int:
+        return len(self.stride_starts)
+
+    @property
+    def stride_samples(self) -> int:
+        """Mean stride in samples: the ILC iteration length (thesis Sec. 4.4.2)."""
+        return max(2, int(round(self.n_samples / self.n_strides)))
+
+    @property
+    def stride_time_s(self) -> float:
+        """Mean stride duration, s."""
+        return self.n_samples / self.n_strides / self.rate_hz
+
+    def stride_of_sample(self) -> npt.NDArray[np.intp]:
+        """Stride number (0 .. n_strides - 1) of every sample of the cycle."""
+        marks = np.zeros(self.n_samples, dtype=np.intp)
+        marks[list(self.stride_starts[1:])] = 1
+        return np.cumsum(marks).astype(np.intp)
+
+    def sample_index(self, start: int, count: int) -> npt.NDArray[np.intp]:
+        """Cycle indices of run samples ``start .. start + count - 1``."""
+        return (np.arange(start, start + count, dtype=np.int64) % self.n_samples).astype(np.intp)
+
+    def stride_index(self, start: int, count: int) -> npt.NDArray[np.int64]:
+        """Stride number since the start of the run of samples ``start .. start + count - 1``."""
+        k = np.arange(start, start + count, dtype=np.int64)
+        within = self.stride_of_sample()[k % self.n_samples]
+        return (k // self.n_samples) * self.n_strides + within
+
+    def profile(self, duration_s: float) -> GaitProfile:
+        """A batch run's gait: the cycle repeated over ``duration_s`` (samples at ``0, dt, ...,
+        duration_s``), bit for bit the samples the live dashboard plays."""
+        if not (np.isfinite(duration_s) and duration_s > 0):
+            raise ValueError(f"duration_s must be positive, got {duration_s!r}")
+        n = int(np.floor(duration_s * self.rate_hz + 1e-9)) + 1
+        at = self.sample_index(0, n)
+        starts = np.asarray(self.stride_starts + (self.n_samples,), dtype=float)
+        stride = self.stride_of_sample()[at]
+        within = at - starts[stride]
+        length = np.diff(starts)[stride]
+        phase = 100.0 * within / length
+        return GaitProfile(
+            time_s=np.arange(n) / self.rate_hz,
+            gait_phase_pct=phase,
+            flexion_deg=self.flexion_deg[at],
+            ap_force_n=self.ap_force_n[at],
+            ie_torque_nmm=self.ie_torque_nmm[at],
+            rate_hz=self.rate_hz,
+            stride_time_s=self.stride_time_s,
+            body_weight_kg=self.body_weight_kg,
+            source=self.name,
+        )
+
+
+@lru_cache(maxsize=32)
+def normative_cycle(
+    body_weight_kg: float = DEFAULT_BODY_WEIGHT_KG,
+    *,
+    rate_hz: float = CONTROL_RATE_HZ,
+    stride_time_s: float = 1.1,
+) -> GaitCycle:
+    """One stride of the normative gait (:func:`normative_gait`) at ``body_weight_kg`` (kg).
+
+    >>> cycle = normative_cycle()
+    >>> cycle.n_samples, cycle.stride_samples
+    (1100, 1100)
+    """
+    spec = NormativeGaitSpec(
+        body_weight_kg=body_weight_kg, rate_hz=rate_hz, stride_time_s=stride_time_s
+    )
+    n = int(round(spec.stride_time_s * spec.rate_hz))
+    phase_pct = 100.0 * np.arange(n) / n
+    flexion, ap, ie = normative_at_phase(phase_pct, body_weight_kg=spec.body_weight_kg)
+    return GaitCycle(
+        name=NORMATIVE_GAIT_NAME,
+        rate_hz=float(spec.rate_hz),
+        flexion_deg=flexion,
+        ap_force_n=ap,
+        ie_torque_nmm=ie,
+        body_weight_kg=float(spec.body_weight_kg),
+        details="synthesized from published gait data (docs/gait.md), loads scale with body weight",
+    )
+
+
 # --- stride detection (thesis Ch. 7: gait-cycle detection is missing) -------------------------
 
 #: Low-pass cut-off (Hz) applied to flexion before peak detection (Winter 2009 uses about 6 Hz

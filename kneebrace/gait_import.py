@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import IO, Final, Literal
 
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 from scipy.interpolate import PchipInterpolator
 
@@ -34,10 +35,14 @@ from kneebrace.conventions import (
     FLEXION_MAX_DEG,
     FLEXION_MIN_DEG,
     IE_TORQUE_LIMIT_NMM,
+    KneeSide,
 )
 from kneebrace.errors import DataProblem, KneebraceDataError
 from kneebrace.gait import (
+    CONTROL_RATE_HZ,
+    STRIDE_RANGE_S,
     FloatArray,
+    GaitCycle,
     GaitProfile,
     detect_heel_strikes,
     estimate_stride_time_s,
@@ -49,6 +54,10 @@ from kneebrace.gait import (
 Source = str | os.PathLike[str] | IO[str] | IO[bytes]
 FillMissing = Literal["error", "normative"]
 Interpolation = Literal["linear", "cubic"]
+#: How a motion file's knee angle relates to flexion (see :func:`read_opensim_mot`).
+FlexionSign = Literal["auto", "positive", "negative"]
+#: Gait file formats: CSV tables and OpenSim motion files (.mot, .sto).
+GaitFormat = Literal["csv", "mot"]
 
 #: Fewest data rows a gait file must have.
 MIN_ROWS: Final = 4
@@ -219,6 +228,11 @@ def _build_profile(
             stride = estimate_stride_time_s(flexion, rate_hz)
         except KneebraceDataError:
             stride = None
+    duration_s = float(time_s[-1] - time_s[0])
+    if stride is None and STRIDE_RANGE_S[0] <= duration_s <= STRIDE_RANGE_S[1]:
+        # Shorter than two strides (no autocorrelation peak): the file is one stride, from its
+        # first to its last row (a periodic file, docs/gait.md).
+        stride = duration_s
     phase = (
         np.full(n, np.nan) if stride is None else _gait_phase_pct(flexion, grid_s, rate_hz, stride)
     )
@@ -414,6 +428,7 @@ def read_opensim_mot(
     *,
     file_name: str | None = None,
     side: Literal["r", "l"] | None = None,
+    flexion_sign: FlexionSign = "auto",
     rate_hz: float = 1000.0,
     body_weight_kg: float | None = None,
     stride_time_s: float | None = None,
@@ -424,7 +439,9 @@ def read_opensim_mot(
 
     The header runs up to ``endheader`` and must say ``inDegrees=yes`` or ``no`` (radians are
     converted). The next line names the columns (``time`` and ``knee_angle_r`` /
-    ``knee_angle_l``, negative in flexion in OpenSim's gait models, so the sign is flipped).
+    ``knee_angle_l``). OpenSim models differ in the sign of knee flexion (negative in flexion
+    in gait2392/gait2354, positive in Rajagopal 2015 and gait2392's successors): ``flexion_sign``
+    says which the file uses, or ``"auto"`` detects it (:func:`detect_flexion_sign`).
     A motion file has no loads: pass ``fill_missing="normative"`` and ``body_weight_kg`` to take
     AP force and IE torque from the normative profile at the same gait phase.
 
@@ -434,6 +451,9 @@ def read_opensim_mot(
         As in :func:`read_gait_csv`.
     side:
         ``"r"`` or ``"l"``; None picks the only knee column present.
+    flexion_sign:
+        ``"negative"``: the file's knee angle is negative in flexion (flipped here);
+        ``"positive"``: positive in flexion; ``"auto"`` (default): detected from the data.
 
     Raises
     ------
@@ -515,8 +535,24 @@ def read_opensim_mot(
     time_s = _numeric_column(table, "time", file, problems)
     knee_angle = _numeric_column(table, knee, file, problems)
     _check_time(time_s, file, problems, column="time")
-    flexion = -knee_angle if in_degrees == "yes" else -np.degrees(knee_angle)
+    angle = knee_angle if in_degrees == "yes" else np.degrees(knee_angle)
+    if flexion_sign not in ("auto", "positive", "negative"):
+        raise ValueError(f"flexion_sign must be auto, positive or negative, got {flexion_sign!r}")
+    sign = detect_flexion_sign(angle) if flexion_sign == "auto" else flexion_sign
+    flexion = -angle if sign == "negative" else angle
+    before = len(problems)
     _check_signals({"flexion_deg": flexion}, {"flexion_deg": knee}, file, problems)
+    if len(problems) > before:
+        other = "positive" if sign == "negative" else "negative"
+        problems.append(
+            DataProblem(
+                f"knee flexion was read as {sign} in flexion"
+                f"{' (detected)' if flexion_sign == 'auto' else ''}; if this model has flexion "
+                f"{other}, choose flexion sign '{other}'",
+                file=file,
+                column=knee,
+            )
+        )
     if problems:
         raise KneebraceDataError(problems)
     return _build_profile(
@@ -528,4 +564,181 @@ def read_opensim_mot(
         stride_time_s=stride_time_s,
         fill_missing=fill_missing,
         interpolation=interpolation,
+    )
+
+
+def detect_flexion_sign(knee_angle_deg: npt.ArrayLike) -> Literal["positive", "negative"]:
+    """Whether a knee angle signal is positive or negative in flexion.
+
+    Walking flexes the knee to about 60 deg in swing and extends it to about 0 (slightly past
+    at most): the larger excursion from zero is flexion.
+
+    >>> detect_flexion_sign([-4.0, -17.0, -5.0, -60.0, -3.0])
+    'negative'
+    >>> detect_flexion_sign([3.0, 17.0, 2.0, 58.0, -1.0])
+    'positive'
+    """
+    angle = np.asarray(knee_angle_deg, dtype=float)
+    angle = angle[np.isfinite(angle)]
+    if angle.size == 0:
+        return "positive"
+    return "negative" if -float(angle.min()) > float(angle.max()) else "positive"
+
+
+def gait_format(file_name: str) -> GaitFormat:
+    """The format a gait file's name says: ``.csv`` -> csv, ``.mot`` / ``.sto`` -> mot.
+
+    Raises
+    ------
+    KneebraceDataError
+        For any other ending (naming the file).
+    """
+    suffix = Path(file_name).suffix.lower()
+    if suffix == ".csv":
+        return "csv"
+    if suffix in (".mot", ".sto"):
+        return "mot"
+    raise KneebraceDataError(
+        DataProblem(
+            "unknown gait file type: expected .csv, or an OpenSim .mot / .sto", file=file_name
+        )
+    )
+
+
+def read_gait_file(
+    source: Source,
+    *,
+    file_name: str | None = None,
+    format: GaitFormat | None = None,
+    body_weight_kg: float,
+    knee_side: KneeSide | None = None,
+    flexion_sign: FlexionSign = "auto",
+    rate_hz: float = CONTROL_RATE_HZ,
+) -> GaitCycle:
+    """The one reader of gait files for every interface (CLI, REST, dashboard).
+
+    A CSV (:func:`read_gait_csv`) or an OpenSim motion file (:func:`read_opensim_mot`; its
+    loads come from the normative profile at the same gait phase, scaled to ``body_weight_kg``,
+    thesis Sec. 4.3) becomes the :class:`~kneebrace.gait.GaitCycle` a closed loop repeats:
+
+    * a file shorter than two strides is one stride, from its first to its last row (the last
+      row is the start of the next stride);
+    * a longer file keeps its complete strides, from the first detected heel strike to the last
+      (:func:`~kneebrace.gait.detect_heel_strikes`); the partial strides before and after are
+      left out and the strides play in their recorded order;
+    * every stride must last 0.5-3 s.
+
+    Parameters
+    ----------
+    source:
+        Path, or text / binary file object (e.g. an upload).
+    file_name:
+        Name shown in messages (default: the base name of ``source``); its ending gives the
+        format when ``format`` is None.
+    format:
+        ``"csv"`` or ``"mot"`` (.mot and .sto).
+    body_weight_kg:
+        Patient body weight, kg (for %BW load columns and the normative loads of motion files).
+    knee_side:
+        The patient's knee: which knee column of a motion file with both knees is used (a
+        file with one knee column uses that one).
+    flexion_sign:
+        Sign convention of a motion file's knee angle (see :func:`read_opensim_mot`).
+    rate_hz:
+        Control rate of the returned cycle, Hz.
+
+    Raises
+    ------
+    KneebraceDataError
+        Naming file, row and column of every problem.
+    """
+    if file_name is None:
+        file_name = Path(str(getattr(source, "name", source))).name
+    fmt = format if format is not None else gait_format(file_name)
+    if fmt == "csv":
+        profile = read_gait_csv(
+            source, file_name=file_name, rate_hz=rate_hz, body_weight_kg=body_weight_kg
+        )
+        details = "CSV"
+    elif fmt == "mot":
+        text, _ = _read_text(source)
+        side = _motion_side(text, knee_side)
+        profile = read_opensim_mot(
+            io.StringIO(text),
+            file_name=file_name,
+            side=side,
+            flexion_sign=flexion_sign,
+            rate_hz=rate_hz,
+            body_weight_kg=body_weight_kg,
+            fill_missing="normative",
+        )
+        details = f"OpenSim motion, {'right' if side == 'r' else 'left'} knee, normative loads"
+    else:
+        raise ValueError(f"format must be 'csv' or 'mot', got {fmt!r}")
+    return gait_cycle_from_profile(profile, name=file_name, details=details)
+
+
+def _motion_side(text: str, knee_side: KneeSide | None) -> Literal["r", "l"] | None:
+    """The knee column to read: the only one present, else the patient's side."""
+    lines = text.splitlines()
+    try:
+        _, start = _parse_mot_header(lines, None)
+    except KneebraceDataError:
+        return None  # read_opensim_mot reports it with the file name
+    body = [line for line in lines[start:] if line.strip()]
+    columns = body[0].split() if body else []
+    present = [s for s in ("r", "l") if f"knee_angle_{s}" in columns]
+    if len(present) == 1:
+        return present[0]  # type: ignore[return-value]
+    if knee_side is None:
+        return None
+    return "r" if knee_side == "right" else "l"
+
+
+def gait_cycle_from_profile(profile: GaitProfile, *, name: str, details: str = "") -> GaitCycle:
+    """The repeating :class:`~kneebrace.gait.GaitCycle` of an imported profile (see
+    :func:`read_gait_file` for what is kept)."""
+    rate = profile.rate_hz
+    duration_s = float(profile.time_s[-1] - profile.time_s[0])
+    stride_s = profile.stride_time_s
+    low, high = STRIDE_RANGE_S
+    if stride_s is None:
+        raise KneebraceDataError(
+            DataProblem(
+                f"no gait cycle found in {duration_s:.3g} s: a gait file holds one stride of "
+                f"{low:g}-{high:g} s, or several",
+                file=name,
+            )
+        )
+    if duration_s < 1.5 * stride_s:
+        starts = np.array([0, int(round(duration_s * rate))])
+    else:
+        starts = profile.stride_indices()
+    if starts.size < 2:
+        raise KneebraceDataError(
+            DataProblem("fewer than two heel strikes found: no complete stride", file=name)
+        )
+    lengths_s = np.diff(starts) / rate
+    problems = [
+        DataProblem(
+            f"stride {i + 1} (from t = {profile.time_s[starts[i]]:.3g} s) lasts "
+            f"{length:.3g} s, outside {low:g}-{high:g} s",
+            file=name,
+            column="time_s",
+        )
+        for i, length in enumerate(lengths_s)
+        if not low - 0.5 / rate <= length <= high + 0.5 / rate
+    ]
+    if problems:
+        raise KneebraceDataError(problems)
+    unit = slice(int(starts[0]), int(starts[-1]))
+    return GaitCycle(
+        name=name,
+        rate_hz=rate,
+        flexion_deg=profile.flexion_deg[unit],
+        ap_force_n=profile.ap_force_n[unit],
+        ie_torque_nmm=profile.ie_torque_nmm[unit],
+        stride_starts=tuple(int(i) for i in starts[:-1] - starts[0]),
+        body_weight_kg=profile.body_weight_kg,
+        details=details,
     )

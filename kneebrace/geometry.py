@@ -70,12 +70,11 @@ from typing import ClassVar, Literal
 import numpy as np
 import numpy.typing as npt
 
-from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG
+from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG, KneeSide
 from kneebrace.errors import OperatingRangeError
 
 ArrayLike = npt.ArrayLike
 Array = npt.NDArray[np.float64]
-KneeSide = Literal["left", "right"]
 Frame = Literal["knee", "body"]
 
 #: Shortest PAM line (mm) a geometry may have anywhere in 0-90 deg flexion at zero displacement.

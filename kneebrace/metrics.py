@@ -8,18 +8,28 @@ freedom (AP displacement in mm or IE rotation in deg; the ratio is unit-free):
 * < 0 %: the brace makes the motion worse than no brace at all;
 * 50 %: the mean distance to intact motion is halved.
 
-When the deficient knee moves exactly like the intact knee over the window (``MAE = 0``) there
-is nothing to recover and Eq. 5.1 divides by zero: every function here raises ``ValueError``
-rather than returning NaN or a made-up number, so a caller never plots or stores a meaningless
-percentage. Non-finite samples raise ``ValueError`` too.
+When the deficient knee moves like the intact knee over the window (``MAE`` below
+:data:`MIN_DEFICIENT_MAE`) there is nothing to recover and Eq. 5.1 divides by (nearly) zero: the
+functions here raise ``ValueError`` and the streaming :class:`RecoveryAccumulator` reports
+``None``, rather than a NaN or a made-up number, so a caller never plots or stores a
+meaningless percentage. Non-finite samples raise ``ValueError`` too.
+
+:class:`RecoveryAccumulator` is the one streaming implementation (running sums per gait cycle),
+used by batch summaries and by the live dashboard alike.
 """
 
 from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
 __all__ = [
+    "MIN_DEFICIENT_MAE",
+    "CycleRecovery",
+    "RecoveryAccumulator",
     "mean_absolute_error",
     "recovery_over_window",
     "recovery_pct",
@@ -27,6 +37,17 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
+
+#: Smallest mean distance between the deficient and the intact knee (mm for AP, deg for IE) for
+#: which Eq. 5.1 is evaluated; below it the injury does not show and recovery is undefined.
+MIN_DEFICIENT_MAE = 1e-9
+
+
+def _recovery_from_means(mae_braced: float, mae_deficient: float) -> float | None:
+    """Eq. 5.1 from the two mean absolute errors; None where the injury does not show."""
+    if not mae_deficient >= MIN_DEFICIENT_MAE:
+        return None
+    return 100.0 - 100.0 * mae_braced / mae_deficient
 
 
 def _as_signals(
@@ -64,12 +85,14 @@ def mean_absolute_error(a: npt.ArrayLike, b: npt.ArrayLike) -> float:
 
 def _recovery(braced: FloatArray, intact: FloatArray, deficient: FloatArray, where: str) -> float:
     mae_deficient = mean_absolute_error(deficient, intact)
-    if mae_deficient == 0.0:
+    value = _recovery_from_means(mean_absolute_error(braced, intact), mae_deficient)
+    if value is None:
         raise ValueError(
-            f"recovery undefined {where}: the deficient knee moves exactly like the intact knee "
-            "(MAE 0), so there is no laxity to recover (Eq. 5.1 would divide by zero)"
+            f"recovery undefined {where}: the deficient knee moves like the intact knee "
+            f"(MAE {mae_deficient:.3g} < {MIN_DEFICIENT_MAE:g}), so there is no laxity to "
+            "recover (Eq. 5.1 would divide by zero)"
         )
-    return 100.0 - 100.0 * mean_absolute_error(braced, intact) / mae_deficient
+    return value
 
 
 def recovery_pct(
@@ -218,3 +241,108 @@ def recovery_per_cycle(
             }
         )
     return rows
+
+
+@dataclass(frozen=True)
+class CycleRecovery:
+    """Recovery (Eq. 5.1) of one gait cycle.
+
+    Attributes
+    ----------
+    cycle:
+        Gait cycle (stride) number since the start of the run.
+    n_samples:
+        Samples of the cycle seen so far.
+    recovery_ap_pct, recovery_ie_pct:
+        Recovery in percent, or None where the deficient knee moves like the intact one over
+        the cycle (:data:`MIN_DEFICIENT_MAE`).
+    """
+
+    cycle: int
+    n_samples: int
+    recovery_ap_pct: float | None
+    recovery_ie_pct: float | None
+
+
+class RecoveryAccumulator:
+    """Streaming Eq. 5.1 per gait cycle for AP and IE: running sums, bounded memory.
+
+    Feed it samples in order (:meth:`add`, any batch size); cycle numbers never decrease.
+
+    Parameters
+    ----------
+    keep_cycles:
+        How many completed cycles to keep (oldest dropped); None keeps all (a batch run).
+
+    Examples
+    --------
+    >>> acc = RecoveryAccumulator()
+    >>> acc.add([0, 0, 1], braced_ap=[1, 1, 0], intact_ap=[0, 0, 0], deficient_ap=[2, 2, 2],
+    ...         braced_ie=[0, 0, 0], intact_ie=[0, 0, 0], deficient_ie=[0, 0, 0])
+    >>> [(c.cycle, c.recovery_ap_pct, c.recovery_ie_pct) for c in acc.cycles()]
+    [(0, 50.0, None), (1, 100.0, None)]
+    """
+
+    def __init__(self, *, keep_cycles: int | None = None) -> None:
+        self._done: deque[CycleRecovery] = deque(maxlen=keep_cycles)
+        self._cycle: int | None = None
+        self._sums = np.zeros(4)  # |braced - intact| AP, |deficient - intact| AP, same IE
+        self._n = 0
+
+    def add(
+        self,
+        cycle: npt.ArrayLike,
+        *,
+        braced_ap: npt.ArrayLike,
+        intact_ap: npt.ArrayLike,
+        deficient_ap: npt.ArrayLike,
+        braced_ie: npt.ArrayLike,
+        intact_ie: npt.ArrayLike,
+        deficient_ie: npt.ArrayLike,
+    ) -> None:
+        """Add consecutive samples (mm for AP, deg for IE) with their gait cycle numbers."""
+        cycles = np.asarray(cycle, dtype=np.int64)
+        b_ap, i_ap, d_ap = _as_signals(braced_ap, intact_ap, deficient_ap)
+        b_ie, i_ie, d_ie = _as_signals(braced_ie, intact_ie, deficient_ie)
+        if cycles.shape != b_ap.shape or b_ie.shape != b_ap.shape:
+            raise ValueError("cycle and the six signals need one length")
+        if cycles.size == 0:
+            return
+        if np.any(np.diff(cycles) < 0) or (self._cycle is not None and cycles[0] < self._cycle):
+            raise ValueError("cycle numbers must not decrease")
+        errors = np.stack(
+            [np.abs(b_ap - i_ap), np.abs(d_ap - i_ap), np.abs(b_ie - i_ie), np.abs(d_ie - i_ie)]
+        )
+        starts = np.flatnonzero(np.concatenate([[True], cycles[1:] != cycles[:-1]]))
+        sums = np.add.reduceat(errors, starts, axis=1)
+        counts = np.diff(np.append(starts, cycles.size))
+        for j, start in enumerate(starts):
+            number = int(cycles[start])
+            if self._cycle is not None and number != self._cycle:
+                self._done.append(self._current())
+                self._sums[:] = 0.0
+                self._n = 0
+            self._cycle = number
+            self._sums += sums[:, j]
+            self._n += int(counts[j])
+
+    def _current(self) -> CycleRecovery:
+        assert self._cycle is not None
+        n = max(self._n, 1)
+        sums = [float(v) for v in self._sums]
+        ap = _recovery_from_means(sums[0] / n, sums[1] / n)
+        ie = _recovery_from_means(sums[2] / n, sums[3] / n)
+        return CycleRecovery(self._cycle, self._n, ap, ie)
+
+    def completed(self) -> list[CycleRecovery]:
+        """Completed cycles (a cycle completes when the next one starts), oldest first."""
+        return list(self._done)
+
+    def in_progress(self) -> CycleRecovery | None:
+        """The cycle being accumulated now (its recovery so far), or None before any sample."""
+        return None if self._cycle is None else self._current()
+
+    def cycles(self) -> list[CycleRecovery]:
+        """Completed cycles and the one in progress."""
+        current = self.in_progress()
+        return self.completed() + ([] if current is None else [current])

@@ -46,6 +46,10 @@ MAX_SLEW_RATE_N_PER_S: Final = 64.0 * PAM_MAX_FORCE_N
 #: Slowest allowed slew/fault ramp: 1 N_max/s = 80 N/s, the slowest rate of thesis Fig. 5.9. It
 #: bounds the time a fault needs to reach zero force to 1 s.
 MIN_SLEW_RATE_N_PER_S: Final = 1.0 * PAM_MAX_FORCE_N
+#: Valid range of a soft limit: largest anterior AP displacement, mm, and largest internal IE
+#: rotation, deg (a table row may also leave a column off).
+SOFT_LIMIT_AP_RANGE_MM: Final = (-30.0, 50.0)
+SOFT_LIMIT_IE_RANGE_DEG: Final = (-45.0, 60.0)
 #: Longest allowed watchdog timeout, in samples.
 MAX_WATCHDOG_SAMPLES: Final = 1000
 
@@ -117,7 +121,10 @@ class SoftLimits:
         if any(b <= a for a, b in zip(flexion, flexion[1:], strict=False)):
             raise ValueError(f"flexion_deg must be strictly increasing, got {flexion}")
         object.__setattr__(self, "flexion_deg", tuple(float(f) for f in flexion))
-        for name, lo, hi in (("max_anterior_ap_mm", -30.0, 50.0), ("max_internal_ie_deg", -45, 60)):
+        for name, (lo, hi) in (
+            ("max_anterior_ap_mm", SOFT_LIMIT_AP_RANGE_MM),
+            ("max_internal_ie_deg", SOFT_LIMIT_IE_RANGE_DEG),
+        ):
             column = getattr(self, name)
             if column is None:
                 continue

@@ -1,232 +1,176 @@
-"""Closed-loop runs: knee plant + thesis controller + safety supervisor + PAMs (thesis Ch. 5).
+"""Batch closed-loop runs and their summary (thesis Ch. 5).
 
-One sample of :class:`ClosedLoop` is the same for a batch run (:func:`simulate`) and for the live
-dashboard:
-
-1. the sensors report the braced knee as it was at the end of the previous sample (a real sensor
-   is one sample old) and the flexion now;
-2. the controller (:class:`~kneebrace.control.controller.ThesisController`) turns the reference
-   (the ACL-intact knee under the same loads, thesis Sec. 4.3) and that measurement into a
-   request for both PAMs;
-3. the :class:`~kneebrace.safety.SafetySupervisor` turns the request into a sealed command
-   (limits, slew, faults, watchdog, soft limits); nothing else can drive a PAM
-   (:func:`~kneebrace.safety.forces_from_supervised`);
-4. the PAM model (:class:`~kneebrace.actuators.PamActuators`) applies the actuator's own force
-   range, slew rates (thesis Sec. 5.5) and the pressure it needs (Eq. 2.2);
-5. the static plant solves the braced knee's equilibrium under the delivered forces.
+:func:`simulate` runs a plant through a gait profile with one :class:`~kneebrace.loop.ClosedLoop`
+(built by :func:`kneebrace.loop.build_closed_loop`, the same loop a live dashboard session
+steps); :func:`simulate_patient` does so for a :class:`~kneebrace.patient.Patient`, which is what
+``kneebrace simulate --profile``, a REST simulation and a dashboard session of that patient all
+run. Every run ends in a :class:`RunSummary` that names what determined it: each setting, the
+sources of the knee data and the gait with their content hashes, the scoring windows and the
+software version.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-from kneebrace.actuators import PamActuators, PamLimits
-from kneebrace.control.controller import ControllerOutput, ControllerSettings, ThesisController
-from kneebrace.control.inverse_plant import InversePlantTables, identify_inverse_plant
 from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG
-from kneebrace.gait import GaitProfile, estimate_stride_time_s
-from kneebrace.geometry import BraceGeometry, pam_lengths_mm
-from kneebrace.metrics import recovery_over_window, recovery_pct
+from kneebrace.gait import CONTROL_RATE_HZ, GaitProfile, estimate_stride_time_s
+from kneebrace.geometry import BraceGeometry
+from kneebrace.loop import build_closed_loop, identify_patient_inverse_plant, patient_plant
+from kneebrace.metrics import CycleRecovery, RecoveryAccumulator, recovery_over_window
 from kneebrace.oracle import oracle_forces
+from kneebrace.patient import DataSource, Patient, sha256_hex
 from kneebrace.plant import KneeBracePlant, check_operating_range
-from kneebrace.safety import (
-    MAX_SLEW_RATE_N_PER_S,
-    Measurement,
-    SafetyLimits,
-    SafetySupervisor,
-    forces_from_supervised,
-)
+from kneebrace.settings import BraceSettings
+from kneebrace.version import __version__
+
+__all__ = [
+    "MIN_ORACLE_RECOVERY_PCT",
+    "WINDOW_S",
+    "RecoveryWindow",
+    "RunSummary",
+    "SimulationResult",
+    "simulate",
+    "simulate_patient",
+]
 
 Array = npt.NDArray[np.float64]
+Flexion = float | Literal["gait"]
 
 #: Recovery windows of thesis Ch. 5: the first and the last two seconds.
 WINDOW_S = 2.0
-
-
-def simulation_safety_limits(f_max_n: float) -> SafetyLimits:
-    """Supervisor settings for reproducing the thesis's ideal actuators.
-
-    The supervisor's slew ceiling (64 N_max/s) is the only rate limit then; the watchdog does not
-    treat bit-identical readings as frozen, since a noise-free static simulation can repeat them.
-    """
-    return SafetyLimits(
-        f_max_n=f_max_n,
-        rise_rate_n_per_s=MAX_SLEW_RATE_N_PER_S,
-        fall_rate_n_per_s=MAX_SLEW_RATE_N_PER_S,
-        fault_ramp_rate_n_per_s=MAX_SLEW_RATE_N_PER_S,
-        watchdog_identical_values=False,
-    )
-
-
-Sensor = Callable[[int, float, float], tuple[float | None, float | None]]
-
-
-def _perfect_sensor(sequence: int, ap_mm: float, ie_deg: float) -> tuple[float, float]:
-    return ap_mm, ie_deg
-
-
-_NAN = float("nan")
-_FAILED_REQUEST = ControllerOutput(
-    f_medial_n=_NAN,
-    f_lateral_n=_NAN,
-    saturation_state=-1,
-    feedforward_ap_n=_NAN,
-    feedforward_ie_n=_NAN,
-    learned_ap_n=_NAN,
-    learned_ie_n=_NAN,
-)
+#: "% of the oracle" is reported only where the oracle's recovery is at least this (%): a ratio
+#: to a bound near zero says nothing.
+MIN_ORACLE_RECOVERY_PCT = 5.0
+#: Default duration of a batch run, s (thesis Ch. 5 runs 12 s).
+DEFAULT_DURATION_S = 12.0
 
 
 @dataclass(frozen=True)
-class StepResult:
-    """One closed-loop sample (forces in N, motion in mm and deg)."""
+class RecoveryWindow:
+    """Recovery (Eq. 5.1) over one time window, both ends included.
 
-    request: ControllerOutput
-    commanded_medial_n: float
-    commanded_lateral_n: float
-    delivered_medial_n: float
-    delivered_lateral_n: float
-    pressure_medial_kpa: float
-    pressure_lateral_kpa: float
-    reachable: bool
-    braced_ap_mm: float
-    braced_ie_deg: float
-    fault: str | None
-
-
-class ClosedLoop:
-    """Per-sample closed loop (see module docstring); the dashboard drives one per session.
-
-    Parameters
+    Attributes
     ----------
-    plant:
-        The knee plant.
-    geometry:
-        The brace geometry the plant's brace model was built from (for PAM lengths).
-    controller:
-        The controller; any object with the :meth:`ThesisController.step` signature.
-    supervisor:
-        The safety supervisor every request passes.
-    actuators:
-        The PAM model.
-    dt_s:
-        Sample period, s.
+    start_s, end_s:
+        The window, s since the start of the run.
+    recovery_ap_pct, recovery_ie_pct:
+        Recovery in percent; None where the deficient knee moves like the intact one.
     """
 
-    def __init__(
-        self,
-        *,
-        plant: KneeBracePlant,
-        geometry: BraceGeometry,
-        controller: ThesisController,
-        supervisor: SafetySupervisor,
-        actuators: PamActuators,
-        dt_s: float,
-    ) -> None:
-        self.plant = plant
-        self.geometry = geometry
-        self.controller = controller
-        self.supervisor = supervisor
-        self.actuators = actuators
-        self.dt_s = dt_s
-        self._sequence = 0
-        self._pose: tuple[float, float] | None = None
-        #: What the sensors report, given the sample number and the true pose (mm, deg); replace
-        #: it to inject noise, dropouts (None) or NaN. The default reports the pose exactly.
-        self.sensor: Sensor = _perfect_sensor
-        self.last_controller_error: str | None = None
+    start_s: float
+    end_s: float
+    recovery_ap_pct: float | None
+    recovery_ie_pct: float | None
 
-    def reset(self) -> None:
-        """Back to an unactuated knee: forget the measurement and the actuator state."""
-        self._sequence = 0
-        self._pose = None
-        self.actuators = PamActuators(self.actuators.limits, self.actuators.model)
 
-    def step(
-        self,
-        *,
-        flexion_deg: float,
-        ap_force_n: float,
-        ie_torque_nmm: float,
-        reference_ap_mm: float,
-        reference_ie_deg: float,
-    ) -> StepResult:
-        """Advance one sample under these external conditions and reference.
+@dataclass(frozen=True)
+class OracleSummary:
+    """The oracle bound of :mod:`kneebrace.oracle` over the same windows as the run."""
 
-        Bad sensor data never reaches an actuator as a NaN: a non-finite or missing reading is
-        withheld from the controller (which then holds and does not learn) and handed to the
-        supervisor, which latches a fault and ramps both PAMs to zero. A controller that fails
-        outright is treated as a non-finite request, with the same outcome.
-        """
-        if self._pose is None:
-            # Before the first sample the knee sits with the brace still off.
-            self._pose = self.plant.step_braced(flexion_deg, ap_force_n, ie_torque_nmm, 0.0, 0.0)
-        reading = self.sensor(self._sequence, *self._pose)
-        measured_ap, measured_ie = reading
-        valid = (
-            measured_ap is not None
-            and measured_ie is not None
-            and math.isfinite(measured_ap)
-            and math.isfinite(measured_ie)
-        )
-        try:
-            request = self.controller.step(
-                flexion_deg=flexion_deg,
-                reference_ap_mm=reference_ap_mm,
-                reference_ie_deg=reference_ie_deg,
-                measured_ap_mm=measured_ap if valid else None,
-                measured_ie_deg=measured_ie if valid else None,
-            )
-        except (ValueError, ArithmeticError) as error:
-            self.last_controller_error = str(error)
-            request = _FAILED_REQUEST
-        measurement = Measurement(
-            sequence=self._sequence,
-            time_s=self._sequence * self.dt_s,
-            flexion_deg=flexion_deg,
-            ap_displacement_mm=measured_ap,
-            ie_rotation_deg=measured_ie,
-        )
-        self._sequence += 1
-        command = self.supervisor.step(request.f_medial_n, request.f_lateral_n, measurement)
-        commanded = forces_from_supervised(command)
-        length_m, length_l = pam_lengths_mm(self.geometry, flexion_deg, *self._pose)
-        delivered_m, delivered_l, pressure_m, pressure_l, reachable = self.actuators.step_pair(
-            commanded[0], commanded[1], float(length_m), float(length_l), self.dt_s
-        )
-        ap, ie = self.plant.step_braced(
-            flexion_deg, ap_force_n, ie_torque_nmm, delivered_m, delivered_l, start=self._pose
-        )
-        self._pose = (ap, ie)
-        return StepResult(
-            request=request,
-            commanded_medial_n=commanded[0],
-            commanded_lateral_n=commanded[1],
-            delivered_medial_n=delivered_m,
-            delivered_lateral_n=delivered_l,
-            pressure_medial_kpa=pressure_m,
-            pressure_lateral_kpa=pressure_l,
-            reachable=reachable,
-            braced_ap_mm=float(ap),
-            braced_ie_deg=float(ie),
-            fault=None if command.fault is None else command.fault.kind,
-        )
+    last_window: RecoveryWindow
+    first_window: RecoveryWindow
+    peak_force_n: dict[str, float]
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """Everything that determined a run and what came out of it (the JSON of
+    ``kneebrace simulate --json`` and of a REST simulation).
+
+    Attributes
+    ----------
+    software_version:
+        ``kneebrace`` version that ran it.
+    settings:
+        Every clinician setting (:meth:`BraceSettings.to_dict`).
+    inverse_plant_relaxation:
+        Research option of the thesis controller (0.5; 1 = literal Eq. 4.1).
+    patient:
+        Patient code, knee side and body weight (kg); None for a plant given directly.
+    sources:
+        Where the knee data (``intact_ap`` ... ``deficient_ie``) and the gait come from, each
+        ``{name, sha256, built_in}``; laxity entries are absent for a plant given directly.
+    flexion:
+        ``"gait"`` (the gait's own flexion) or the fixed flexion angle, deg.
+    duration_s, rate_hz, n_samples, stride_samples:
+        Length of the run, its sample rate, and the ILC iteration (gait cycle) in samples.
+    last_window, first_window:
+        Recovery over the last and the first :data:`WINDOW_S` seconds (thesis Ch. 5).
+    per_cycle:
+        Recovery of every gait cycle (the last may be partial).
+    peak_force_n:
+        Largest delivered force per PAM, N.
+    unreachable_samples:
+        Samples where a PAM could not deliver the commanded force (pressure or contraction).
+    oracle:
+        The oracle bound, or None if not computed.
+    pct_of_oracle:
+        The run's last-window recovery as % of the oracle's, per DOF; None with a reason in
+        ``pct_of_oracle_reason`` where the oracle's recovery is below
+        :data:`MIN_ORACLE_RECOVERY_PCT`.
+    """
+
+    software_version: str
+    settings: dict[str, Any]
+    inverse_plant_relaxation: float
+    patient: dict[str, Any] | None
+    sources: dict[str, dict[str, Any]]
+    flexion: Flexion
+    duration_s: float
+    rate_hz: float
+    n_samples: int
+    stride_samples: int
+    last_window: RecoveryWindow
+    first_window: RecoveryWindow
+    per_cycle: list[CycleRecovery]
+    peak_force_n: dict[str, float]
+    unreachable_samples: int
+    oracle: OracleSummary | None = None
+    pct_of_oracle: dict[str, float | None] = field(default_factory=dict)
+    pct_of_oracle_reason: dict[str, str | None] = field(default_factory=dict)
+
+    @property
+    def recovery_ap_pct(self) -> float | None:
+        """Last-window AP recovery, %."""
+        return self.last_window.recovery_ap_pct
+
+    @property
+    def recovery_ie_pct(self) -> float | None:
+        """Last-window IE recovery, %."""
+        return self.last_window.recovery_ie_pct
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready nested dict (non-finite numbers become None)."""
+        return _jsonable(dataclasses.asdict(self))
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, float | np.floating):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
 
 
 @dataclass(frozen=True)
 class SimulationResult:
-    """A closed-loop run: the time series and the Chapter-5 summary."""
+    """A closed-loop run: the time series, the summary and the supervisor's log."""
 
     series: pd.DataFrame
-    summary: dict[str, object]
-    settings: ControllerSettings
+    summary: RunSummary
+    settings: BraceSettings
     fault_log: list[dict[str, object]] = field(default_factory=list)
 
 
@@ -243,34 +187,16 @@ def _cycle_index(gait: GaitProfile, stride_samples: int) -> npt.NDArray[np.intp]
     return (np.arange(gait.n_samples) // stride_samples).astype(np.intp)
 
 
-def _recovery_summary(
-    time_s: Array,
-    braced_ap: Array,
-    braced_ie: Array,
-    intact_ap: Array,
-    intact_ie: Array,
-    deficient_ap: Array,
-    deficient_ie: Array,
-) -> dict[str, object]:
-    """Eq. 5.1 over the last two seconds, and the first two under ``"first_window"``."""
-    end = float(time_s[-1])
-    start = float(time_s[0])
-    return {
-        "recovery_ap_pct": recovery_over_window(
-            time_s, braced_ap, intact_ap, deficient_ap, end - WINDOW_S, end
-        ),
-        "recovery_ie_pct": recovery_over_window(
-            time_s, braced_ie, intact_ie, deficient_ie, end - WINDOW_S, end
-        ),
-        "first_window": {
-            "recovery_ap_pct": recovery_over_window(
-                time_s, braced_ap, intact_ap, deficient_ap, start, start + WINDOW_S
-            ),
-            "recovery_ie_pct": recovery_over_window(
-                time_s, braced_ie, intact_ie, deficient_ie, start, start + WINDOW_S
-            ),
-        },
-    }
+def _flexion_series(
+    plant: KneeBracePlant, gait: GaitProfile, flexion: Flexion
+) -> tuple[Array, tuple[float, ...] | None]:
+    """Flexion per sample and the inverse-plant grid (None = every fitted angle)."""
+    if flexion == "gait":
+        return np.asarray(gait.flexion_deg, dtype=float), None
+    angle = float(flexion)
+    if not (math.isfinite(angle) and FLEXION_MIN_DEG <= angle <= FLEXION_MAX_DEG):
+        raise ValueError(f"flexion must be 'gait' or an angle in [0, 90] deg, got {flexion!r}")
+    return np.full(gait.n_samples, angle), (angle,)
 
 
 def simulate(
@@ -278,14 +204,15 @@ def simulate(
     plant: KneeBracePlant,
     geometry: BraceGeometry,
     gait: GaitProfile,
-    flexion: float | Literal["gait"] = 30.0,
-    settings: ControllerSettings | None = None,
-    pam_limits: PamLimits | None = None,
-    safety_limits: SafetyLimits | None = None,
-    tables: InversePlantTables | None = None,
+    flexion: Flexion = "gait",
+    settings: BraceSettings | None = None,
     with_oracle: bool = True,
+    inverse_plant_relaxation: float = 0.5,
+    reference: tuple[Array, Array, Array, Array] | None = None,
+    sources: dict[str, DataSource] | None = None,
+    patient: Patient | None = None,
 ) -> SimulationResult:
-    """Run the braced knee through ``gait`` with the thesis controller.
+    """Run the braced knee through ``gait`` with the clinician's settings.
 
     Parameters
     ----------
@@ -294,51 +221,48 @@ def simulate(
     gait:
         External loads (and flexion, for ``flexion="gait"``).
     flexion:
-        A fixed flexion angle in deg (the thesis's "discrete" experiments, Sec. 5.2-5.5) or
-        ``"gait"`` for the gait's own flexion (Sec. 5.6).
+        ``"gait"`` (default) for the gait's own flexion (thesis Sec. 5.6), or a fixed angle in
+        deg (the thesis's "discrete" experiments, Sec. 5.2-5.5).
     settings:
-        Controller settings (default: thesis defaults, r = 1).
-    pam_limits:
-        PAM force range and slew (default: ideal 80 N actuators, as in the thesis).
-    safety_limits:
-        Supervisor settings (default :func:`simulation_safety_limits`).
-    tables:
-        A precomputed inverse plant for this plant (identified if omitted).
+        The clinician's settings (default :class:`BraceSettings`); for the thesis's ideal
+        actuators use ``slew_rate_n_per_s=5120`` (the supervisor's ceiling).
     with_oracle:
         Also compute the oracle bound (:mod:`kneebrace.oracle`).
+    inverse_plant_relaxation:
+        Research option of the thesis controller (1 = literal Eq. 4.1).
+    reference:
+        The unbraced intact and deficient motion per sample ``(intact_ap_mm, intact_ie_deg,
+        deficient_ap_mm, deficient_ie_deg)`` if already known (default: solved here).
+    sources, patient:
+        What the summary records about the inputs (:func:`simulate_patient` passes them).
     """
-    settings = settings or ControllerSettings()
-    pam_limits = pam_limits or PamLimits(f_max_n=settings.f_max_n)
-    safety_limits = safety_limits or simulation_safety_limits(settings.f_max_n)
+    settings = settings or BraceSettings()
     n = gait.n_samples
     dt_s = 1.0 / gait.rate_hz
-    if flexion == "gait":
-        flexion_deg = np.asarray(gait.flexion_deg, dtype=float)
-        grid: tuple[float, ...] = tuple(float(a) for a in plant.deficient.fitted_flexion_deg)  # type: ignore[attr-defined]
-    else:
-        angle = float(flexion)
-        if not (math.isfinite(angle) and FLEXION_MIN_DEG <= angle <= FLEXION_MAX_DEG):
-            raise ValueError(f"flexion must be 'gait' or an angle in [0, 90] deg, got {flexion!r}")
-        flexion_deg = np.full(n, angle)
-        grid = (angle,)
+    flexion_deg, grid = _flexion_series(plant, gait, flexion)
     ap_force = np.asarray(gait.ap_force_n, dtype=float)
     ie_torque = np.asarray(gait.ie_torque_nmm, dtype=float)
     check_operating_range(flexion_deg, ap_force, ie_torque, what="gait")
-    if tables is None:
-        tables = identify_inverse_plant(plant, flexion_deg=grid, f_max_n=settings.f_max_n)
+    tables = identify_patient_inverse_plant(plant, flexion_deg=grid)
     stride = _stride_samples(gait)
-    controller = ThesisController(tables, period_samples=stride, settings=settings)
-    supervisor = SafetySupervisor(safety_limits, dt_s=dt_s)
-    loop = ClosedLoop(
+    loop = build_closed_loop(
         plant=plant,
         geometry=geometry,
-        controller=controller,
-        supervisor=supervisor,
-        actuators=PamActuators(pam_limits),
+        settings=settings,
+        period_samples=stride,
         dt_s=dt_s,
+        tables=tables,
+        inverse_plant_relaxation=inverse_plant_relaxation,
     )
-    unbraced = plant.solve(flexion_deg, ap_force, ie_torque, 0.0, 0.0)
-    reference_ap, reference_ie = unbraced.intact_ap_mm, unbraced.intact_ie_deg
+    if reference is None:
+        unbraced = plant.solve(flexion_deg, ap_force, ie_torque, 0.0, 0.0)
+        reference = (
+            unbraced.intact_ap_mm,
+            unbraced.intact_ie_deg,
+            unbraced.deficient_ap_mm,
+            unbraced.deficient_ie_deg,
+        )
+    reference_ap, reference_ie, deficient_ap, deficient_ie = (np.asarray(r) for r in reference)
     columns = {
         name: np.empty(n)
         for name in (
@@ -382,112 +306,184 @@ def simulate(
         saturation_state[k] = req.saturation_state
         unreachable += not result.reachable
 
-    time_s = np.asarray(gait.time_s, dtype=float)
-    cycles = _cycle_index(gait, stride)
     series = pd.DataFrame(
         {
-            "time_s": time_s,
-            "cycle": cycles,
+            "time_s": np.asarray(gait.time_s, dtype=float),
+            "cycle": _cycle_index(gait, stride),
             "flexion_deg": flexion_deg,
             "ap_force_n": ap_force,
             "ie_torque_nmm": ie_torque,
             "intact_ap_mm": reference_ap,
             "intact_ie_deg": reference_ie,
-            "deficient_ap_mm": unbraced.deficient_ap_mm,
-            "deficient_ie_deg": unbraced.deficient_ie_deg,
+            "deficient_ap_mm": deficient_ap,
+            "deficient_ie_deg": deficient_ie,
             **columns,
             "saturation_state": saturation_state,
         }
     )
-    summary = summarize(series, controller_settings=settings)
-    summary["stride_samples"] = stride
-    summary["unreachable_samples"] = int(unreachable)
-    if with_oracle:
-        oracle = compute_oracle(
-            plant, series, priority_r=settings.priority_r, f_max_n=settings.f_max_n
+    if sources is None:
+        samples = np.stack([gait.flexion_deg, gait.ap_force_n, gait.ie_torque_nmm])
+        gait_source = DataSource(
+            gait.source or "gait profile", sha256_hex(samples.astype("<f8").tobytes()), False
         )
-        summary["oracle"] = oracle
-        summary["pct_of_oracle"] = {
-            dof: _ratio_pct(summary[f"recovery_{dof}_pct"], oracle[f"recovery_{dof}_pct"])
-            for dof in ("ap", "ie")
-        }
+        sources = {"gait": gait_source}
+    summary = summarize(
+        series,
+        settings=settings,
+        inverse_plant_relaxation=inverse_plant_relaxation,
+        flexion=flexion,
+        rate_hz=gait.rate_hz,
+        stride_samples=stride,
+        unreachable_samples=unreachable,
+        sources=sources,
+        patient=patient,
+    )
+    if with_oracle:
+        summary = with_oracle_bound(summary, plant, series)
     return SimulationResult(
-        series=series, summary=summary, settings=settings, fault_log=supervisor.fault_log()
+        series=series, summary=summary, settings=settings, fault_log=loop.supervisor.fault_log()
     )
 
 
-def _ratio_pct(value: object, bound: object) -> float | None:
-    v, b = float(value), float(bound)  # type: ignore[arg-type]
-    if not (math.isfinite(v) and math.isfinite(b)) or abs(b) < 1e-9:
-        return None
-    return 100.0 * v / b
+def simulate_patient(
+    patient: Patient,
+    settings: BraceSettings,
+    *,
+    duration_s: float = DEFAULT_DURATION_S,
+    flexion: Flexion = "gait",
+    with_oracle: bool = True,
+    inverse_plant_relaxation: float = 0.5,
+) -> SimulationResult:
+    """A batch run of this patient: the loop of :func:`kneebrace.loop.build_closed_loop` on the
+    patient's knees, over the patient's gait cycle repeated for ``duration_s`` (s).
+
+    This is the run a REST simulation and ``kneebrace simulate --profile`` make, and the sample
+    stream a dashboard session of the patient plays (bit for bit: the unbraced reference is
+    solved once per cycle and repeated, as the live session does).
+
+    Raises
+    ------
+    KneebraceDataError
+        An uploaded file that cannot be read or fitted (naming file, row and column).
+    OperatingRangeError
+        Gait loads outside the model's operating range.
+    """
+    plant, geometry = patient_plant(patient)
+    cycle = patient.gait_cycle(CONTROL_RATE_HZ)
+    gait = cycle.profile(duration_s)
+    reference = None
+    if flexion == "gait":
+        unbraced = plant.solve(cycle.flexion_deg, cycle.ap_force_n, cycle.ie_torque_nmm, 0.0, 0.0)
+        at = cycle.sample_index(0, gait.n_samples)
+        reference = (
+            np.asarray(unbraced.intact_ap_mm)[at],
+            np.asarray(unbraced.intact_ie_deg)[at],
+            np.asarray(unbraced.deficient_ap_mm)[at],
+            np.asarray(unbraced.deficient_ie_deg)[at],
+        )
+    return simulate(
+        plant=plant,
+        geometry=geometry,
+        gait=gait,
+        flexion=flexion,
+        settings=settings,
+        with_oracle=with_oracle,
+        inverse_plant_relaxation=inverse_plant_relaxation,
+        reference=reference,
+        sources=patient.sources(),
+        patient=patient,
+    )
+
+
+def _window(series: pd.DataFrame, start_s: float, end_s: float, prefix: str = "") -> RecoveryWindow:
+    t = series["time_s"].to_numpy()
+    values: dict[str, float | None] = {}
+    for dof, unit in (("ap", "mm"), ("ie", "deg")):
+        try:
+            values[dof] = recovery_over_window(
+                t,
+                series[f"{prefix}braced_{dof}_{unit}"].to_numpy(),
+                series[f"intact_{dof}_{unit}"].to_numpy(),
+                series[f"deficient_{dof}_{unit}"].to_numpy(),
+                start_s,
+                end_s,
+            )
+        except ValueError:
+            values[dof] = None
+    return RecoveryWindow(start_s, end_s, values["ap"], values["ie"])
+
+
+def _windows(series: pd.DataFrame, prefix: str = "") -> tuple[RecoveryWindow, RecoveryWindow]:
+    t = series["time_s"].to_numpy()
+    start, end = float(t[0]), float(t[-1])
+    return (
+        _window(series, end - WINDOW_S, end, prefix),
+        _window(series, start, start + WINDOW_S, prefix),
+    )
 
 
 def summarize(
-    series: pd.DataFrame, *, controller_settings: ControllerSettings
-) -> dict[str, object]:
-    """The ``kneebrace simulate --json`` summary of a run's time series."""
-    t = series["time_s"].to_numpy()
-    rec = _recovery_summary(
-        t,
-        series["braced_ap_mm"].to_numpy(),
-        series["braced_ie_deg"].to_numpy(),
-        series["intact_ap_mm"].to_numpy(),
-        series["intact_ie_deg"].to_numpy(),
-        series["deficient_ap_mm"].to_numpy(),
-        series["deficient_ie_deg"].to_numpy(),
+    series: pd.DataFrame,
+    *,
+    settings: BraceSettings,
+    inverse_plant_relaxation: float,
+    flexion: Flexion,
+    rate_hz: float,
+    stride_samples: int,
+    unreachable_samples: int,
+    sources: dict[str, DataSource],
+    patient: Patient | None,
+) -> RunSummary:
+    """The :class:`RunSummary` of a run's time series (without the oracle)."""
+    last, first = _windows(series)
+    accumulator = RecoveryAccumulator()
+    accumulator.add(
+        series["cycle"].to_numpy(),
+        braced_ap=series["braced_ap_mm"].to_numpy(),
+        intact_ap=series["intact_ap_mm"].to_numpy(),
+        deficient_ap=series["deficient_ap_mm"].to_numpy(),
+        braced_ie=series["braced_ie_deg"].to_numpy(),
+        intact_ie=series["intact_ie_deg"].to_numpy(),
+        deficient_ie=series["deficient_ie_deg"].to_numpy(),
     )
-    cycles = series["cycle"].to_numpy()
-    per_cycle = [
-        {
-            "cycle": int(cycle),
-            "recovery_ap_pct": _cycle_recovery(series, cycles == cycle, "ap_mm"),
-            "recovery_ie_pct": _cycle_recovery(series, cycles == cycle, "ie_deg"),
-        }
-        for cycle in np.unique(cycles)
-    ]
-    return {
-        **rec,
-        "per_cycle": per_cycle,
-        "peak_force_n": {
+    t = series["time_s"].to_numpy()
+    return RunSummary(
+        software_version=__version__,
+        settings=settings.to_dict(),
+        inverse_plant_relaxation=inverse_plant_relaxation,
+        patient=None
+        if patient is None
+        else {
+            "code": patient.code,
+            "knee_side": patient.knee_side,
+            "body_weight_kg": patient.body_weight_kg,
+        },
+        sources={name: source.as_dict() for name, source in sources.items()},
+        flexion=flexion,
+        duration_s=float(t[-1] - t[0]),
+        rate_hz=float(rate_hz),
+        n_samples=int(t.size),
+        stride_samples=int(stride_samples),
+        last_window=last,
+        first_window=first,
+        per_cycle=accumulator.cycles(),
+        peak_force_n={
             "medial": float(series["medial_n"].max()),
             "lateral": float(series["lateral_n"].max()),
         },
-        "settings": {
-            "priority_r": controller_settings.priority_r,
-            "gamma_ap_n_per_mm": controller_settings.gamma_ap_n_per_mm,
-            "gamma_ie_n_per_deg": controller_settings.gamma_ie_n_per_deg,
-            "inverse_plant": controller_settings.inverse_plant,
-            "f_max_n": controller_settings.f_max_n,
-            "anti_windup": controller_settings.anti_windup,
-        },
-    }
+        unreachable_samples=int(unreachable_samples),
+    )
 
 
-def _cycle_recovery(series: pd.DataFrame, mask: npt.NDArray[np.bool_], suffix: str) -> float | None:
-    """Eq. 5.1 over one cycle; None where the injury does not show (a partial last cycle)."""
-    try:
-        return recovery_pct(
-            series[f"braced_{suffix}"].to_numpy(),
-            series[f"intact_{suffix}"].to_numpy(),
-            series[f"deficient_{suffix}"].to_numpy(),
-            mask=mask,
-        )
-    except ValueError:
-        return None
-
-
-def compute_oracle(
-    plant: KneeBracePlant, series: pd.DataFrame, *, priority_r: float, f_max_n: float
-) -> dict[str, object]:
-    """Oracle recovery (last and first window) for the conditions of ``series``."""
-    t = series["time_s"].to_numpy()
+def with_oracle_bound(
+    summary: RunSummary, plant: KneeBracePlant, series: pd.DataFrame
+) -> RunSummary:
+    """``summary`` with the oracle's recovery over the same windows and the run's % of it."""
     intact_ap = series["intact_ap_mm"].to_numpy()
     intact_ie = series["intact_ie_deg"].to_numpy()
-    deficient_ap = series["deficient_ap_mm"].to_numpy()
-    deficient_ie = series["deficient_ie_deg"].to_numpy()
-    scale_ap = float(np.mean(np.abs(deficient_ap - intact_ap)))
-    scale_ie = float(np.mean(np.abs(deficient_ie - intact_ie)))
+    scale_ap = float(np.mean(np.abs(series["deficient_ap_mm"].to_numpy() - intact_ap)))
+    scale_ie = float(np.mean(np.abs(series["deficient_ie_deg"].to_numpy() - intact_ie)))
+    settings = summary.settings
     solution = oracle_forces(
         plant,
         flexion_deg=series["flexion_deg"].to_numpy(),
@@ -497,22 +493,38 @@ def compute_oracle(
         reference_ie_deg=intact_ie,
         ap_scale_mm=max(scale_ap, 1e-9),
         ie_scale_deg=max(scale_ie, 1e-9),
-        priority_r=priority_r,
-        f_max_n=f_max_n,
+        priority_r=float(settings["priority_r"]),
+        f_max_n=float(settings["f_max_n"]),
     )
-    rec = _recovery_summary(
-        t,
-        solution.braced_ap_mm,
-        solution.braced_ie_deg,
-        intact_ap,
-        intact_ie,
-        deficient_ap,
-        deficient_ie,
+    bound = series.assign(
+        oracle_braced_ap_mm=solution.braced_ap_mm, oracle_braced_ie_deg=solution.braced_ie_deg
     )
-    return {
-        **rec,
-        "peak_force_n": {
+    last, first = _windows(bound, "oracle_")
+    oracle = OracleSummary(
+        last_window=last,
+        first_window=first,
+        peak_force_n={
             "medial": float(solution.f_medial_n.max()),
             "lateral": float(solution.f_lateral_n.max()),
         },
-    }
+    )
+    pct: dict[str, float | None] = {}
+    reason: dict[str, str | None] = {}
+    for dof in ("ap", "ie"):
+        value = getattr(summary.last_window, f"recovery_{dof}_pct")
+        best = getattr(last, f"recovery_{dof}_pct")
+        pct[dof], reason[dof] = _pct_of_bound(value, best)
+    return dataclasses.replace(
+        summary, oracle=oracle, pct_of_oracle=pct, pct_of_oracle_reason=reason
+    )
+
+
+def _pct_of_bound(value: float | None, bound: float | None) -> tuple[float | None, str | None]:
+    if value is None or bound is None:
+        return None, "recovery undefined in the window (the injury does not show)"
+    if bound < MIN_ORACLE_RECOVERY_PCT:
+        return None, (
+            f"the oracle's recovery ({bound:.1f} %) is below {MIN_ORACLE_RECOVERY_PCT:g} %: "
+            "no force pattern does much better than no brace here, so a ratio says nothing"
+        )
+    return 100.0 * value / bound, None

@@ -1,21 +1,30 @@
-"""``kneebrace simulate``: the braced knee through gait with the thesis controller (Ch. 5)."""
+"""``kneebrace simulate``: one patient's closed loop through gait (thesis Ch. 5).
+
+The run is :func:`kneebrace.simulation.simulate_patient`, the same one a REST simulation makes:
+with no options it is the built-in demo patient at the default settings, 12 s of gait flexion,
+exactly what ``POST /api/patients/{code}/simulations`` runs for a patient left at its defaults.
+``--profile`` runs a profile export (``GET /api/patients/{code}/export``); setting options given
+beside it override the profile's. The setting options are generated from
+:class:`kneebrace.settings.BraceSettings` (one range each, stated there).
+"""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
-from kneebrace.actuators import PamLimits
-from kneebrace.control.controller import ControllerSettings
-from kneebrace.conventions import DEFAULT_BODY_WEIGHT_KG, FLEXION_MAX_DEG, FLEXION_MIN_DEG
+from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG, PAM_MAX_FORCE_N
 from kneebrace.errors import KneebraceDataError, OperatingRangeError
-from kneebrace.gait import GaitProfile, normative_gait
-from kneebrace.gait_import import read_gait_csv, read_opensim_mot
-from kneebrace.model import build_plant, default_geometry, default_plant, read_laxity_folder
-from kneebrace.plots import plot_forces, plot_motion
-from kneebrace.simulation import SimulationResult, simulate
+from kneebrace.model import LAXITY_FILES
+from kneebrace.patient import InputFile, Patient
+from kneebrace.plots import plot_forces, plot_motion, save_figure
+from kneebrace.profile import read_profile_export
+from kneebrace.settings import BODY_WEIGHT, CONTROLLER_KINDS, BraceSettings, number_specs
+from kneebrace.simulation import DEFAULT_DURATION_S, SimulationResult, simulate_patient
 
 
 def _flexion(text: str) -> float | str:
@@ -33,55 +42,121 @@ def _flexion(text: str) -> float | str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
+    run = parser.add_argument_group("run")
+    run.add_argument(
         "--flexion",
         type=_flexion,
-        default=30.0,
-        help="fixed flexion angle in deg (0-90), or 'gait' for the gait's own flexion (default 30)",
+        default="gait",
+        help="'gait' (default) for the gait's own flexion, or a fixed angle in deg (0-90), as "
+        "the thesis's discrete experiments (Sec. 5.2-5.5)",
     )
-    parser.add_argument("--priority", type=float, default=1.0, help="AP-IE priority r (1 = AP)")
-    parser.add_argument("--gamma-ap", type=float, default=4.0, help="AP learning gain, N/mm")
-    parser.add_argument("--gamma-ie", type=float, default=1.0, help="IE learning gain, N/deg")
-    parser.add_argument(
-        "--no-inverse-plant", action="store_true", help="ILC only (thesis Sec. 5.2)"
+    run.add_argument(
+        "--duration", type=float, default=DEFAULT_DURATION_S, help="simulated time, s (default 12)"
     )
-    parser.add_argument(
-        "--anti-windup", action="store_true", help="bound the ILC memory to the PAM range"
+    run.add_argument("--json", action="store_true", help="print the summary as JSON")
+    run.add_argument("--out", type=Path, default=None, help="write CSV, JSON and PNG plots here")
+
+    patient = parser.add_argument_group("patient")
+    patient.add_argument(
+        "--profile",
+        type=Path,
+        default=None,
+        help="a profile export (GET /api/patients/{code}/export): its knees, gait, body weight, "
+        "knee side and settings",
     )
-    parser.add_argument(
-        "--slew-rate",
+    patient.add_argument(
+        BODY_WEIGHT.cli_flag,
         type=float,
         default=None,
-        help="PAM slew rate in N_max/s (rising and falling); omitted = ideal actuator",
+        help=f"{BODY_WEIGHT.doc} kg, {BODY_WEIGHT.low:g}-{BODY_WEIGHT.high:g} (default 87.5)",
     )
-    parser.add_argument("--duration", type=float, default=12.0, help="seconds (default 12)")
-    parser.add_argument("--rate", type=float, default=1000.0, help="control rate, Hz")
-    parser.add_argument(
-        "--body-weight", type=float, default=DEFAULT_BODY_WEIGHT_KG, help="kg (default 87.5)"
-    )
-    parser.add_argument(
+    patient.add_argument("--knee-side", choices=("left", "right"), default=None)
+    patient.add_argument(
         "--laxity",
         type=Path,
         default=None,
-        help="folder with acl_intact_{ap,ie}.csv and acl_deficient_{ap,ie}.csv (default: thesis)",
+        help="folder with any of " + ", ".join(LAXITY_FILES.values()) + " (others: built-in)",
     )
-    parser.add_argument(
+    patient.add_argument(
         "--gait", type=Path, default=None, help="gait CSV or OpenSim .mot/.sto (default: normative)"
     )
-    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    parser.add_argument("--out", type=Path, default=None, help="write CSV and PNG plots here")
+    patient.add_argument(
+        "--side",
+        choices=("left", "right"),
+        default=None,
+        help="knee column of a motion file with both knees (default: the knee side)",
+    )
+    patient.add_argument(
+        "--flexion-sign",
+        choices=("auto", "positive", "negative"),
+        default=None,
+        help="knee-angle sign of a motion file: negative in flexion (OpenSim gait2392), "
+        "positive, or auto-detected (default)",
+    )
 
-
-def _gait(args: argparse.Namespace) -> GaitProfile:
-    if args.gait is None:
-        return normative_gait(
-            body_weight_kg=args.body_weight, duration_s=args.duration, rate_hz=args.rate
+    settings = parser.add_argument_group("settings (default: the profile's, or the defaults)")
+    settings.add_argument("--controller", choices=CONTROLLER_KINDS, default=None)
+    for name, spec in number_specs().items():
+        unit = f" {spec.unit}" if spec.unit else ""
+        settings.add_argument(
+            spec.cli_flag,
+            dest=name,
+            type=float,
+            default=None,
+            help=f"{spec.doc} {spec.low:g}-{spec.high:g}{unit}",
         )
-    name = args.gait.name
-    options = {"file_name": name, "rate_hz": args.rate, "body_weight_kg": args.body_weight}
-    if args.gait.suffix.lower() in (".mot", ".sto"):
-        return read_opensim_mot(args.gait, fill_missing="normative", **options)
-    return read_gait_csv(args.gait, **options)
+    settings.add_argument(
+        "--slew-rate-nmax",
+        type=float,
+        default=None,
+        help=f"the slew rate in N_max/s (thesis Sec. 5.5; times {PAM_MAX_FORCE_N:g} N = N/s)",
+    )
+    for name, help_text in (
+        ("inverse_plant", "inverse plant under the ILC (thesis Sec. 4.4.1)"),
+        ("anti_windup", "bound the learned ILC signal to the PAM range"),
+    ):
+        settings.add_argument(
+            f"--{name.replace('_', '-')}",
+            dest=name,
+            action=argparse.BooleanOptionalAction,
+            default=None,
+            help=help_text,
+        )
+
+
+def _patient(args: argparse.Namespace) -> tuple[Patient, BraceSettings]:
+    if args.profile is not None:
+        patient, settings = read_profile_export(args.profile)
+    else:
+        patient, settings = Patient(), BraceSettings()
+    changes: dict[str, Any] = {}
+    if args.body_weight is not None:
+        changes["body_weight_kg"] = args.body_weight
+    if args.knee_side is not None:
+        changes["knee_side"] = args.knee_side
+    if args.laxity is not None:
+        for (knee, dof), name in LAXITY_FILES.items():
+            path = args.laxity / name
+            if path.is_file():
+                changes[f"{knee}_{dof}"] = InputFile(name, path.read_bytes())
+    if args.gait is not None:
+        changes["gait"] = InputFile(args.gait.name, args.gait.read_bytes())
+        changes["gait_format"] = None
+    if args.side is not None:
+        changes["gait_side"] = args.side
+    if args.flexion_sign is not None:
+        changes["gait_flexion_sign"] = args.flexion_sign
+    return patient.replace(**changes), settings.replace(**_setting_changes(args))
+
+
+def _setting_changes(args: argparse.Namespace) -> dict[str, Any]:
+    names = [f.name for f in dataclasses.fields(BraceSettings) if f.name != "soft_limits"]
+    changes = {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
+    if args.slew_rate_nmax is not None:
+        if "slew_rate_n_per_s" in changes:
+            raise ValueError("give --slew-rate (N/s) or --slew-rate-nmax (N_max/s), not both")
+        changes["slew_rate_n_per_s"] = args.slew_rate_nmax * PAM_MAX_FORCE_N
+    return changes
 
 
 def write_outputs(result: SimulationResult, out: Path, *, title: str) -> list[Path]:
@@ -90,57 +165,50 @@ def write_outputs(result: SimulationResult, out: Path, *, title: str) -> list[Pa
     csv_path = out / "timeseries.csv"
     result.series.to_csv(csv_path, index=False, float_format="%.6g")
     summary_path = out / "summary.json"
-    summary_path.write_text(json.dumps(result.summary, indent=2) + "\n")
+    summary_path.write_text(json.dumps(result.summary.to_dict(), indent=2) + "\n")
     return [
         csv_path,
         summary_path,
-        plot_motion(result.series, out / "motion.png", title=title),
-        plot_forces(result.series, out / "forces.png", title=title),
+        save_figure(plot_motion(result.series, title=title), out / "motion.png"),
+        save_figure(plot_forces(result.series, title=title), out / "forces.png"),
     ]
 
 
 def run(args: argparse.Namespace) -> int:
     try:
-        settings = ControllerSettings(
-            priority_r=args.priority,
-            gamma_ap_n_per_mm=args.gamma_ap,
-            gamma_ie_n_per_deg=args.gamma_ie,
-            inverse_plant=not args.no_inverse_plant,
-            anti_windup=args.anti_windup,
-        )
-        pam = PamLimits(rise_rate_nmax_per_s=args.slew_rate, fall_rate_nmax_per_s=args.slew_rate)
-        gait = _gait(args)
-        if args.laxity is None:
-            plant, geometry = default_plant()
-        else:
-            models = read_laxity_folder(args.laxity)
-            geometry = default_geometry()
-            plant = build_plant(
-                intact=models["intact"], deficient=models["deficient"], geometry=geometry
-            )
-        result = simulate(
-            plant=plant,
-            geometry=geometry,
-            gait=gait,
-            flexion=args.flexion,
-            settings=settings,
-            pam_limits=pam,
-        )
-    except (KneebraceDataError, OperatingRangeError, ValueError) as error:
+        patient, settings = _patient(args)
+        result = simulate_patient(patient, settings, duration_s=args.duration, flexion=args.flexion)
+    except (KneebraceDataError, OperatingRangeError, ValueError, OSError) as error:
         print(f"kneebrace simulate: {error}", file=sys.stderr)
         return 2
+    summary = result.summary
     if args.out is not None:
         flexion = "gait" if args.flexion == "gait" else f"{args.flexion:g} deg"
-        write_outputs(result, args.out, title=f"flexion {flexion}, r = {args.priority:g}")
-    if args.json:
-        print(json.dumps(result.summary, indent=2))
-    else:
-        s = result.summary
-        oracle = s["oracle"]
-        assert isinstance(oracle, dict)
-        print(
-            f"recovery over the last 2 s: AP {s['recovery_ap_pct']:.1f} %, "
-            f"IE {s['recovery_ie_pct']:.1f} % "
-            f"(oracle AP {oracle['recovery_ap_pct']:.1f} %, IE {oracle['recovery_ie_pct']:.1f} %)"
+        write_outputs(
+            result,
+            args.out,
+            title=f"{patient.code}: flexion {flexion}, r = {settings.priority_r:g}",
         )
+    if args.json:
+        print(json.dumps(summary.to_dict(), indent=2))
+    else:
+        print(_text(summary))
     return 0
+
+
+def _pct(value: float | None) -> str:
+    return "undefined" if value is None else f"{value:.1f} %"
+
+
+def _text(summary: Any) -> str:
+    window = summary.last_window
+    lines = [
+        f"recovery over the last {window.end_s - window.start_s:g} s: "
+        f"AP {_pct(window.recovery_ap_pct)}, IE {_pct(window.recovery_ie_pct)}"
+    ]
+    if summary.oracle is not None:
+        best = summary.oracle.last_window
+        lines.append(
+            f"oracle bound: AP {_pct(best.recovery_ap_pct)}, IE {_pct(best.recovery_ie_pct)}"
+        )
+    return "\n".join(lines)

@@ -8,67 +8,12 @@ sees it (see :mod:`kneebrace.simulation`).
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from dataclasses import dataclass
 
 from kneebrace.control.ilc import ArimotoILC, ap_learning_error_mm, ie_learning_error_deg
 from kneebrace.control.inverse_plant import InversePlantFeedforward, InversePlantTables
 from kneebrace.control.saturation import actuator_saturation_handler, split_components
-from kneebrace.conventions import PAM_MAX_FORCE_N
-
-
-@dataclass(frozen=True)
-class ControllerSettings:
-    """Settings a clinician tunes; validated on construction.
-
-    Attributes
-    ----------
-    priority_r:
-        AP-IE prioritization weight r in [0, 1] (1 = AP first; thesis Sec. 4.5.1).
-    gamma_ap_n_per_mm:
-        AP learning gain, N/mm, in [0, 50] (thesis default 4).
-    gamma_ie_n_per_deg:
-        IE learning gain, N/deg, in [0, 50] (thesis default 1).
-    inverse_plant:
-        Inverse-plant feedforward on (thesis Sec. 5.4) or off (Sec. 5.2, "ILC only").
-    f_max_n:
-        Maximum PAM force the saturation handler allocates to, N, in (0, 80].
-    anti_windup:
-        Clamp the ILC memory to what the PAMs can deliver (AP [0, f_max], IE [-f_max, f_max]);
-        False (the default) is the thesis's unbounded ILC (Ch. 7 lists the windup).
-    relaxation:
-        Inverse-plant relaxation alpha in (0, 1]; 0.5 = discrete equivalent of the thesis's
-        continuous loop, 1 = literal Eq. 4.1 (see :mod:`kneebrace.control.inverse_plant`).
-    """
-
-    priority_r: float = 1.0
-    gamma_ap_n_per_mm: float = 4.0
-    gamma_ie_n_per_deg: float = 1.0
-    inverse_plant: bool = True
-    f_max_n: float = PAM_MAX_FORCE_N
-    anti_windup: bool = False
-    relaxation: float = 0.5
-
-    def __post_init__(self) -> None:
-        checks = (
-            ("priority_r", self.priority_r, 0.0, 1.0),
-            ("gamma_ap_n_per_mm", self.gamma_ap_n_per_mm, 0.0, 50.0),
-            ("gamma_ie_n_per_deg", self.gamma_ie_n_per_deg, 0.0, 50.0),
-            ("f_max_n", self.f_max_n, 1e-9, PAM_MAX_FORCE_N),
-            ("relaxation", self.relaxation, 1e-9, 1.0),
-        )
-        for name, value, low, high in checks:
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ValueError(f"{name} must be a number, got {value!r}")
-            if not (math.isfinite(value) and low <= value <= high):
-                raise ValueError(f"{name} = {value!r} is outside [{low:g}, {high:g}]")
-        for name in ("inverse_plant", "anti_windup"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name} must be true or false")
-
-    def replace(self, **changes: object) -> ControllerSettings:
-        return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
+from kneebrace.settings import BraceSettings
 
 
 @dataclass(frozen=True)
@@ -94,7 +39,13 @@ class ThesisController:
     period_samples:
         ILC iteration length = the gait cycle, in samples.
     settings:
-        Initial settings; change them live with :meth:`update`.
+        The clinician's settings (:class:`kneebrace.settings.BraceSettings`; used here: r, the
+        learning gains, inverse plant on/off, f_max, anti-windup); change them live with
+        :meth:`update`.
+    relaxation:
+        Inverse-plant relaxation alpha in (0, 1]; 0.5 = discrete equivalent of the thesis's
+        continuous loop, 1 = literal Eq. 4.1 (see :mod:`kneebrace.control.inverse_plant`). A
+        research option, not a clinician setting.
     """
 
     def __init__(
@@ -102,12 +53,13 @@ class ThesisController:
         tables: InversePlantTables,
         *,
         period_samples: int,
-        settings: ControllerSettings | None = None,
+        settings: BraceSettings | None = None,
+        relaxation: float = 0.5,
     ) -> None:
-        self._settings = settings or ControllerSettings()
+        self._settings = settings or BraceSettings()
         s = self._settings
         self.feedforward = InversePlantFeedforward(
-            tables, relaxation=s.relaxation, enabled=s.inverse_plant
+            tables, relaxation=relaxation, enabled=s.inverse_plant
         )
         self.ilc_ap = ArimotoILC(period_samples, s.gamma_ap_n_per_mm)
         self.ilc_ie = ArimotoILC(period_samples, s.gamma_ie_n_per_deg)
@@ -115,24 +67,26 @@ class ThesisController:
         self._previous_reference: tuple[float, float] | None = None
 
     @property
-    def settings(self) -> ControllerSettings:
+    def settings(self) -> BraceSettings:
         return self._settings
 
-    def update(self, settings: ControllerSettings) -> None:
+    def update(self, settings: BraceSettings) -> None:
         """Apply new settings from the next sample on; the learned signals are kept."""
-        if not isinstance(settings, ControllerSettings):
-            raise TypeError("settings must be ControllerSettings")
+        if not isinstance(settings, BraceSettings):
+            raise TypeError("settings must be kneebrace.settings.BraceSettings")
         self._settings = settings
         self.ilc_ap.gamma = settings.gamma_ap_n_per_mm
         self.ilc_ie.gamma = settings.gamma_ie_n_per_deg
         self.feedforward.enabled = settings.inverse_plant
-        if settings.relaxation != self.feedforward.relaxation:
-            self.feedforward = InversePlantFeedforward(
-                self.feedforward.tables,
-                relaxation=settings.relaxation,
-                enabled=settings.inverse_plant,
-            )
         self._apply_bounds()
+
+    def set_tables(self, tables: InversePlantTables) -> None:
+        """Use an inverse plant identified on another knee (a new laxity upload); the learned
+        signals and the relaxation are kept."""
+        old = self.feedforward
+        self.feedforward = InversePlantFeedforward(
+            tables, relaxation=old.relaxation, enabled=old.enabled
+        )
 
     def set_period(self, period_samples: int) -> None:
         """Change the ILC iteration length (gait cycle), keeping the learned shape."""

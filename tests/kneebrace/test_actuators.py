@@ -37,7 +37,7 @@ def test_limits_defaults_and_conversion() -> None:
     assert limits.is_ideal
     assert math.isinf(limits.rise_rate_n_per_s) and math.isinf(limits.fall_rate_n_per_s)
     # Sec. 5.5: 2 N_max/s = full force and back in 1 s, i.e. 160 N/s each way
-    slewed = PamLimits(rise_rate_nmax_per_s=2.0, fall_rate_nmax_per_s=0.5)
+    slewed = PamLimits(rise_rate_n_per_s=160.0, fall_rate_n_per_s=40.0)
     assert slewed.rise_rate_n_per_s == 160.0
     assert slewed.fall_rate_n_per_s == 40.0
     assert not slewed.is_ideal
@@ -48,9 +48,9 @@ def test_limits_defaults_and_conversion() -> None:
     [
         {"f_max_n": 0.0},
         {"f_max_n": float("nan")},
-        {"rise_rate_nmax_per_s": 0.0},
-        {"fall_rate_nmax_per_s": -1.0},
-        {"rise_rate_nmax_per_s": float("inf")},
+        {"rise_rate_n_per_s": 0.0},
+        {"fall_rate_n_per_s": -1.0},
+        {"rise_rate_n_per_s": float("nan")},
     ],
 )
 def test_limits_reject_bad_values(kwargs: dict[str, float]) -> None:
@@ -70,7 +70,9 @@ def test_ideal_actuator_passes_commands_through_clipped() -> None:
 @pytest.mark.parametrize("rate_nmax_per_s", [1.0, 2.0, 4.0, 8.0])
 def test_step_response_reaches_f_max_in_f_max_over_rate(rate_nmax_per_s: float) -> None:
     dt = 1e-3
-    limits = PamLimits(rise_rate_nmax_per_s=rate_nmax_per_s, fall_rate_nmax_per_s=rate_nmax_per_s)
+    limits = PamLimits(
+        rise_rate_n_per_s=80.0 * rate_nmax_per_s, fall_rate_n_per_s=80.0 * rate_nmax_per_s
+    )
     rise_time_s = limits.f_max_n / limits.rise_rate_n_per_s  # 1 / rate in N_max/s
     n = round(rise_time_s / dt)
     delivered = apply_slew_limits(np.full((2 * n, 2), 200.0), dt, limits)
@@ -83,7 +85,7 @@ def test_step_response_reaches_f_max_in_f_max_over_rate(rate_nmax_per_s: float) 
 
 
 def test_asymmetric_rates() -> None:
-    limits = PamLimits(rise_rate_nmax_per_s=4.0, fall_rate_nmax_per_s=1.0)
+    limits = PamLimits(rise_rate_n_per_s=320.0, fall_rate_n_per_s=80.0)
     limiter = SlewLimiter(limits, initial_n=(0.0, 80.0))
     out = limiter.step((80.0, 0.0), 0.1)
     assert_close(out, [32.0, 72.0])
@@ -101,7 +103,7 @@ def test_asymmetric_rates() -> None:
 def test_slew_never_exceeds_rates_and_matches_stepwise_limiter(
     profile: list[float], rise: float, fall: float, dt: float, initial: float
 ) -> None:
-    limits = PamLimits(rise_rate_nmax_per_s=rise, fall_rate_nmax_per_s=fall)
+    limits = PamLimits(rise_rate_n_per_s=80.0 * rise, fall_rate_n_per_s=80.0 * fall)
     commands_n = np.column_stack([profile, profile[::-1]])
     delivered = apply_slew_limits(commands_n, dt, limits, initial_n=initial)
     assert delivered.shape == commands_n.shape
@@ -119,7 +121,7 @@ def test_slew_never_exceeds_rates_and_matches_stepwise_limiter(
 
 
 def test_slew_rejects_non_finite_and_bad_dt() -> None:
-    limits = PamLimits(rise_rate_nmax_per_s=2.0, fall_rate_nmax_per_s=2.0)
+    limits = PamLimits(rise_rate_n_per_s=160.0, fall_rate_n_per_s=160.0)
     limiter = SlewLimiter(limits)
     with pytest.raises(ValueError, match="non-finite"):
         limiter.step((np.nan, 10.0), 0.01)
@@ -240,7 +242,7 @@ def test_pam_output_rejects_bad_input() -> None:
 
 
 def test_actuators_combine_slew_and_pressure() -> None:
-    limits = PamLimits(rise_rate_nmax_per_s=2.0, fall_rate_nmax_per_s=2.0)
+    limits = PamLimits(rise_rate_n_per_s=160.0, fall_rate_n_per_s=160.0)
     # A 158 mm, 10 mm muscle: 80 N reachable at 140 mm, pressure-limited at 112 mm.
     actuators = PamActuators(limits, PamModel(rest_length_mm=158.0, rest_diameter_mm=10.0))
     first = actuators.step((80.0, 80.0), (140.0, 112.0), 0.1)
@@ -283,7 +285,7 @@ def test_actuator_step_rejects_bad_input() -> None:
     with pytest.raises(ValueError, match="length"):
         actuators.step((10.0, 10.0), (140.0, 0.0), 0.01)
     # rejected calls leave the slew state untouched
-    limits = PamLimits(rise_rate_nmax_per_s=1.0, fall_rate_nmax_per_s=1.0)
+    limits = PamLimits(rise_rate_n_per_s=80.0, fall_rate_n_per_s=80.0)
     slewed = PamActuators(limits)
     with pytest.raises(ValueError):
         slewed.step((80.0, 80.0), (140.0, np.nan), 0.1)
@@ -296,10 +298,10 @@ def test_actuator_step_rejects_bad_input() -> None:
         st.tuples(st.floats(-20.0, 120.0), st.floats(-20.0, 120.0)), min_size=1, max_size=8
     ),
     lengths_mm=st.tuples(st.floats(60.0, 130.0), st.floats(60.0, 130.0)),
-    rate=st.one_of(st.none(), st.floats(1.0, 64.0)),
+    rate=st.one_of(st.just(math.inf), st.floats(1.0, 64.0)),
 )
 def test_step_pair_agrees_with_step(commands, lengths_mm, rate) -> None:
-    limits = PamLimits(rise_rate_nmax_per_s=rate, fall_rate_nmax_per_s=rate)
+    limits = PamLimits(rise_rate_n_per_s=80.0 * rate, fall_rate_n_per_s=80.0 * rate)
     a, b = PamActuators(limits), PamActuators(limits)
     for medial, lateral in commands:
         out = a.step((medial, lateral), lengths_mm, 0.001)

@@ -5,13 +5,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kneebrace.control.controller import ControllerSettings
-from kneebrace.experiments import Run, check_claims, experiment_plan, ilc_alternation, run_plan
+from kneebrace.experiments import (
+    THESIS_SETTINGS,
+    Run,
+    check_claims,
+    experiment_plan,
+    ilc_alternation,
+    run_plan,
+)
 
 DURATION_S = 6.6  # six strides of 1.1 s: enough for the trends, short enough for CI
 
-ILC = ControllerSettings(inverse_plant=False)
-FULL = ControllerSettings(inverse_plant=True)
+ILC = THESIS_SETTINGS.replace(inverse_plant=False)
+FULL = THESIS_SETTINGS.replace(inverse_plant=True)
 
 
 @pytest.fixture(scope="module")
@@ -29,12 +35,11 @@ def results():
 
 
 def _rec(result, dof, first=False):
-    source = result.summary["first_window"] if first else result.summary
-    return source[f"recovery_{dof}_pct"]
+    return result.summary["first_window" if first else "last_window"][f"recovery_{dof}_pct"]
 
 
 def _oracle(result, dof):
-    return result.summary["oracle"][f"recovery_{dof}_pct"]
+    return result.summary["oracle"]["last_window"][f"recovery_{dof}_pct"]
 
 
 def test_learning_raises_recovery_from_the_first_to_the_last_window(results) -> None:
@@ -87,10 +92,9 @@ def test_claim_checks_read_the_same_numbers() -> None:
         return RunResult(
             key="x",
             summary={
-                "recovery_ap_pct": ap,
-                "recovery_ie_pct": ie,
+                "last_window": {"recovery_ap_pct": ap, "recovery_ie_pct": ie},
                 "first_window": {"recovery_ap_pct": first_ap, "recovery_ie_pct": 0.0},
-                "oracle": {"recovery_ap_pct": 100.0, "recovery_ie_pct": 100.0},
+                "oracle": {"last_window": {"recovery_ap_pct": 100.0, "recovery_ie_pct": 100.0}},
             },
             seconds=0.0,
             chatter={"ie_excess_step_deg": chatter},
@@ -130,12 +134,10 @@ def test_report_puts_ours_beside_the_thesis_and_the_oracle(tmp_path) -> None:
         return RunResult(
             key=run.key,
             summary={
-                "recovery_ap_pct": 42.0,
-                "recovery_ie_pct": 17.0,
+                "last_window": {"recovery_ap_pct": 42.0, "recovery_ie_pct": 17.0},
                 "first_window": {"recovery_ap_pct": 5.0, "recovery_ie_pct": 1.0},
                 "oracle": {
-                    "recovery_ap_pct": 84.0,
-                    "recovery_ie_pct": 34.0,
+                    "last_window": {"recovery_ap_pct": 84.0, "recovery_ie_pct": 34.0},
                     "first_window": {"recovery_ap_pct": 84.0, "recovery_ie_pct": 34.0},
                 },
                 "settings": {"priority_r": run.settings.priority_r},

@@ -131,8 +131,11 @@ def test_flexion_outside_range_is_reported(kind: str) -> None:
     with pytest.raises(KneebraceDataError) as error:
         _read(kind, IMPORTERS[kind][1](time_s, flexion))
     column = IMPORTERS[kind][2]
-    assert _problems(error) == [(f"walk.{kind}", 2, column), (f"walk.{kind}", 4, column)]
+    rows = [p for p in _problems(error) if p[1] is not None]
+    assert rows == [(f"walk.{kind}", 2, column), (f"walk.{kind}", 4, column)]
     assert "outside the operating range" in str(error.value)
+    if kind == "mot":  # a motion file's knee angle may be negative in flexion: the hint says so
+        assert "read as negative in flexion (detected)" in str(error.value)
 
 
 @pytest.mark.parametrize("kind", IMPORTERS)
@@ -316,7 +319,8 @@ def test_mot_header_problems() -> None:
 
 
 def test_mot_without_loads_is_an_error_unless_filled() -> None:
-    time_s = np.linspace(0.0, 0.5, 6)
+    # 0.4 s: shorter than the shortest stride (0.5 s) and than two strides, so no stride at all
+    time_s = np.linspace(0.0, 0.4, 6)
     text = _mot(time_s, knee_angle_r=-np.full(6, 10.0))
     with pytest.raises(KneebraceDataError, match="stride is unknown"):
         read_opensim_mot(io.StringIO(text), fill_missing="normative", body_weight_kg=80.0)

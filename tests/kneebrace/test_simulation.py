@@ -9,12 +9,17 @@ import pytest
 
 from kneebrace.actuators import PamActuators
 from kneebrace.cli import main
-from kneebrace.control.controller import ControllerSettings, ThesisController
+from kneebrace.control.controller import ThesisController
 from kneebrace.control.inverse_plant import identify_inverse_plant
 from kneebrace.gait import normative_gait
+from kneebrace.loop import ClosedLoop, safety_limits_for
 from kneebrace.model import default_plant
 from kneebrace.safety import SafetySupervisor, UnsupervisedCommandError
-from kneebrace.simulation import ClosedLoop, simulate, simulation_safety_limits
+from kneebrace.settings import BraceSettings
+from kneebrace.simulation import simulate
+
+#: The thesis's ideal actuators: the supervisor's 5120 N/s ceiling is the only rate limit.
+IDEAL = BraceSettings(slew_rate_n_per_s=5120.0)
 
 
 def _loop(supervisor) -> ClosedLoop:
@@ -34,9 +39,18 @@ def test_simulate_json_has_the_documented_keys(capsys) -> None:
     code = main(["simulate", "--duration", "2.2", "--json", "--priority", "0.5"])
     assert code == 0
     summary = json.loads(capsys.readouterr().out)
-    for key in ("recovery_ap_pct", "recovery_ie_pct", "first_window", "per_cycle", "peak_force_n"):
+    for key in ("last_window", "first_window", "per_cycle", "peak_force_n", "settings", "sources"):
         assert key in summary
-    assert set(summary["oracle"]) >= {"recovery_ap_pct", "recovery_ie_pct"}
+    assert set(summary["last_window"]) == {
+        "start_s",
+        "end_s",
+        "recovery_ap_pct",
+        "recovery_ie_pct",
+    }
+    assert set(summary["oracle"]["last_window"]) >= {"recovery_ap_pct", "recovery_ie_pct"}
+    assert summary["settings"]["priority_r"] == 0.5
+    assert summary["settings"]["slew_rate_n_per_s"] == 1280.0  # the profile default, stated
+    assert summary["flexion"] == "gait"  # the REST default too
     assert [c["cycle"] for c in summary["per_cycle"]] == [0, 1, 2]
     assert 0.0 <= summary["peak_force_n"]["medial"] <= 80.0
 
@@ -80,10 +94,10 @@ def test_every_delivered_force_is_within_limits_and_slew() -> None:
         plant=plant,
         geometry=geometry,
         gait=gait,
-        settings=ControllerSettings(gamma_ap_n_per_mm=20.0, gamma_ie_n_per_deg=20.0),
+        settings=IDEAL.replace(gamma_ap_n_per_mm=20.0, gamma_ie_n_per_deg=20.0),
         with_oracle=False,
     )
-    limits = simulation_safety_limits(80.0)
+    limits = safety_limits_for(IDEAL)
     forces = result.series[["medial_n", "lateral_n"]].to_numpy()
     assert np.all(np.isfinite(forces))
     assert forces.min() >= 0.0 and forces.max() <= 80.0
@@ -103,7 +117,7 @@ def _hold(loop: ClosedLoop):
 
 
 def test_nan_sensor_data_ramps_the_brace_to_zero_and_latches() -> None:
-    supervisor = SafetySupervisor(simulation_safety_limits(80.0), dt_s=0.001)
+    supervisor = SafetySupervisor(safety_limits_for(IDEAL), dt_s=0.001)
     loop = _loop(supervisor)
     for _ in range(200):
         step = _hold(loop)
@@ -123,7 +137,7 @@ def test_nan_sensor_data_ramps_the_brace_to_zero_and_latches() -> None:
 
 
 def test_sensor_dropout_trips_the_watchdog() -> None:
-    supervisor = SafetySupervisor(simulation_safety_limits(80.0), dt_s=0.001)
+    supervisor = SafetySupervisor(safety_limits_for(IDEAL), dt_s=0.001)
     loop = _loop(supervisor)
     for _ in range(100):
         _hold(loop)

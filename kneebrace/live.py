@@ -1,0 +1,446 @@
+"""A patient's closed loop run live, without end: the engine behind a dashboard session.
+
+:class:`LiveRun` steps the loop of :func:`kneebrace.loop.build_closed_loop` through the patient's
+gait cycle (:meth:`kneebrace.patient.Patient.gait_cycle`) a chunk of samples at a time, exactly
+as :func:`kneebrace.simulation.simulate_patient` steps it in one go: the same plant, inverse
+plant, settings, inputs and unbraced reference, so sample ``k`` of a live run is sample ``k`` of
+the batch run. On top it keeps what a clinician looks at, in bounded memory: the recent samples
+(a ring buffer), the recovery of every recent gait cycle (:class:`kneebrace.metrics.
+RecoveryAccumulator`) and the settings history. Settings, the knees, the gait and the body
+weight change between chunks without losing what was learned.
+
+It knows nothing of browsers or threads beyond one lock; ``app.dashboard`` wraps it.
+
+>>> from kneebrace.patient import Patient
+>>> run = LiveRun(Patient(), BraceSettings())
+>>> batch = run.step(100)
+>>> len(batch), run.sample_index
+(100, 100)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from kneebrace.control.inverse_plant import InversePlantTables
+from kneebrace.gait import CONTROL_RATE_HZ, GaitCycle
+from kneebrace.geometry import BraceGeometry, pam_endpoints_mm, tibia_pose
+from kneebrace.loop import (
+    ClosedLoop,
+    build_closed_loop,
+    identify_patient_inverse_plant,
+    patient_plant,
+)
+from kneebrace.metrics import CycleRecovery, RecoveryAccumulator
+from kneebrace.patient import DataSource, Patient
+from kneebrace.plant import KneeBracePlant, check_operating_range
+from kneebrace.settings import BraceSettings
+
+__all__ = ["HISTORY_SAMPLES", "KEEP_CYCLES", "LiveRun", "SettingsChange", "StepBatch"]
+
+Array = npt.NDArray[np.float64]
+
+#: Samples kept for plots and reports (30 s at 1 kHz).
+HISTORY_SAMPLES = 30_000
+#: Completed gait cycles whose recovery is kept (about 18 min of walking).
+KEEP_CYCLES = 1000
+#: Settings changes kept in the history.
+KEEP_SETTINGS_CHANGES = 1000
+
+
+@dataclass(frozen=True)
+class StepBatch:
+    """Consecutive samples of the loop (arrays of one length; units in the names).
+
+    ``f_medial_n``/``f_lateral_n`` are the forces the PAMs delivered (after the supervisor and
+    the PAM model); ``intact_*`` is the reference (the ACL-intact knee under the same loads).
+    """
+
+    time_s: Array
+    cycle: npt.NDArray[np.int64]
+    flexion_deg: Array
+    ap_force_n: Array
+    ie_torque_nmm: Array
+    intact_ap_mm: Array
+    intact_ie_deg: Array
+    deficient_ap_mm: Array
+    deficient_ie_deg: Array
+    braced_ap_mm: Array
+    braced_ie_deg: Array
+    f_medial_n: Array
+    f_lateral_n: Array
+
+    def __len__(self) -> int:
+        return int(self.time_s.shape[0])
+
+
+FIELDS = tuple(f.name for f in dataclasses.fields(StepBatch))
+
+
+@dataclass(frozen=True)
+class SettingsChange:
+    """One applied change: when (run time, gait cycle), what, and from/to which values."""
+
+    time_s: float
+    cycle: int
+    what: str
+    old: Any
+    new: Any
+
+
+class _Ring:
+    """Fixed-capacity ring buffer of :class:`StepBatch` columns."""
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self._data = {name: np.zeros(capacity) for name in FIELDS}
+        self._data["cycle"] = np.zeros(capacity, dtype=np.int64)
+        self._end = 0
+        self._count = 0
+
+    def clear(self) -> None:
+        self._end = 0
+        self._count = 0
+
+    def append(self, batch: StepBatch) -> None:
+        n = len(batch)
+        if n >= self.capacity:
+            for name in FIELDS:
+                self._data[name][:] = getattr(batch, name)[-self.capacity :]
+            self._end, self._count = 0, self.capacity
+            return
+        at = (self._end + np.arange(n)) % self.capacity
+        for name in FIELDS:
+            self._data[name][at] = getattr(batch, name)
+        self._end = (self._end + n) % self.capacity
+        self._count = min(self.capacity, self._count + n)
+
+    def last(self, n: int | None) -> dict[str, np.ndarray]:
+        count = self._count if n is None else min(max(n, 0), self._count)
+        at = (self._end - count + np.arange(count)) % self.capacity
+        return {name: self._data[name][at] for name in FIELDS}
+
+
+class LiveRun:
+    """One patient's loop, stepped live (see the module docstring).
+
+    Parameters
+    ----------
+    patient:
+        The patient (knees, gait, body weight, knee side).
+    settings:
+        The clinician's settings.
+    history_samples, keep_cycles:
+        Memory bounds: samples kept for plots, completed cycles kept for the recovery table.
+
+    Raises
+    ------
+    KneebraceDataError, OperatingRangeError
+        If the patient's stored data cannot be used (the message says why).
+    """
+
+    sample_rate_hz = CONTROL_RATE_HZ
+
+    def __init__(
+        self,
+        patient: Patient,
+        settings: BraceSettings,
+        *,
+        history_samples: int = HISTORY_SAMPLES,
+        keep_cycles: int = KEEP_CYCLES,
+    ) -> None:
+        self.lock = threading.RLock()
+        self.patient = patient
+        self.settings = settings
+        self._history = _Ring(history_samples)
+        self._keep_cycles = keep_cycles
+        self.changes: deque[SettingsChange] = deque(maxlen=KEEP_SETTINGS_CHANGES)
+        self._archived_log: list[dict[str, Any]] = []
+        self._use_patient(patient)
+        self.reset()
+
+    # ------------------------------------------------------------------- building
+    def _use_patient(self, patient: Patient) -> None:
+        """Plant, cycle and reference of ``patient`` (validates before anything changes)."""
+        plant, geometry = patient_plant(patient)
+        cycle = patient.gait_cycle(self.sample_rate_hz)
+        check_operating_range(
+            cycle.flexion_deg, cycle.ap_force_n, cycle.ie_torque_nmm, what=f"gait {cycle.name!r}"
+        )
+        unbraced = plant.solve(cycle.flexion_deg, cycle.ap_force_n, cycle.ie_torque_nmm, 0.0, 0.0)
+        tables = identify_patient_inverse_plant(plant)
+        self.plant: KneeBracePlant = plant
+        self.geometry: BraceGeometry = geometry
+        self.cycle_data: GaitCycle = cycle
+        self.tables: InversePlantTables = tables
+        self._reference = {
+            "intact_ap_mm": np.asarray(unbraced.intact_ap_mm),
+            "intact_ie_deg": np.asarray(unbraced.intact_ie_deg),
+            "deficient_ap_mm": np.asarray(unbraced.deficient_ap_mm),
+            "deficient_ie_deg": np.asarray(unbraced.deficient_ie_deg),
+        }
+        self._inputs = [
+            cycle.flexion_deg.tolist(),
+            cycle.ap_force_n.tolist(),
+            cycle.ie_torque_nmm.tolist(),
+            self._reference["intact_ap_mm"].tolist(),
+            self._reference["intact_ie_deg"].tolist(),
+        ]
+        self._stride_starts = frozenset(cycle.stride_starts)
+        self.patient = patient
+
+    def reset(self) -> None:
+        """t = 0, nothing learned, a fresh supervisor and PAMs; history cleared."""
+        with self.lock:
+            if getattr(self, "loop", None) is not None:
+                self._archived_log.extend(self.loop.supervisor.fault_log())
+            self.loop: ClosedLoop = build_closed_loop(
+                plant=self.plant,
+                geometry=self.geometry,
+                settings=self.settings,
+                period_samples=self.cycle_data.stride_samples,
+                dt_s=self.dt_s,
+                tables=self.tables,
+            )
+            self.sample_index = 0
+            self.phase = 0
+            self.cycle = 0
+            self._history.clear()
+            self.recovery = RecoveryAccumulator(keep_cycles=self._keep_cycles)
+            self.latest: StepBatch | None = None
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.sample_rate_hz
+
+    @property
+    def time_s(self) -> float:
+        return self.sample_index * self.dt_s
+
+    # ------------------------------------------------------------------- changes
+    def apply_settings(self, settings: BraceSettings) -> None:
+        """New settings from the next sample on (learning kept); recorded in :attr:`changes`.
+
+        A change of controller kind restarts learning (a new controller). Raises ValueError if
+        the supervisor refuses the limits; nothing changes then.
+        """
+        with self.lock:
+            old = self.settings
+            if settings.controller != old.controller:
+                self.settings = settings
+                self._rebuild_controller()
+            else:
+                self.loop.apply_settings(settings)
+                self.settings = settings
+            self._record_changes(old.to_dict(), settings.to_dict())
+
+    def _rebuild_controller(self) -> None:
+        fresh = build_closed_loop(
+            plant=self.plant,
+            geometry=self.geometry,
+            settings=self.settings,
+            period_samples=self.cycle_data.stride_samples,
+            dt_s=self.dt_s,
+            tables=self.tables,
+        )
+        self.loop.controller = fresh.controller
+        self._align_learning()
+
+    def set_patient(self, patient: Patient) -> None:
+        """Run another version of the patient (new knees, gait, body weight or knee side) from
+        the next sample on; learning, time and the supervisor go on.
+
+        Raises
+        ------
+        KneebraceDataError, OperatingRangeError
+            If the new data cannot be used; nothing changes then.
+        """
+        with self.lock:
+            old = self.patient
+            old_period = self.cycle_data.stride_samples
+            old_fraction = self.phase / self.cycle_data.n_samples
+            self._use_patient(patient)
+            self.loop.set_plant(self.plant, self.geometry, self.tables)
+            self.phase = int(round(old_fraction * self.cycle_data.n_samples)) % (
+                self.cycle_data.n_samples
+            )
+            if self.cycle_data.stride_samples != old_period:
+                self.loop.controller.set_period(self.cycle_data.stride_samples)
+            self._align_learning()
+            self._record_changes(_patient_view(old), _patient_view(patient))
+
+    def _align_learning(self) -> None:
+        """Step the ILCs (playback, no learning) to this point of the gait cycle, so one ILC
+        iteration stays one gait cycle (thesis Sec. 4.4.2)."""
+        controller = self.loop.controller
+        for ilc in (controller.ilc_ap, controller.ilc_ie):
+            target = self.phase % ilc.period_samples
+            while ilc.phase != target:
+                ilc.step(None)
+
+    def _record_changes(self, old: dict[str, Any], new: dict[str, Any]) -> None:
+        for name in new:
+            if old.get(name) != new[name]:
+                self.changes.append(
+                    SettingsChange(self.time_s, self.cycle, name, old.get(name), new[name])
+                )
+
+    def reset_learning(self) -> None:
+        """Forget the learned signals and the inverse-plant state; time goes on."""
+        with self.lock:
+            self.loop.controller.reset_learning()
+            self._align_learning()
+
+    def reset_fault(self) -> bool:
+        """The clinician's fault reset (``SafetySupervisor.reset``); True if it cleared."""
+        with self.lock:
+            return self.loop.supervisor.reset()
+
+    @property
+    def fault(self) -> str | None:
+        fault = self.loop.supervisor.fault
+        return None if fault is None else f"{fault.kind}: {fault.detail}"
+
+    def fault_log(self) -> list[dict[str, Any]]:
+        """The supervisor's log, earlier runs of this session (before a reset) first."""
+        with self.lock:
+            return [*self._archived_log, *self.loop.supervisor.fault_log()]
+
+    # ------------------------------------------------------------------- stepping
+    def step(self, n_samples: int) -> StepBatch:
+        """Advance ``n_samples`` control samples through ``ClosedLoop.step`` (Sec. 4.2-4.5)."""
+        if n_samples < 1:
+            raise ValueError("n_samples must be >= 1")
+        with self.lock:
+            return self._step(n_samples)
+
+    def try_step(self, n_samples: int) -> StepBatch | None:
+        """:meth:`step`, or None at once if another thread holds the run (a change being
+        applied): a scheduler skips the run for one round instead of waiting."""
+        if not self.lock.acquire(blocking=False):
+            return None
+        try:
+            return self._step(n_samples)
+        finally:
+            self.lock.release()
+
+    def _step(self, n_samples: int) -> StepBatch:
+        flexion, ap_force, ie_torque, ref_ap, ref_ie = self._inputs
+        n_cycle = len(flexion)
+        starts = self._stride_starts
+        phases: list[int] = []
+        cycles: list[int] = []
+        braced_ap: list[float] = []
+        braced_ie: list[float] = []
+        medial: list[float] = []
+        lateral: list[float] = []
+        loop_step = self.loop.step
+        phase, cycle, first = self.phase, self.cycle, self.sample_index == 0
+        for _ in range(n_samples):
+            if phase in starts and not first:
+                cycle += 1
+            first = False
+            result = loop_step(
+                flexion_deg=flexion[phase],
+                ap_force_n=ap_force[phase],
+                ie_torque_nmm=ie_torque[phase],
+                reference_ap_mm=ref_ap[phase],
+                reference_ie_deg=ref_ie[phase],
+            )
+            phases.append(phase)
+            cycles.append(cycle)
+            braced_ap.append(result.braced_ap_mm)
+            braced_ie.append(result.braced_ie_deg)
+            medial.append(result.delivered_medial_n)
+            lateral.append(result.delivered_lateral_n)
+            phase += 1
+            if phase == n_cycle:
+                phase = 0
+        self.phase, self.cycle = phase, cycle
+        index = self.sample_index + np.arange(n_samples)
+        self.sample_index += n_samples
+        at = np.asarray(phases, dtype=np.intp)
+        c = self.cycle_data
+        ref = self._reference
+        batch = StepBatch(
+            time_s=index / self.sample_rate_hz,
+            cycle=np.asarray(cycles, dtype=np.int64),
+            flexion_deg=c.flexion_deg[at],
+            ap_force_n=c.ap_force_n[at],
+            ie_torque_nmm=c.ie_torque_nmm[at],
+            intact_ap_mm=ref["intact_ap_mm"][at],
+            intact_ie_deg=ref["intact_ie_deg"][at],
+            deficient_ap_mm=ref["deficient_ap_mm"][at],
+            deficient_ie_deg=ref["deficient_ie_deg"][at],
+            braced_ap_mm=np.asarray(braced_ap, dtype=np.float64),
+            braced_ie_deg=np.asarray(braced_ie, dtype=np.float64),
+            f_medial_n=np.asarray(medial, dtype=np.float64),
+            f_lateral_n=np.asarray(lateral, dtype=np.float64),
+        )
+        self.latest = batch
+        self._history.append(batch)
+        self.recovery.add(
+            batch.cycle,
+            braced_ap=batch.braced_ap_mm,
+            intact_ap=batch.intact_ap_mm,
+            deficient_ap=batch.deficient_ap_mm,
+            braced_ie=batch.braced_ie_deg,
+            intact_ie=batch.intact_ie_deg,
+            deficient_ie=batch.deficient_ie_deg,
+        )
+        return batch
+
+    # ------------------------------------------------------------------- reading
+    def history(self, *, last_samples: int | None = None) -> dict[str, np.ndarray]:
+        """The most recent samples (all kept, or the last ``last_samples``), oldest first."""
+        with self.lock:
+            return self._history.last(last_samples)
+
+    def completed_cycles(self) -> list[CycleRecovery]:
+        """Recovery of every kept completed gait cycle, oldest first."""
+        with self.lock:
+            return self.recovery.completed()
+
+    def sources(self) -> dict[str, DataSource]:
+        """Where the knee data and the gait of this run come from."""
+        return self.patient.sources()
+
+    # ------------------------------------------------------------------- drawing
+    def pam_endpoints_mm(
+        self, flexion_deg: float, ap_displacement_mm: float, ie_rotation_deg: float
+    ) -> tuple[Array, Array]:
+        """[femur end, tibia end] (2, 3) of the medial and lateral PAM, body frame, mm, from the
+        same :class:`BraceGeometry` the plant uses."""
+        ends = pam_endpoints_mm(
+            self.geometry, flexion_deg, ap_displacement_mm, ie_rotation_deg, frame="body"
+        )
+        return (
+            np.stack([ends.medial_femur_mm, ends.medial_tibia_mm]),
+            np.stack([ends.lateral_femur_mm, ends.lateral_tibia_mm]),
+        )
+
+    def tibia_pose(
+        self, flexion_deg: float, ap_displacement_mm: float, ie_rotation_deg: float
+    ) -> tuple[Array, Array]:
+        """(3x3 rotation, origin in mm) of the tibia in the body frame (``kneebrace.geometry``)."""
+        pose = tibia_pose(
+            self.geometry, flexion_deg, ap_displacement_mm, ie_rotation_deg, frame="body"
+        )
+        return pose.rotation, pose.origin_mm
+
+
+def _patient_view(patient: Patient) -> dict[str, Any]:
+    """What a change log shows of a patient: body, side and the input sources."""
+    view: dict[str, Any] = {
+        "body_weight_kg": patient.body_weight_kg,
+        "knee_side": patient.knee_side,
+    }
+    view.update({name: source.describe() for name, source in patient.sources().items()})
+    return view

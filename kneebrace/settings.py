@@ -1,0 +1,322 @@
+"""Everything a clinician can tune, stated once: :class:`BraceSettings`.
+
+One frozen dataclass holds the settings of the brace's control loop: which controller, the AP-IE
+priority r, the learning gains, the inverse plant, the ILC anti-windup, the PAM slew rate and
+force limit, and the soft limits. Each numeric field carries its :class:`NumberSpec` (unit,
+range, slider step, one docstring) as dataclass metadata; the storage schema and the REST models
+(``app.schemas``), the dashboard sliders and the ``kneebrace simulate`` flags are generated from
+these specs, so a range exists in this module only. The patient's body weight is a property of
+the patient (:mod:`kneebrace.patient`), but its range is stated here too (:data:`BODY_WEIGHT`).
+
+>>> s = BraceSettings(priority_r=0.5)
+>>> s.slew_rate_n_per_s, s.f_max_n
+(1280.0, 80.0)
+>>> BraceSettings.from_dict(s.to_dict()) == s
+True
+>>> BraceSettings(gamma_ap_n_per_mm=99.0)
+Traceback (most recent call last):
+...
+ValueError: gamma_ap_n_per_mm = 99 is outside [0, 20] N/mm
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Final, Literal, get_args
+
+from kneebrace.conventions import PAM_MAX_FORCE_N
+from kneebrace.safety import (
+    MAX_SLEW_RATE_N_PER_S,
+    MIN_SLEW_RATE_N_PER_S,
+    SOFT_LIMIT_AP_RANGE_MM,
+    SOFT_LIMIT_IE_RANGE_DEG,
+    SoftLimits,
+)
+
+__all__ = [
+    "BODY_WEIGHT",
+    "BraceSettings",
+    "ControllerKind",
+    "CONTROLLER_KINDS",
+    "NumberSpec",
+    "SOFT_LIMIT_RANGES",
+    "SoftLimitRow",
+    "number_specs",
+    "soft_limits_from_rows",
+    "soft_limits_to_rows",
+]
+
+#: Controllers a clinician can choose (``kneebrace.loop`` builds each).
+ControllerKind = Literal["thesis"]
+CONTROLLER_KINDS: Final[tuple[str, ...]] = get_args(ControllerKind)
+
+
+@dataclass(frozen=True)
+class NumberSpec:
+    """Unit, range and description of one numeric setting.
+
+    Attributes
+    ----------
+    label:
+        Short name for people (slider label, CLI help).
+    unit:
+        Unit as written after a number (``"N/s"``; ``""`` for a pure number).
+    low, high:
+        Inclusive valid range, in ``unit``.
+    step:
+        Resolution a slider offers, in ``unit``.
+    doc:
+        One sentence: what the setting does (with the thesis section).
+    cli_flag:
+        The ``kneebrace simulate`` option that sets it.
+    """
+
+    label: str
+    unit: str
+    low: float
+    high: float
+    step: float
+    doc: str
+    cli_flag: str
+
+    def check(self, name: str, value: object) -> float:
+        """``value`` as a float if it is a finite real number within the range, else ValueError."""
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{name} must be a number, got {value!r}")
+        number = float(value)
+        if not (math.isfinite(number) and self.low <= number <= self.high):
+            unit = f" {self.unit}" if self.unit else ""
+            raise ValueError(f"{name} = {number:g} is outside [{self.low:g}, {self.high:g}]{unit}")
+        return number
+
+    def clamp(self, value: float) -> float:
+        """``value`` moved into the range (the dashboard's handling of slider input)."""
+        return min(max(float(value), self.low), self.high)
+
+
+def _number(default: float, spec: NumberSpec) -> Any:
+    return field(default=default, metadata={"spec": spec})
+
+
+#: The patient's body weight, kg (a field of :class:`kneebrace.patient.Patient`).
+BODY_WEIGHT: Final = NumberSpec(
+    label="body weight",
+    unit="kg",
+    low=20.0,
+    high=300.0,
+    step=0.5,
+    doc="Patient body weight; gait loads given in %BW (and the normative gait) scale with it "
+    "(thesis Sec. 4.3).",
+    cli_flag="--body-weight",
+)
+
+
+@dataclass(frozen=True)
+class SoftLimitRow:
+    """One row of the clinician's soft-limit table (thesis Sec. 2.4.2, ``kneebrace.safety``)."""
+
+    flexion_deg: float
+    """Flexion of this row, deg, in [0, 90]."""
+    max_anterior_ap_mm: float | None = None
+    """Largest anterior AP displacement, mm (range ``SOFT_LIMIT_AP_RANGE_MM``); None = no limit."""
+    max_internal_ie_deg: float | None = None
+    """Largest internal IE rotation, deg (range ``SOFT_LIMIT_IE_RANGE_DEG``); None = no limit."""
+
+
+def soft_limits_from_rows(rows: Sequence[Mapping[str, Any] | SoftLimitRow]) -> SoftLimits | None:
+    """The supervisor's :class:`SoftLimits` from profile rows (None for an empty table).
+
+    Raises ValueError naming the row for anything the supervisor refuses (ranges, order, a
+    column given in some rows only).
+    """
+    points: list[tuple[float, float | None, float | None]] = []
+    for i, row in enumerate(rows):
+        values = dataclasses.asdict(row) if isinstance(row, SoftLimitRow) else dict(row)
+        unknown = set(values) - {f.name for f in dataclasses.fields(SoftLimitRow)}
+        if unknown:
+            raise ValueError(f"soft_limits row {i + 1}: unknown field(s) {sorted(unknown)}")
+        try:
+            points.append(
+                (
+                    float(values["flexion_deg"]),
+                    _optional_float(values.get("max_anterior_ap_mm")),
+                    _optional_float(values.get("max_internal_ie_deg")),
+                )
+            )
+        except (KeyError, TypeError, ValueError) as error:
+            raise ValueError(f"soft_limits row {i + 1}: {error}") from None
+    if not points:
+        return None
+    angles = [p[0] for p in points]
+    if any(b <= a for a, b in zip(angles, angles[1:], strict=False)):
+        raise ValueError("soft_limits rows need strictly increasing flexion_deg")
+    return SoftLimits.from_points(points)
+
+
+def _optional_float(value: object) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"expected a number or null, got {value!r}")
+    return float(value)
+
+
+def soft_limits_to_rows(limits: SoftLimits | None) -> list[dict[str, float | None]]:
+    """Profile rows of a soft-limit table (inverse of :func:`soft_limits_from_rows`)."""
+    if limits is None:
+        return []
+    ap, ie = limits.max_anterior_ap_mm, limits.max_internal_ie_deg
+    return [
+        {
+            "flexion_deg": flexion,
+            "max_anterior_ap_mm": None if ap is None else ap[i],
+            "max_internal_ie_deg": None if ie is None else ie[i],
+        }
+        for i, flexion in enumerate(limits.flexion_deg)
+    ]
+
+
+@dataclass(frozen=True)
+class BraceSettings:
+    """What a clinician tunes for one patient; validated on construction.
+
+    Every interface (``kneebrace simulate``, the REST API, the dashboard) builds its loop from
+    this one type (:func:`kneebrace.loop.build_closed_loop`). Numeric fields carry a
+    :class:`NumberSpec` (see :func:`number_specs`); ``soft_limits`` is the supervisor's table.
+    """
+
+    controller: ControllerKind = "thesis"
+    """Controller: ``"thesis"`` = inverse plant + Arimoto ILC + saturation handler (Ch. 4)."""
+    priority_r: float = _number(
+        1.0,
+        NumberSpec(
+            label="AP-IE priority r",
+            unit="",
+            low=0.0,
+            high=1.0,
+            step=0.05,
+            doc="Share of the saturation handler's priority given to AP motion: 1 = AP first, "
+            "0 = IE first (thesis Sec. 4.5.1, Appendix E).",
+            cli_flag="--priority",
+        ),
+    )
+    gamma_ap_n_per_mm: float = _number(
+        4.0,
+        NumberSpec(
+            label="AP learning gain",
+            unit="N/mm",
+            low=0.0,
+            high=20.0,
+            step=0.1,
+            doc="Arimoto learning gain of the AP ILC (thesis Eq. 4.3; default 4, Sec. 5.2).",
+            cli_flag="--gamma-ap",
+        ),
+    )
+    gamma_ie_n_per_deg: float = _number(
+        1.0,
+        NumberSpec(
+            label="IE learning gain",
+            unit="N/deg",
+            low=0.0,
+            high=20.0,
+            step=0.1,
+            doc="Arimoto learning gain of the IE ILC (thesis Eq. 4.3; default 1, oscillatory "
+            "above about 2, Sec. 5.2).",
+            cli_flag="--gamma-ie",
+        ),
+    )
+    inverse_plant: bool = True
+    """Inverse-plant loop under the ILC (thesis Sec. 4.4.1) on or off ("ILC only", Sec. 5.2)."""
+    anti_windup: bool = True
+    """Bound the learned ILC signal to what the PAMs can deliver (AP [0, f_max], IE [-f_max,
+    f_max]); off is the thesis's unbounded ILC, which winds up under a persistent error (Ch. 7)."""
+    slew_rate_n_per_s: float = _number(
+        16.0 * PAM_MAX_FORCE_N,
+        NumberSpec(
+            label="PAM slew rate",
+            unit="N/s",
+            low=MIN_SLEW_RATE_N_PER_S,
+            high=MAX_SLEW_RATE_N_PER_S,
+            step=10.0,
+            doc="Fastest rise and fall of each PAM force (thesis Sec. 3.4.1, 5.5: 1-64 N_max/s "
+            "with N_max = 80 N); the PAM model and the safety supervisor both apply it.",
+            cli_flag="--slew-rate",
+        ),
+    )
+    f_max_n: float = _number(
+        PAM_MAX_FORCE_N,
+        NumberSpec(
+            label="max PAM force",
+            unit="N",
+            low=1.0,
+            high=PAM_MAX_FORCE_N,
+            step=1.0,
+            doc="Largest force the controller may ask of each PAM and the supervisor lets "
+            "through (the PAM's rating is 80 N, thesis Sec. 2.6.1).",
+            cli_flag="--f-max",
+        ),
+    )
+    soft_limits: SoftLimits | None = None
+    """Clinician soft limits (thesis Sec. 2.4.2) applied by the safety supervisor, or None."""
+
+    def __post_init__(self) -> None:
+        if self.controller not in CONTROLLER_KINDS:
+            raise ValueError(
+                f"controller must be one of {', '.join(CONTROLLER_KINDS)}, got {self.controller!r}"
+            )
+        for name, spec in number_specs().items():
+            object.__setattr__(self, name, spec.check(name, getattr(self, name)))
+        for name in ("inverse_plant", "anti_windup"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if self.soft_limits is not None and not isinstance(self.soft_limits, SoftLimits):
+            raise ValueError("soft_limits must be kneebrace.safety.SoftLimits or None")
+
+    def replace(self, **changes: Any) -> BraceSettings:
+        """A copy with ``changes`` applied (validated)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict; ``soft_limits`` as profile rows (:func:`soft_limits_to_rows`)."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out["soft_limits"] = soft_limits_to_rows(self.soft_limits)
+        return out
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any], *, partial: bool = True) -> BraceSettings:
+        """Settings from a mapping such as :meth:`to_dict` output or a profile's block.
+
+        Unknown keys raise ValueError. With ``partial`` (default) missing keys take their
+        defaults; with ``partial=False`` every field must be given.
+        """
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(values) - set(names))
+        if unknown:
+            raise ValueError(f"unknown setting(s): {', '.join(unknown)}")
+        if not partial:
+            missing = [n for n in names if n not in values]
+            if missing:
+                raise ValueError(f"missing setting(s): {', '.join(missing)}")
+        kwargs = dict(values)
+        if "soft_limits" in kwargs and not isinstance(kwargs["soft_limits"], SoftLimits | None):
+            kwargs["soft_limits"] = soft_limits_from_rows(kwargs["soft_limits"])
+        return cls(**kwargs)
+
+
+def number_specs() -> dict[str, NumberSpec]:
+    """Field name -> :class:`NumberSpec` of every numeric :class:`BraceSettings` field, in order.
+
+    >>> list(number_specs())
+    ['priority_r', 'gamma_ap_n_per_mm', 'gamma_ie_n_per_deg', 'slew_rate_n_per_s', 'f_max_n']
+    """
+    return {f.name: f.metadata["spec"] for f in dataclasses.fields(BraceSettings) if f.metadata}
+
+
+#: Ranges of the soft-limit columns, re-exported for schema builders (stated in kneebrace.safety).
+SOFT_LIMIT_RANGES: Final = {
+    "max_anterior_ap_mm": SOFT_LIMIT_AP_RANGE_MM,
+    "max_internal_ie_deg": SOFT_LIMIT_IE_RANGE_DEG,
+}

@@ -1,0 +1,5 @@
+"""The one version source: the installed distribution's metadata (``pyproject.toml``)."""
+
+from importlib.metadata import version
+
+__version__ = version("kneebrace")
