@@ -2,13 +2,23 @@
 
 from __future__ import annotations
 
+import dataclasses
 from datetime import datetime
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 
-from kneebrace.conventions import DEFAULT_BODY_WEIGHT_KG, FLEXION_MAX_DEG, PAM_MAX_FORCE_N
-from kneebrace.safety import MAX_SLEW_RATE_N_PER_S, MIN_SLEW_RATE_N_PER_S, SoftLimits
+from kneebrace.conventions import DEFAULT_BODY_WEIGHT_KG, FLEXION_MAX_DEG, FLEXION_MIN_DEG
+from kneebrace.profile import PROFILE_FORMAT_VERSION, upgrade_profile
+from kneebrace.settings import (
+    BODY_WEIGHT,
+    CONTROLLER_KINDS,
+    SOFT_LIMIT_RANGES,
+    BraceSettings,
+    field_docs,
+    number_specs,
+)
+from kneebrace.simulation import DEFAULT_DURATION_S, RunSummary
 
 #: Pseudonymous patient code: no names, no dots or slashes (never usable as a path).
 PATIENT_CODE_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_-]{1,31}$"
@@ -60,10 +70,21 @@ class DefaultGait(_Strict):
 
 
 class UploadedGait(_Strict):
+    """An uploaded gait file and how to read it (``kneebrace.gait_import.read_gait_file``)."""
+
     source: Literal["upload"] = "upload"
     sha256: Sha256
     file_name: SafeFileName
     format: Literal["csv", "mot"]
+    side: Literal["left", "right"] | None = Field(
+        default=None,
+        description="knee column of a motion file with both knees; null = the patient's knee",
+    )
+    flexion_sign: Literal["auto", "positive", "negative"] = Field(
+        default="auto",
+        description="knee-angle sign of a motion file: negative in flexion (OpenSim gait2392), "
+        "positive, or detected from the data",
+    )
 
 
 GaitRef = Annotated[DefaultGait | UploadedGait, Field(discriminator="source")]
@@ -73,74 +94,123 @@ class BracePlacement(_Strict):
     geometry: Literal["default"] = Field(default="default", description="named brace geometry")
 
 
-class SoftLimitRow(_Strict):
-    """One row of the clinician's soft-limit table (thesis Sec. 2.4.2; kneebrace.safety)."""
+def _soft_limit_row_model() -> type[BaseModel]:
+    """One soft-limit row, with the column ranges of :mod:`kneebrace.safety`."""
+    ap_low, ap_high = SOFT_LIMIT_RANGES["max_anterior_ap_mm"]
+    ie_low, ie_high = SOFT_LIMIT_RANGES["max_internal_ie_deg"]
+    return create_model(
+        "SoftLimitRow",
+        __base__=_Strict,
+        __doc__="One row of the clinician's soft-limit table (thesis Sec. 2.4.2).",
+        flexion_deg=(float, Field(ge=FLEXION_MIN_DEG, le=FLEXION_MAX_DEG, description="deg")),
+        max_anterior_ap_mm=(
+            float | None,
+            Field(
+                default=None,
+                ge=ap_low,
+                le=ap_high,
+                description="mm, positive anterior; null = no AP limit",
+            ),
+        ),
+        max_internal_ie_deg=(
+            float | None,
+            Field(
+                default=None,
+                ge=ie_low,
+                le=ie_high,
+                description="deg, positive internal; null = no IE limit",
+            ),
+        ),
+    )
 
-    flexion_deg: float = Field(ge=0.0, le=FLEXION_MAX_DEG, description="deg, 0-90")
-    max_anterior_ap_mm: float | None = Field(
-        default=None, ge=-30.0, le=50.0, description="mm, positive anterior; null = no AP limit"
-    )
-    max_internal_ie_deg: float | None = Field(
-        default=None, ge=-45.0, le=60.0, description="deg, positive internal; null = no IE limit"
-    )
+
+SoftLimitRow = _soft_limit_row_model()
 
 
-class ControllerSettings(_Strict):
-    """Thesis controller (Ch. 4) settings; defaults are the thesis values of Sec. 5.2-5.4."""
+class _SettingsBase(_Strict):
+    """Every setting a clinician tunes: :class:`kneebrace.settings.BraceSettings` as JSON."""
 
-    r: float = Field(
-        default=1.0, ge=0.0, le=1.0, description="AP-IE prioritisation (App. E), 1 = AP"
-    )
-    gamma_ap: float = Field(default=4.0, ge=0.0, le=20.0, description="AP learning gain (Eq. 4.3)")
-    gamma_ie: float = Field(default=1.0, ge=0.0, le=20.0, description="IE learning gain (Eq. 4.3)")
-    inverse_plant: bool = Field(
-        default=True, description="inverse plant controller on (Sec. 4.4.1)"
-    )
-    f_max_n: float = Field(
-        default=PAM_MAX_FORCE_N,
-        gt=0.0,
-        le=PAM_MAX_FORCE_N,
-        description="PAM force limit in N, <= 80",
-    )
-    slew_rate_n_per_s: float = Field(
-        default=16 * PAM_MAX_FORCE_N,
-        ge=MIN_SLEW_RATE_N_PER_S,
-        le=MAX_SLEW_RATE_N_PER_S,
-        description="PAM rise/fall slew limit in N/s, 80-5120 (1-64 N_max/s, Sec. 5.5)",
-    )
-    soft_limits: list[SoftLimitRow] = Field(default_factory=list, max_length=91)
+    def to_engine(self) -> BraceSettings:
+        """The engine's :class:`kneebrace.settings.BraceSettings` (its checks apply)."""
+        return BraceSettings.from_dict(self.model_dump())
 
     @model_validator(mode="after")
-    def _valid_table(self) -> ControllerSettings:
-        angles = [row.flexion_deg for row in self.soft_limits]
-        if any(b <= a for a, b in zip(angles, angles[1:], strict=False)):
-            raise ValueError("soft_limits rows need strictly increasing flexion_deg")
-        if self.soft_limits:
-            self.soft_limits_for_engine()
+    def _check_with_engine(self) -> _SettingsBase:
+        self.to_engine()  # cross-field checks (the soft-limit table) are the engine's
         return self
 
-    def soft_limits_for_engine(self) -> SoftLimits | None:
-        """The table as :class:`kneebrace.safety.SoftLimits` (its checks apply: increasing
-        flexion, a column given at every row or at none)."""
-        if not self.soft_limits:
-            return None
-        return SoftLimits.from_points(
-            [(r.flexion_deg, r.max_anterior_ap_mm, r.max_internal_ie_deg) for r in self.soft_limits]
-        )
+
+def _settings_model() -> type[_SettingsBase]:
+    """The REST/storage model of :class:`kneebrace.settings.BraceSettings`, generated from its
+    fields: the same names, defaults, ranges and descriptions (one source of truth)."""
+    defaults = BraceSettings()
+    specs = number_specs()
+    docs = field_docs()
+    fields: dict[str, Any] = {}
+    for f in dataclasses.fields(BraceSettings):
+        if f.name in specs:
+            spec = specs[f.name]
+            unit = f" [{spec.unit}]" if spec.unit else ""
+            annotation: Any = float
+            info = Field(
+                default=getattr(defaults, f.name),
+                ge=spec.low,
+                le=spec.high,
+                description=f"{spec.label}{unit}, {spec.low:g}-{spec.high:g}. {spec.doc}",
+            )
+        elif f.name == "soft_limits":
+            annotation = list[SoftLimitRow]  # type: ignore[valid-type]
+            info = Field(default_factory=list, max_length=91, description=docs[f.name])
+        elif f.name == "controller":
+            annotation = Literal[CONTROLLER_KINDS]
+            info = Field(default=defaults.controller, description=docs[f.name])
+        else:
+            annotation = bool
+            info = Field(default=getattr(defaults, f.name), description=docs[f.name])
+        fields[f.name] = (annotation, info)
+    return create_model("BraceSettings", __base__=_SettingsBase, **fields)
+
+
+if TYPE_CHECKING:  # the generated model's fields are the engine's; its base has to_engine()
+    SettingsModel = _SettingsBase
+else:
+    SettingsModel = _settings_model()
 
 
 class ProfileData(_Strict):
-    """Everything saved in one profile version."""
+    """Everything saved in one profile version (``kneebrace.profile`` documents the format)."""
 
+    format_version: Literal[2] = PROFILE_FORMAT_VERSION
     knee_side: Literal["left", "right"] = "right"
     body_weight_kg: float = Field(
-        default=DEFAULT_BODY_WEIGHT_KG, ge=20.0, le=300.0, description="kg"
+        default=DEFAULT_BODY_WEIGHT_KG,
+        ge=BODY_WEIGHT.low,
+        le=BODY_WEIGHT.high,
+        description=f"kg, {BODY_WEIGHT.low:g}-{BODY_WEIGHT.high:g}. {BODY_WEIGHT.doc}",
     )
     laxity: LaxityDatasets = Field(default_factory=LaxityDatasets)
     gait: GaitRef = Field(default_factory=DefaultGait)
     brace: BracePlacement = Field(default_factory=BracePlacement)
-    controller: ControllerSettings = Field(default_factory=ControllerSettings)
+    settings: SettingsModel = Field(default_factory=SettingsModel)
     notes: str = Field(default="", max_length=10_000)
+
+
+def missing_fields(model: type[BaseModel], data: object, path: str = "") -> list[str]:
+    """Paths of the fields ``data`` leaves out (recursively through nested models): a full
+    replacement (PUT) must state every field whose default is not null."""
+    if not isinstance(data, dict):
+        return []
+    out: list[str] = []
+    for name, info in model.model_fields.items():
+        where = f"{path}{name}"
+        if name not in data:
+            if info.default is not None or info.default_factory is not None:
+                out.append(where)
+            continue
+        annotation = info.annotation
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+            out += missing_fields(annotation, data[name], f"{where}.")
+    return out
 
 
 class PatientCreate(_Strict):
@@ -149,8 +219,23 @@ class PatientCreate(_Strict):
 
 
 class ProfileUpdate(_Strict):
+    """A whole new profile version (PUT): every field must be given; use PATCH to change some."""
+
     profile: ProfileData
     comment: str = Field(default="", max_length=500)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _complete(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            missing = missing_fields(ProfileData, data.get("profile"))
+            if missing:
+                raise ValueError(
+                    "a PUT replaces the whole profile, so every field is needed; missing: "
+                    + ", ".join(missing)
+                    + " (send only the changes with PATCH, application/merge-patch+json)"
+                )
+        return data
 
 
 class PatientOut(BaseModel):
@@ -246,23 +331,46 @@ class ProfileExport(_Strict):
     """A whole profile as one portable JSON document, datasets embedded."""
 
     format: Literal["kneebrace-profile"] = "kneebrace-profile"
-    format_version: Literal[1] = 1
+    format_version: Literal[1] = Field(
+        default=1, description="the export wrapper's format; the profile has its own"
+    )
     code: PatientCode
     exported_at: datetime | None = None
     version: int | None = Field(default=None, ge=1)
     profile: ProfileData
     files: dict[Sha256, ExportedFile] = Field(default_factory=dict)
 
+    @field_validator("profile", mode="before")
+    @classmethod
+    def _current_format(cls, value: Any) -> Any:
+        """Exports of kneebrace 0.1 hold version-1 profiles: read them as version 2."""
+        return upgrade_profile(value) if isinstance(value, dict) else value
+
 
 class SimulationRequest(_Strict):
+    """A run of the patient's current profile; left at its defaults it is the run
+    ``kneebrace simulate --profile <export>`` makes (gait flexion, 12 s)."""
+
     background: bool = Field(default=False, description="run as a background job (202 + job id)")
     flexion_deg: float | None = Field(
         default=None,
-        ge=0.0,
+        ge=FLEXION_MIN_DEG,
         le=FLEXION_MAX_DEG,
-        description="discrete flexion (Sec. 5.2); None = gait",
+        description="fixed flexion in deg (the thesis's discrete runs, Sec. 5.2); null = the "
+        "gait's own flexion",
     )
-    duration_s: float = Field(default=12.0, gt=0.0, le=120.0, description="simulated time in s")
+    duration_s: float = Field(
+        default=DEFAULT_DURATION_S, gt=0.0, le=120.0, description="simulated time in s"
+    )
+
+
+class SimulationOut(BaseModel):
+    """A finished run: the summary (what determined it and what came out), the time series
+    (decimated evenly to at most 2000 points per column) and the supervisor's log."""
+
+    summary: RunSummary
+    series: dict[str, list[float | int | None]]
+    fault_log: list[dict[str, Any]]
 
 
 class SimulationJobOut(BaseModel):
@@ -271,7 +379,7 @@ class SimulationJobOut(BaseModel):
     patient_code: str
     profile_version: int
     error: str = ""
-    result: dict[str, Any] | None = None
+    result: SimulationOut | None = None
 
 
 class AuditOut(BaseModel):

@@ -40,6 +40,7 @@ __all__ = [
     "BODY_WEIGHT",
     "BraceSettings",
     "ControllerKind",
+    "field_docs",
     "CONTROLLER_KINDS",
     "NumberSpec",
     "SOFT_LIMIT_RANGES",
@@ -98,7 +99,7 @@ class NumberSpec:
 
 
 def _number(default: float, spec: NumberSpec) -> Any:
-    return field(default=default, metadata={"spec": spec})
+    return field(default=default, metadata={"spec": spec, "doc": spec.doc})
 
 
 #: The patient's body weight, kg (a field of :class:`kneebrace.patient.Patient`).
@@ -188,8 +189,13 @@ class BraceSettings:
     :class:`NumberSpec` (see :func:`number_specs`); ``soft_limits`` is the supervisor's table.
     """
 
-    controller: ControllerKind = "thesis"
-    """Controller: ``"thesis"`` = inverse plant + Arimoto ILC + saturation handler (Ch. 4)."""
+    controller: ControllerKind = field(
+        default="thesis",
+        metadata={
+            "doc": "Controller: 'thesis' = inverse plant + Arimoto ILC + saturation handler "
+            "(thesis Ch. 4)."
+        },
+    )
     priority_r: float = _number(
         1.0,
         NumberSpec(
@@ -228,11 +234,21 @@ class BraceSettings:
             cli_flag="--gamma-ie",
         ),
     )
-    inverse_plant: bool = True
-    """Inverse-plant loop under the ILC (thesis Sec. 4.4.1) on or off ("ILC only", Sec. 5.2)."""
-    anti_windup: bool = True
-    """Bound the learned ILC signal to what the PAMs can deliver (AP [0, f_max], IE [-f_max,
-    f_max]); off is the thesis's unbounded ILC, which winds up under a persistent error (Ch. 7)."""
+    inverse_plant: bool = field(
+        default=True,
+        metadata={
+            "doc": "Inverse-plant loop under the ILC (thesis Sec. 4.4.1) on, or off ('ILC only', "
+            "Sec. 5.2)."
+        },
+    )
+    anti_windup: bool = field(
+        default=True,
+        metadata={
+            "doc": "Bound the learned ILC signal to what the PAMs can deliver (AP [0, f_max], IE "
+            "[-f_max, f_max]); off is the thesis's unbounded ILC, which winds up under a "
+            "persistent error (Ch. 7)."
+        },
+    )
     slew_rate_n_per_s: float = _number(
         16.0 * PAM_MAX_FORCE_N,
         NumberSpec(
@@ -259,8 +275,13 @@ class BraceSettings:
             cli_flag="--f-max",
         ),
     )
-    soft_limits: SoftLimits | None = None
-    """Clinician soft limits (thesis Sec. 2.4.2) applied by the safety supervisor, or None."""
+    soft_limits: SoftLimits | None = field(
+        default=None,
+        metadata={
+            "doc": "Clinician soft limits (thesis Sec. 2.4.2): largest anterior shift and internal "
+            "rotation per flexion angle, applied by the safety supervisor."
+        },
+    )
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLER_KINDS:
@@ -312,7 +333,14 @@ def number_specs() -> dict[str, NumberSpec]:
     >>> list(number_specs())
     ['priority_r', 'gamma_ap_n_per_mm', 'gamma_ie_n_per_deg', 'slew_rate_n_per_s', 'f_max_n']
     """
-    return {f.name: f.metadata["spec"] for f in dataclasses.fields(BraceSettings) if f.metadata}
+    return {
+        f.name: f.metadata["spec"] for f in dataclasses.fields(BraceSettings) if "spec" in f.metadata
+    }
+
+
+def field_docs() -> dict[str, str]:
+    """Field name -> one-sentence description of every :class:`BraceSettings` field."""
+    return {f.name: f.metadata["doc"] for f in dataclasses.fields(BraceSettings)}
 
 
 #: Ranges of the soft-limit columns, re-exported for schema builders (stated in kneebrace.safety).

@@ -200,7 +200,7 @@ class SessionLoop:
         session = self.session
         n = 0
         if not session.paused:
-            rate = session.engine.sample_rate_hz
+            rate = session.run.sample_rate_hz
             self._owed_samples += session.speed * rate * self.period_s
             owed = int(self._owed_samples)
             self._owed_samples -= owed

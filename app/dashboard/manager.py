@@ -16,15 +16,16 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import datetime
 from typing import Any, Protocol
 
 import viser
 
-from app.dashboard.engine import KneeSide
 from app.dashboard.loop import LoopScheduler, SessionLoop
-from app.dashboard.session import DashboardSession, PatientContext
-from app.dashboard.view import DashboardView
-from kneebrace.safety import SoftLimits
+from app.dashboard.session import DashboardSession, PatientContext, SessionRefused
+from app.dashboard.view import DashboardView, show_refusal
+from app.schemas import ProfileData
+from app.services import datasets as ds
 
 log = logging.getLogger("kneebrace.dashboard")
 
@@ -49,9 +50,28 @@ class PatientSource(Protocol):
 
     def get_profile(self, principal: Any, patient_code: str) -> dict[str, Any]: ...
 
-    def save_settings(
-        self, principal: Any, patient_code: str, settings: dict[str, Any], if_match: str
-    ) -> str: ...
+    def stored_files(self, principal: Any, shas: list[str]) -> ds.StoredFiles: ...
+
+    def store_file(
+        self,
+        principal: Any,
+        patient_code: str,
+        *,
+        kind: str,
+        content: bytes,
+        file_name: str,
+        check: Callable[[bytes, str], object],
+    ) -> tuple[str, datetime]: ...
+
+    def save_if_changed(
+        self,
+        principal: Any,
+        patient_code: str,
+        profile: ProfileData,
+        if_match: str | None,
+        *,
+        comment: str,
+    ) -> tuple[dict[str, Any], list[dict[str, Any]]]: ...
 
 
 def principal_key(principal: PrincipalLike) -> str:
@@ -64,7 +84,7 @@ def principal_key(principal: PrincipalLike) -> str:
 
 @dataclass
 class _Entry:
-    session: DashboardSession
+    session: DashboardSession | None
     principal: Any
     view: DashboardView | None = None
     loop: SessionLoop | None = None
@@ -73,44 +93,35 @@ class _Entry:
     view_patients: tuple[str, ...] = ()
 
 
-#: Profile key <-> session setting name (the profile schema calls r plain ``r``).
-_PROFILE_NAMES = {"r": "priority_r"}
+class _TabStore:
+    """A tab's :class:`~app.dashboard.session.SessionStore`: the profile service, bound to the
+    tab's clinician and patient (the service checks the clinician's rights on every call)."""
 
+    def __init__(self, source: PatientSource, entry: _Entry, code: str) -> None:
+        self.source, self.entry, self.code = source, entry, code
 
-def patient_from_profile(code: str, profile: dict[str, Any]) -> PatientContext:
-    """A :class:`PatientContext` from a profile document (``app.schemas.ProfileData``): knee
-    side, body weight, controller settings and the soft-limit table as
-    :class:`kneebrace.safety.SoftLimits` (refused tables run without soft limits, logged)."""
-    data = profile.get("profile", profile)
-    controller = dict(data.get("controller") or {})
-    settings = {str(_PROFILE_NAMES.get(k, k)): v for k, v in controller.items()}
-    settings = {k: v for k, v in settings.items() if not isinstance(v, list | dict)}
-    weight = float(data.get("body_weight_kg") or PatientContext().body_weight_kg)
-    side: KneeSide = "left" if data.get("knee_side") == "left" else "right"
-    rows = tuple(dict(r) for r in controller.get("soft_limits") or [] if isinstance(r, dict))
-    soft: SoftLimits | None = None
-    if rows:
-        try:
-            soft = SoftLimits.from_points(
-                [
-                    (
-                        float(r["flexion_deg"]),
-                        r.get("max_anterior_ap_mm"),
-                        r.get("max_internal_ie_deg"),
-                    )
-                    for r in rows
-                ]
-            )
-        except (KeyError, TypeError, ValueError):
-            log.exception("patient %s: soft-limit table refused", code)
-    return PatientContext(
-        patient_code=code,
-        body_weight_kg=weight,
-        settings=settings,
-        knee_side=side,
-        soft_limits=soft,
-        soft_limit_rows=rows,
-    )
+    def store_upload(
+        self, kind: str, content: bytes, file_name: str, check: Callable[[bytes, str], object]
+    ) -> tuple[str, datetime]:
+        return self.source.store_file(
+            self.entry.principal,
+            self.code,
+            kind=kind,
+            content=content,
+            file_name=file_name,
+            check=check,
+        )
+
+    def save(self, profile: ProfileData) -> list[dict[str, Any]]:
+        out, changes = self.source.save_if_changed(
+            self.entry.principal,
+            self.code,
+            profile,
+            self.entry.etag,
+            comment="saved from the dashboard",
+        )
+        self.entry.etag = str(out["etag"])
+        return changes
 
 
 class DashboardManager:
@@ -175,19 +186,20 @@ class DashboardManager:
     def _patient_for(
         self, principal: Any, code: str | None = None
     ) -> tuple[PatientContext, str | None, list[str]]:
+        """The patient a tab of ``principal`` runs: ``code`` if it is one of the clinic's
+        patients, else the first; the built-in demo when there is no store or no patient."""
         source = self._patients()
         if source is None:
             return PatientContext(), None, ["DEMO"]
-        try:
-            codes = [p["code"] for p in source.list_patients(principal)]
-        except Exception:  # the store is down: the demo patient still works
-            log.exception("listing patients failed")
-            return PatientContext(), None, ["DEMO"]
+        codes = [p["code"] for p in source.list_patients(principal)]
         if not codes:
             return PatientContext(), None, ["DEMO"]
         chosen = str(code if code in codes else codes[0])
-        profile = source.get_profile(principal, chosen)
-        return patient_from_profile(chosen, profile), profile.get("etag"), codes
+        stored = source.get_profile(principal, chosen)
+        profile = ProfileData.model_validate(stored["profile"])
+        files = source.stored_files(principal, list(ds.referenced_files(profile)))
+        context = PatientContext(patient_code=chosen, profile=profile, files=files, stored=True)
+        return context, stored.get("etag"), codes
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         with self._lock:
@@ -197,19 +209,35 @@ class DashboardManager:
         self._start(client, principal, None)
 
     def _start(self, client: viser.ClientHandle, principal: Any, code: str | None) -> None:
-        patient, etag, codes = self._patient_for(principal, code)
-        session = DashboardSession(patient, owner=principal_key(principal))
-        entry = _Entry(session=session, principal=principal, etag=etag, view_patients=tuple(codes))
+        context, etag, codes = self._patient_for(principal, code)
+        entry = _Entry(session=None, principal=principal, etag=etag, view_patients=tuple(codes))
+        source = self._patients()
+        store = (
+            _TabStore(source, entry, context.patient_code)
+            if source is not None and context.stored
+            else None
+        )
         with self._lock:
             old = self._entries.get(client.client_id)
         if old is not None and old.loop is not None:
             old.loop.stop()  # before the reset: the old view must not draw on removed handles
         client.scene.reset()
         client.gui.reset()
+        try:
+            session = DashboardSession(context, owner=principal_key(principal), store=store)
+        except SessionRefused as refused:
+            log.warning("dashboard: %s", refused)
+            show_refusal(
+                client, refused, codes, context.patient_code, lambda c: self._switch(client, c)
+            )
+            with self._lock:
+                self._entries[client.client_id] = entry
+            return
+        entry.session = session
         entry.view = DashboardView(
             client,
             session,
-            on_save=lambda s: self._save(entry),
+            on_save=lambda s: s.save(),
             patients=codes,
             on_patient=lambda c: self._switch(client, c),
         )
@@ -224,7 +252,7 @@ class DashboardManager:
     def _switch(self, client: viser.ClientHandle, code: str) -> None:
         with self._lock:
             entry = self._entries.get(client.client_id)
-        if entry is None or entry.session.patient.patient_code == code:
+        if entry is None or (entry.session is not None and entry.session.patient_code == code):
             return
         if code not in entry.view_patients:
             return  # not a patient of this tab's list (the browser is not trusted)
@@ -237,41 +265,23 @@ class DashboardManager:
         if entry is not None and entry.loop is not None:
             entry.loop.stop()
 
-    def _save(self, entry: _Entry) -> str:
-        source = self._patients()
-        code = entry.session.patient.patient_code
-        if source is None or code == "DEMO" and entry.etag is None:
-            return "Saving needs a stored patient (the demo runs without a profile store)."
-        settings = entry.session.profile_settings()
-        payload = {
-            "r": settings["priority_r"],
-            "gamma_ap": settings["gamma_ap"],
-            "gamma_ie": settings["gamma_ie"],
-            "inverse_plant": settings["inverse_plant"],
-            "f_max_n": settings["f_max_n"],
-            "slew_rate_n_per_s": settings["slew_rate_n_per_s"],
-            # save_settings replaces the whole controller block: keep the clinician's table
-            "soft_limits": list(entry.session.patient.soft_limit_rows),
-        }
-        try:
-            entry.etag = source.save_settings(entry.principal, code, payload, entry.etag or "")
-        except Exception as error:  # shown to the clinician; the session keeps running
-            entry.session.record_error("save_failed", str(error))
-            return f"Not saved: {error}"
-        return f"Saved to **{code}**."
-
     # --------------------------------------------------------------------- REST
     def _visible(self, principal: Any) -> list[tuple[int, _Entry]]:
         """The caller's own tabs (same clinic and user); nobody else's patient or settings."""
         key = principal_key(principal)
         with self._lock:
-            return [(cid, e) for cid, e in self._entries.items() if e.session.owner == key]
+            return [
+                (cid, e)
+                for cid, e in self._entries.items()
+                if e.session is not None and e.session.owner == key
+            ]
 
     def sessions_for(self, principal: Any) -> list[dict[str, Any]]:
         """The caller's live sessions (one per tab): time, cycle, latest recovery, forces,
         settings, loop statistics."""
         out = []
         for cid, entry in self._visible(principal):
+            assert entry.session is not None
             state = entry.session.state_dict()
             state["session_id"] = str(cid)
             state["owner"] = entry.session.owner

@@ -1,8 +1,15 @@
-"""One clinician's dashboard session: settings, the live closed loop, history and handlers.
+"""One clinician's dashboard tab: a :class:`kneebrace.live.LiveRun` of a stored patient.
+
+The tab runs what the patient's profile says: the stored knees and gait (built into a
+:class:`kneebrace.patient.Patient` by :func:`app.services.datasets.patient_for`, the function
+REST simulations use too) and the stored settings, through the engine's one loop. Nothing here
+controls, learns or validates data by itself: every value from a browser is clamped to its range
+in :mod:`kneebrace.settings` and applied through the engine; uploads go through the profile
+service's checks and storage (:class:`SessionStore`); "Save to profile" writes exactly the
+changes the tab made, or nothing.
 
 Nothing here knows about websockets or viser: the GUI (``app.dashboard.view``) and the tests call
-the same methods. Every value from a browser passes through :meth:`DashboardSession.set_value`,
-which clamps it to the documented range before it reaches the science.
+the same methods.
 """
 
 from __future__ import annotations
@@ -13,58 +20,49 @@ import json
 import threading
 import zipfile
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from datetime import datetime
+from typing import Any, Literal, Protocol
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
-from app.dashboard.engine import (
-    SETTING_RANGES,
-    ControlSettings,
-    GaitCycle,
-    KneeSide,
-    LiveEngine,
-    StepBatch,
-    normative_cycle,
-    uploaded_cycle,
+from app.schemas import (
+    DefaultGait,
+    ProfileData,
+    SettingsModel,
+    UploadedFile,
+    UploadedGait,
 )
-from kneebrace.conventions import DEFAULT_BODY_WEIGHT_KG
-from kneebrace.datasets import LaxityData, load_default_laxity, read_laxity_csv
+from app.services import datasets as ds
+from app.services.errors import InvalidData, ServiceError
 from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
-from kneebrace.gait import normative_max_body_weight_kg
-from kneebrace.safety import SoftLimits
+from kneebrace.gait import NORMATIVE_GAIT_NAME
+from kneebrace.gait_import import FlexionSign, gait_format
+from kneebrace.live import LiveRun, StepBatch
+from kneebrace.patient import InputFile, Patient, sha256_hex
+from kneebrace.plots import plot_forces, plot_motion, plot_recovery_per_cycle
+from kneebrace.settings import BODY_WEIGHT, NumberSpec, number_specs
 
 Array = npt.NDArray[np.float64]
 
-
-@dataclass(frozen=True)
-class SliderSpec:
-    """A numeric setting the browser may change: label, range, step and unit."""
-
-    label: str
-    low: float
-    high: float
-    step: float
-    unit: str
-
-
-#: Every numeric setting, in GUI order. The range is the one the server enforces.
-SLIDERS: dict[str, SliderSpec] = {
-    "priority_r": SliderSpec("AP-IE priority r", 0.0, 1.0, 0.05, ""),
-    "gamma_ap": SliderSpec("gamma AP", 0.0, 20.0, 0.1, "N/mm"),
-    "gamma_ie": SliderSpec("gamma IE", 0.0, 20.0, 0.1, "N/deg"),
-    "slew_rate_n_per_s": SliderSpec("PAM slew rate", 80.0, 5120.0, 10.0, "N/s"),
-    "f_max_n": SliderSpec("max PAM force", 1.0, 80.0, 1.0, "N"),
-    "body_weight_kg": SliderSpec("body weight", 30.0, 200.0, 0.5, "kg"),
-    "speed": SliderSpec("speed", 0.1, 10.0, 0.1, "x real time"),
-    "magnification": SliderSpec("magnification", 1.0, 20.0, 0.5, "x"),
+#: Display-only settings of a tab (not saved to the profile).
+DISPLAY_SETTINGS: dict[str, NumberSpec] = {
+    "speed": NumberSpec("speed", "x real time", 0.1, 10.0, 0.1, "Simulated time per second.", ""),
+    "magnification": NumberSpec(
+        "motion shown", "x", 1.0, 20.0, 0.5, "Knee motion drawn this many times larger.", ""
+    ),
 }
-assert all(SLIDERS[k].low == lo and SLIDERS[k].high == hi for k, (lo, hi) in SETTING_RANGES.items())
-
-#: Samples kept for the plots (two gait cycles are shown) and for the exported report.
-HISTORY_SAMPLES = 30_000
+#: Every number a browser may set: the clinician's settings, the body weight, the display.
+NUMBER_SETTINGS: dict[str, NumberSpec] = {
+    **number_specs(),
+    "body_weight_kg": BODY_WEIGHT,
+    **DISPLAY_SETTINGS,
+}
+#: Switches a browser may set.
+SWITCHES = ("inverse_plant", "anti_windup")
+#: Samples of the live plots (decimated for drawing) and largest upload (bytes).
 PLOT_DECIMATION = 10
 MAX_UPLOAD_BYTES = 1_000_000
 
@@ -73,129 +71,116 @@ class SettingRefused(ValueError):
     """A setting the session cannot apply; the message is shown to the clinician."""
 
 
+class SessionRefused(Exception):
+    """The patient's stored data cannot be run; the message says why (shown in the tab)."""
+
+    def __init__(self, message: str, problems: list[DataProblem] | None = None) -> None:
+        super().__init__(message)
+        self.problems = problems or []
+
+
+class SessionStore(Protocol):
+    """What a tab needs of the profile store, bound to its clinician (``app.dashboard.manager``):
+    store a checked upload, and save a new profile version if it differs."""
+
+    def store_upload(
+        self, kind: str, content: bytes, file_name: str, check: Callable[[bytes, str], object]
+    ) -> tuple[str, datetime]: ...
+
+    def save(self, profile: ProfileData) -> list[dict[str, Any]]: ...
+
+
 @dataclass(frozen=True)
 class PatientContext:
-    """The patient a session simulates (from the profile store or the built-in demo).
+    """The stored patient a tab runs: code, current profile version and the files it uses.
 
-    Attributes
-    ----------
-    patient_code:
-        Opaque code of the patient (never a name).
-    body_weight_kg:
-        Body weight, kg (the profile allows 20-300; the dashboard runs 30-200 and within the
-        gait's operating range).
-    settings:
-        Saved controller settings, or the thesis defaults.
-    knee_side:
-        ``"right"`` (default: cadaver C926B_R) or ``"left"``; mirrors the 3D drawing.
-    soft_limits:
-        The profile's soft-limit table as the supervisor's :class:`SoftLimits`, or None.
-    soft_limit_rows:
-        The same table as profile rows (``app.schemas.SoftLimitRow`` dicts), saved back as is.
+    ``files`` maps sha256 to (bytes, upload time) for every upload the profile refers to;
+    ``stored`` is False for the built-in demo of a dashboard without a profile store.
     """
 
     patient_code: str = "DEMO"
-    body_weight_kg: float = DEFAULT_BODY_WEIGHT_KG
-    settings: dict[str, Any] = field(default_factory=dict)
-    knee_side: KneeSide = "right"
-    soft_limits: SoftLimits | None = None
-    soft_limit_rows: tuple[dict[str, Any], ...] = ()
-
-    def __post_init__(self) -> None:
-        if self.knee_side not in ("left", "right"):
-            raise ValueError(f"knee_side must be 'left' or 'right', got {self.knee_side!r}")
-
-
-@dataclass
-class CycleRecovery:
-    """Running MAE sums of one gait cycle for recovery (Eq. 5.1)."""
-
-    cycle: int
-    braced_ap: float = 0.0
-    deficient_ap: float = 0.0
-    braced_ie: float = 0.0
-    deficient_ie: float = 0.0
-    samples: int = 0
-
-    def add(self, batch: StepBatch, mask: npt.NDArray[np.bool_]) -> None:
-        self.braced_ap += float(np.abs(batch.braced_ap_mm[mask] - batch.intact_ap_mm[mask]).sum())
-        self.deficient_ap += float(
-            np.abs(batch.deficient_ap_mm[mask] - batch.intact_ap_mm[mask]).sum()
-        )
-        self.braced_ie += float(np.abs(batch.braced_ie_deg[mask] - batch.intact_ie_deg[mask]).sum())
-        self.deficient_ie += float(
-            np.abs(batch.deficient_ie_deg[mask] - batch.intact_ie_deg[mask]).sum()
-        )
-        self.samples += int(mask.sum())
-
-    def recovery_pct(self) -> tuple[float, float]:
-        """Recovery (Eq. 5.1) of AP and IE motion, %; NaN where the deficient knee already
-        moves like the intact one (no excess laxity to recover)."""
-
-        def pct(braced: float, deficient: float) -> float:
-            return 100.0 - 100.0 * braced / deficient if deficient > 1e-12 else float("nan")
-
-        return pct(self.braced_ap, self.deficient_ap), pct(self.braced_ie, self.deficient_ie)
+    profile: ProfileData = field(default_factory=ProfileData)
+    files: ds.StoredFiles = field(default_factory=dict)
+    stored: bool = False
 
 
 class DashboardSession:
-    """Settings + live engine + history of one browser tab."""
+    """Settings + live run + messages of one browser tab.
 
-    def __init__(self, patient: PatientContext, *, owner: str = "") -> None:
-        self.patient = patient
+    Raises
+    ------
+    SessionRefused
+        If the stored profile cannot be run (a file that no longer fits, loads out of range).
+    """
+
+    def __init__(
+        self, context: PatientContext, *, owner: str = "", store: SessionStore | None = None
+    ) -> None:
+        self.context = context
         self.owner = owner
+        self.store = store
         self._lock = threading.RLock()
         self.messages: deque[str] = deque(maxlen=20)
         #: The session's own errors (refused settings, failed saves, a stopped loop), shown
         #: with the supervisor's fault log.
         self.errors: deque[dict[str, Any]] = deque(maxlen=200)
-        self._archived_log: list[dict[str, Any]] = []
-        saved = {k: v for k, v in patient.settings.items() if k in SLIDERS or k == "inverse_plant"}
-        weight = float(np.clip(patient.body_weight_kg, *SETTING_RANGES["body_weight_kg"]))
-        limit = normative_max_body_weight_kg()
-        if weight > limit:
-            self._error(
-                "body_weight_refused",
-                f"profile body weight {patient.body_weight_kg:g} kg: the normative gait loads "
-                f"fit up to {limit:.1f} kg (thesis Sec. 3.7); running at {limit:.1f} kg",
-            )
-            weight = float(np.floor(limit * 10.0) / 10.0)
-        self.control = ControlSettings(body_weight_kg=weight)
         self.speed = 1.0
         self.magnification = 5.0
         self.paused = False
-        self.deficient_ap: pd.DataFrame | None = None
-        self.deficient_ie: pd.DataFrame | None = None
-        self.laxity_files = {"ap": "acl_deficient_ap.csv", "ie": "acl_deficient_ie.csv"}
-        self.uploaded_gait: GaitCycle | None = None
-        self.engine = LiveEngine(
-            self.control, knee_side=patient.knee_side, soft_limits=patient.soft_limits
-        )
-        for name, value in saved.items():
-            try:
-                self.set_value(name, value)
-            except ValueError as error:
-                self._error("setting_refused", f"saved {name}: {error}")
-        self._clear_history()
+        profile = context.profile
+        self._laxity_refs = {
+            f"{knee}_{dof}": getattr(getattr(profile.laxity, knee), dof)
+            for knee in ("intact", "deficient")
+            for dof in ("ap", "ie")
+        }
+        self._gait_ref: DefaultGait | UploadedGait = profile.gait
+        self._last_upload: tuple[Patient, UploadedGait] | None = None
+        try:
+            patient = ds.patient_for(context.patient_code, profile, context.files)
+            self.run = LiveRun(patient, profile.settings.to_engine())
+        except InvalidData as error:
+            raise SessionRefused(
+                f"{context.patient_code}: the stored data cannot be used: {error.message}",
+                error.problems,
+            ) from None
+        except (KneebraceDataError, OperatingRangeError, ValueError) as error:
+            problems = error.problems if isinstance(error, KneebraceDataError) else []
+            raise SessionRefused(
+                f"{context.patient_code}: the stored profile cannot run: {error}", problems
+            ) from None
+        if isinstance(profile.gait, UploadedGait):
+            self._last_upload = (patient, profile.gait)
+
+    @property
+    def patient(self) -> Patient:
+        return self.run.patient
+
+    @property
+    def patient_code(self) -> str:
+        return self.context.patient_code
 
     @property
     def gait(self) -> str:
-        return self.engine.gait.name
+        """Name of the gait being run."""
+        return self.run.cycle_data.name
 
-    # ----------------------------------------------------------------- settings
+    @property
+    def latest(self) -> StepBatch | None:
+        return self.run.latest
+
+    # ---------------------------------------------------------------- settings
     def set_value(self, name: str, raw: object) -> float | bool:
-        """Validate and clamp one setting from the browser and apply it at the next sample.
+        """Validate and clamp one value from the browser and apply it at the next sample.
 
         Returns the value actually applied (the GUI writes it back to its control). A value
-        that cannot be applied raises :class:`SettingRefused` (a ValueError) and changes nothing.
+        that cannot be applied raises :class:`SettingRefused` (a ValueError); nothing changes.
         """
-        if name == "inverse_plant":
+        if name in SWITCHES:
             if not isinstance(raw, bool):
-                raise ValueError("inverse_plant must be true or false")
-            with self._lock:
-                self._configure(inverse_plant=raw)
+                raise ValueError(f"{name} must be true or false")
+            self._apply_settings(**{name: raw})
             return raw
-        spec = SLIDERS.get(name)
+        spec = NUMBER_SETTINGS.get(name)
         if spec is None:
             raise KeyError(f"unknown setting {name!r}")
         if isinstance(raw, bool) or not isinstance(raw, int | float):
@@ -203,42 +188,41 @@ class DashboardSession:
         value = float(raw)
         if not np.isfinite(value):
             raise ValueError(f"{name} must be finite")
-        value = float(np.clip(value, spec.low, spec.high))
+        value = spec.clamp(value)
         with self._lock:
-            if name == "speed":
-                self.speed = value
-            elif name == "magnification":
-                self.magnification = value
+            if name in DISPLAY_SETTINGS:
+                setattr(self, name, value)
+            elif name == "body_weight_kg":
+                self._change_patient(self.patient.replace(body_weight_kg=value), name)
             else:
-                self._configure(**{name: value})
+                self._apply_settings(**{name: value})
         return value
 
-    def _configure(self, **changes: float | bool) -> None:
-        new = dataclasses.replace(self.control, **changes)  # type: ignore[arg-type]
-        try:
-            self.engine.configure(new)
-        except (OperatingRangeError, KneebraceDataError) as error:
-            detail = logged = str(error)
-            if "body_weight_kg" in changes:
-                detail = (
-                    f"body weight {changes['body_weight_kg']:g} kg refused (still "
-                    f"{self.control.body_weight_kg:g} kg): the gait loads would leave the "
-                    f"model's operating range (thesis Sec. 3.7). The normative gait's loads fit "
-                    f"up to {normative_max_body_weight_kg():.1f} kg."
-                )
-                logged = f"{detail} ({error})"
-            self._error("setting_refused", logged)
-            raise SettingRefused(detail) from None
-        self.control = new
-
-    def settings_dict(self) -> dict[str, float | bool]:
+    def _apply_settings(self, **changes: float | bool) -> None:
         with self._lock:
-            out: dict[str, float | bool] = dataclasses.asdict(self.control)
+            try:
+                self.run.apply_settings(self.run.settings.replace(**changes))
+            except ValueError as error:
+                self._error("setting_refused", str(error))
+                raise SettingRefused(str(error)) from None
+
+    def _change_patient(self, patient: Patient, what: str) -> None:
+        try:
+            self.run.set_patient(patient)
+        except (OperatingRangeError, KneebraceDataError, ValueError) as error:
+            self._error("setting_refused", f"{what}: {error}")
+            raise SettingRefused(str(error)) from None
+
+    def settings_dict(self) -> dict[str, Any]:
+        """Every value the GUI shows: the clinician's settings, body weight, display settings."""
+        with self._lock:
+            out: dict[str, Any] = self.run.settings.to_dict()
+            out["body_weight_kg"] = self.patient.body_weight_kg
             out["speed"] = self.speed
             out["magnification"] = self.magnification
             return out
 
-    # ---------------------------------------------------------------- lifecycle
+    # --------------------------------------------------------------- lifecycle
     def pause(self) -> None:
         self.paused = True
 
@@ -252,155 +236,117 @@ class DashboardSession:
         behind the clinician's back; :meth:`reset_fault` first.
         """
         with self._lock:
-            if self.engine.supervisor.fault is not None:
+            if self.run.loop.supervisor.fault is not None:
                 self.messages.append("reset refused: clear the safety fault first")
                 return False
-            self._archived_log.extend(self._supervisor_log())
-            self.engine.reset()
-            self._clear_history()
+            self.run.reset()
             self.messages.append("simulation reset")
             return True
 
     def reset_learning(self) -> None:
-        """Forget the learned ILC signal; time and settings continue."""
-        with self._lock:
-            self.engine.reset_learning()
-            self.messages.append("learning reset")
+        """Forget the learned signal; time and settings continue."""
+        self.run.reset_learning()
+        self.messages.append("learning reset")
 
     def reset_fault(self) -> bool:
-        """The clinician's fault reset (``SafetySupervisor.reset``); True if the fault cleared
-        (it clears only when the last sample's inputs were valid, ``docs/safety.md``)."""
-        with self._lock:
-            cleared = self.engine.reset_fault()
-            self.messages.append("fault cleared" if cleared else "fault not cleared")
-            return cleared
+        """The clinician's fault reset (``SafetySupervisor.reset``); True if it cleared."""
+        cleared = self.run.reset_fault()
+        self.messages.append("fault cleared" if cleared else "fault not cleared")
+        return cleared
 
-    def _clear_history(self) -> None:
-        self._history: deque[StepBatch] = deque()
-        self._history_samples = 0
-        self.latest: StepBatch | None = None
-        self.cycles: list[CycleRecovery] = []
-
-    # ------------------------------------------------------------------- safety
+    # ------------------------------------------------------------------ safety
     def _error(self, kind: str, detail: str) -> None:
-        engine = getattr(self, "engine", None)
-        time_s = engine.sample_index * engine.dt_s if engine is not None else 0.0
-        self.errors.append({"time_s": time_s, "kind": kind, "severity": "error", "detail": detail})
+        self.errors.append(
+            {"time_s": self.run.time_s, "kind": kind, "severity": "error", "detail": detail}
+        )
 
     def record_error(self, kind: str, detail: str) -> None:
         """Log an error of the dashboard around the session (failed save, stopped loop)."""
         with self._lock:
             self._error(kind, detail)
 
-    def _supervisor_log(self) -> list[dict[str, Any]]:
-        return [dict(e, source="supervisor") for e in self.engine.supervisor.fault_log()]
-
     def fault_log(self) -> list[dict[str, Any]]:
-        """The supervisor's log (``SafetySupervisor.fault_log``, earlier runs of this session
-        first) followed by the session's own errors; JSON-safe dicts."""
-        with self._lock:
-            own = [dict(e, source="session") for e in self.errors]
-            return [*self._archived_log, *self._supervisor_log(), *own]
+        """The supervisor's log (earlier runs of this session first) followed by the session's
+        own errors; JSON-safe dicts."""
+        own = [dict(e, source="session") for e in self.errors]
+        return [*(dict(e, source="supervisor") for e in self.run.fault_log()), *own]
 
-    # ------------------------------------------------------------------ stepping
+    # ---------------------------------------------------------------- stepping
     def advance(self, n_samples: int) -> StepBatch:
-        """Step plant and controller ``n_samples`` samples (1 ms each) with the current settings."""
-        with self._lock:
-            return self._advance(n_samples)
+        """Step the loop ``n_samples`` samples (1 ms each) with the current settings."""
+        return self.run.step(n_samples)
 
     def try_advance(self, n_samples: int) -> StepBatch | None:
-        """:meth:`advance`, or None at once if another thread holds the session (an upload
-        being refitted): the loop skips the tab for one round instead of waiting."""
-        if not self._lock.acquire(blocking=False):
-            return None
-        try:
-            return self._advance(n_samples)
-        finally:
-            self._lock.release()
+        """:meth:`advance`, or None at once if a change is being applied."""
+        return self.run.try_step(n_samples)
 
-    def _advance(self, n_samples: int) -> StepBatch:
-        """Step and book-keep (history, recovery sums); the caller holds the lock."""
-        batch = self.engine.step(n_samples)
-        self.latest = batch
-        self._history.append(batch)
-        self._history_samples += len(batch)
-        while self._history_samples - len(self._history[0]) >= HISTORY_SAMPLES:
-            self._history_samples -= len(self._history.popleft())
-        for cycle in np.unique(batch.cycle):
-            if not self.cycles or self.cycles[-1].cycle != cycle:
-                self.cycles.append(CycleRecovery(int(cycle)))
-            self.cycles[-1].add(batch, batch.cycle == cycle)
-        return batch
-
-    def history(self, *, last_samples: int | None = None) -> dict[str, Array]:
-        """Concatenated recent samples (all kept, or only the last ``last_samples``)."""
-        with self._lock:
-            batches: list[StepBatch] = []
-            count = 0
-            for batch in reversed(self._history):
-                if last_samples is not None and count >= last_samples:
-                    break
-                batches.append(batch)
-                count += len(batch)
-        batches.reverse()
-        if not batches:
-            return {f.name: np.zeros(0) for f in dataclasses.fields(StepBatch)}
-        out = {
-            f.name: np.concatenate([getattr(b, f.name) for b in batches])
-            for f in dataclasses.fields(StepBatch)
-        }
-        if last_samples is not None:
-            out = {k: v[-last_samples:] for k, v in out.items()}
-        return out
-
-    def recovery_table(self) -> list[dict[str, float | int]]:
-        """Recovery per completed gait cycle (Eq. 5.1), oldest first."""
-        with self._lock:
-            done = self.cycles[:-1]
-        rows: list[dict[str, float | int]] = []
-        for c in done:
-            ap, ie = c.recovery_pct()
-            rows.append({"cycle": c.cycle, "ap_recovery_pct": ap, "ie_recovery_pct": ie})
-        return rows
+    def recovery_table(self) -> list[dict[str, float | int | None]]:
+        """Recovery per completed gait cycle (Eq. 5.1), oldest first (the last 1000)."""
+        return [
+            {
+                "cycle": c.cycle,
+                "ap_recovery_pct": c.recovery_ap_pct,
+                "ie_recovery_pct": c.recovery_ie_pct,
+            }
+            for c in self.run.completed_cycles()
+        ]
 
     def plot_data(self) -> dict[str, tuple[Array, ...]]:
         """uPlot data tuples (x first) for the four live plots."""
-        samples = 2 * self.engine.cycle_samples
-        h = self.history(last_samples=samples)
+        h = self.run.history(last_samples=2 * self.run.cycle_data.stride_samples)
         d = slice(None, None, PLOT_DECIMATION)
         t = h["time_s"][d]
-        rec = self.recovery_table()[-30:]
-        cycles = np.array([r["cycle"] for r in rec], dtype=float)
+        rec = self.run.completed_cycles()[-30:]
+
+        def values(v: list[float | None]) -> Array:
+            return np.array([np.nan if x is None else x for x in v], dtype=float)
+
         return {
             "ap": (t, h["intact_ap_mm"][d], h["deficient_ap_mm"][d], h["braced_ap_mm"][d]),
             "ie": (t, h["intact_ie_deg"][d], h["deficient_ie_deg"][d], h["braced_ie_deg"][d]),
             "pam": (t, h["f_medial_n"][d], h["f_lateral_n"][d]),
             "recovery": (
-                cycles,
-                np.array([r["ap_recovery_pct"] for r in rec], dtype=float),
-                np.array([r["ie_recovery_pct"] for r in rec], dtype=float),
+                np.array([c.cycle for c in rec], dtype=float),
+                values([c.recovery_ap_pct for c in rec]),
+                values([c.recovery_ie_pct for c in rec]),
             ),
+        }
+
+    def sources(self) -> dict[str, dict[str, Any]]:
+        """What the tab runs on: each input's name, hash, upload time and a line for people."""
+        return {
+            name: {
+                **source.as_dict(),
+                "uploaded_at": source.uploaded_at,
+                "shown_as": source.describe(),
+            }
+            for name, source in self.run.sources().items()
         }
 
     def state_dict(self) -> dict[str, Any]:
         """What the REST layer reports for this session (JSON-ready)."""
         with self._lock:
-            latest = self.latest
-            rec = self.recovery_table()
-            fault = self.engine.supervisor.fault
+            latest = self.run.latest
+            rec = self.run.completed_cycles()
+            fault = self.run.loop.supervisor.fault
             state: dict[str, Any] = {
-                "patient_code": self.patient.patient_code,
+                "patient_code": self.patient_code,
                 "knee_side": self.patient.knee_side,
                 "paused": self.paused,
                 "time_s": float(latest.time_s[-1]) if latest is not None else 0.0,
                 "cycle": int(latest.cycle[-1]) if latest is not None else 0,
                 "settings": self.settings_dict(),
                 "gait": self.gait,
-                "laxity_source": dict(self.laxity_files),
-                "latest_recovery": _finite_or_none(rec[-1]) if rec else None,
+                "sources": self.sources(),
+                "latest_recovery": None
+                if not rec
+                else {
+                    "cycle": rec[-1].cycle,
+                    "ap_recovery_pct": rec[-1].recovery_ap_pct,
+                    "ie_recovery_pct": rec[-1].recovery_ie_pct,
+                },
                 "forces": None,
                 "fault": None if fault is None else fault.as_dict(),
-                "soft_limits": list(self.patient.soft_limit_rows),
             }
             if latest is not None:
                 state["forces"] = {
@@ -409,99 +355,205 @@ class DashboardSession:
                 }
             return state
 
-    # ------------------------------------------------------------------- uploads
+    # ----------------------------------------------------------------- uploads
     def upload_laxity(self, file_name: str, content: bytes) -> list[DataProblem]:
-        """Replace the ACL deficient knee's AP or IE curves with an uploaded CSV.
-
-        The header decides AP (``flexion_deg,ap_force_n,ap_displacement_mm``) or IE
-        (``flexion_deg,ie_torque_nmm,ie_rotation_deg``); checks are ``kneebrace.datasets``'s and
-        the refit is ``kneebrace.model.fit_knee_pair``'s (against the intact knee). Returns the
-        problems found; on any problem nothing changes. The learned ILC signal is kept.
-        """
+        """Use an uploaded laxity CSV for the injured knee's AP or IE curves (the header says
+        which: ``flexion_deg,ap_force_n,ap_displacement_mm`` or ``...ie_torque_nmm,
+        ie_rotation_deg``). Checked and stored by the profile service (the checks REST uploads
+        pass), refitted against the healthy knee; on any problem nothing changes. The learned
+        signal is kept. Saved to the profile with "Save to profile"."""
         problems = _size_problem(file_name, content)
         if problems:
             return problems
         header = content[:200].decode("utf-8-sig", errors="replace").splitlines()[:1]
         dof: Literal["ap", "ie"] = "ie" if header and "ie_torque_nmm" in header[0] else "ap"
+        slot = f"deficient_{dof}"
+
+        def candidate(data: bytes, label: str) -> Patient:
+            return self.patient.replace(**{slot: InputFile(label, data)})
+
+        def check(data: bytes, label: str) -> object:
+            ds.parse_laxity(data, file_name=label, dof=dof)
+            return ds.checked(lambda: candidate(data, label).knee_models, file_name=label)
+
+        stored = self._store(ds.laxity_kind(dof), content, file_name, check)
+        if isinstance(stored, list):
+            return stored
+        sha, uploaded_at, label = stored
+        patient = self.patient.replace(
+            **{slot: InputFile(label, content, uploaded_at=uploaded_at.isoformat())}
+        )
         try:
-            table = read_laxity_csv(content, file_name=file_name, dof=dof)
-            ap = table if dof == "ap" else self.deficient_ap
-            ie = table if dof == "ie" else self.deficient_ie
-            default = load_default_laxity("deficient")
-            data = LaxityData(
-                name=f"uploaded ({file_name})",
-                ap=ap if ap is not None else default.ap,
-                ie=ie if ie is not None else default.ie,
-            )
-            with self._lock:
-                self.engine.set_plant(data)
-        except KneebraceDataError as error:
-            return error.problems
-        except (OperatingRangeError, ValueError, RuntimeError) as error:
-            return [DataProblem(f"cannot fit this knee: {error}", file=file_name)]
-        with self._lock:
-            self.deficient_ap, self.deficient_ie = ap, ie
-            self.laxity_files[dof] = file_name
-            self.messages.append(f"deficient {dof.upper()} laxity from {file_name}")
+            self._change_patient(patient, f"laxity {label}")
+        except SettingRefused as refused:
+            return [DataProblem(str(refused), file=label)]
+        self._laxity_refs[slot] = UploadedFile(sha256=sha, file_name=label)
+        self.messages.append(f"injured knee {dof.upper()} laxity from {label}")
         return []
 
-    def upload_gait(self, file_name: str, content: bytes) -> list[DataProblem]:
-        """Use an uploaded gait cycle CSV (format in ``docs/dashboard.md``)."""
+    def upload_gait(
+        self,
+        file_name: str,
+        content: bytes,
+        *,
+        side: Literal["left", "right"] | None = None,
+        flexion_sign: FlexionSign = "auto",
+    ) -> list[DataProblem]:
+        """Use an uploaded gait file (CSV, or OpenSim .mot/.sto; ``side`` and ``flexion_sign``
+        as in :class:`app.schemas.UploadedGait`), checked and stored like a REST upload."""
         problems = _size_problem(file_name, content)
         if problems:
             return problems
         try:
-            gait = uploaded_cycle(
-                content, file_name=file_name, body_weight_kg=self.control.body_weight_kg
-            )
-            with self._lock:
-                self.engine.set_gait(gait)
+            fmt = gait_format(file_name)
         except KneebraceDataError as error:
             return error.problems
-        except (OperatingRangeError, ValueError) as error:
-            return [DataProblem(str(error), file=file_name)]
-        with self._lock:
-            self.uploaded_gait = gait
-            self.messages.append(f"gait from {file_name}")
+
+        def candidate(data: bytes, label: str, uploaded_at: str | None = None) -> Patient:
+            return self.patient.replace(
+                gait=InputFile(label, data, uploaded_at=uploaded_at),
+                gait_format=fmt,
+                gait_side=side,
+                gait_flexion_sign=flexion_sign,
+            )
+
+        def check(data: bytes, label: str) -> object:
+            ds.decode_text(data, file_name=label)
+            return ds.checked(candidate(data, label).gait_cycle, file_name=label)
+
+        stored = self._store(ds.gait_kind(fmt), content, file_name, check)
+        if isinstance(stored, list):
+            return stored
+        sha, uploaded_at, label = stored
+        patient = candidate(content, label, uploaded_at.isoformat())
+        try:
+            self._change_patient(patient, f"gait {label}")
+        except SettingRefused as refused:
+            return [DataProblem(str(refused), file=label)]
+        ref = UploadedGait(
+            sha256=sha, file_name=label, format=fmt, side=side, flexion_sign=flexion_sign
+        )
+        self._gait_ref = ref
+        self._last_upload = (patient, ref)
+        self.messages.append(f"gait from {label}")
         return []
 
+    def _store(
+        self, kind: str, content: bytes, file_name: str, check: Callable[[bytes, str], object]
+    ) -> tuple[str, datetime, str] | list[DataProblem]:
+        """Check and store an upload; (sha256, upload time, label) or the problems."""
+        label = file_name.replace("\\", "/").rsplit("/", 1)[-1][:120] or "upload"
+        try:
+            if self.store is None:  # the demo without a store: checked, used, not kept
+                check(content, label)
+                return sha256_hex(content), datetime.now().astimezone(), label
+            sha, uploaded_at = self.store.store_upload(kind, content, label, check)
+        except ServiceError as error:
+            return error.problems or [DataProblem(error.message, file=label)]
+        return sha, uploaded_at, label
+
     def use_uploaded_gait(self) -> list[DataProblem]:
-        """Back to the last uploaded gait (re-read at the current body weight)."""
-        if self.uploaded_gait is None:
-            return [DataProblem("upload a gait CSV first")]
-        gait = self.uploaded_gait
-        assert gait.source is not None
-        return self.upload_gait(gait.name, gait.source)
+        """Back to the last uploaded (or stored) gait file."""
+        if self._last_upload is None:
+            return [DataProblem("upload a gait file first")]
+        patient, ref = self._last_upload
+        try:
+            self._change_patient(
+                self.patient.replace(
+                    gait=patient.gait,
+                    gait_format=patient.gait_format,
+                    gait_side=patient.gait_side,
+                    gait_flexion_sign=patient.gait_flexion_sign,
+                ),
+                "gait",
+            )
+        except SettingRefused as refused:
+            return [DataProblem(str(refused))]
+        self._gait_ref = ref
+        return []
 
-    def use_default_gait(self) -> None:
-        """Back to the normative gait (at the current body weight, which always fits it)."""
+    def use_default_gait(self) -> list[DataProblem]:
+        """Back to the normative gait (at the current body weight)."""
+        try:
+            self._change_patient(self.patient.replace(gait=None, gait_format=None), "gait")
+        except SettingRefused as refused:
+            return [DataProblem(str(refused))]
+        self._gait_ref = DefaultGait()
+        return []
+
+    # ------------------------------------------------------------------ output
+    def profile_draft(self) -> ProfileData:
+        """The stored profile with what this tab changed: settings, body weight, knee data and
+        gait references (the data itself was stored when it was uploaded)."""
         with self._lock:
-            self.engine.set_gait(normative_cycle(self.control.body_weight_kg))
+            profile = self.context.profile
+            laxity = profile.laxity.model_copy(
+                update={
+                    knee: getattr(profile.laxity, knee).model_copy(
+                        update={dof: self._laxity_refs[f"{knee}_{dof}"] for dof in ("ap", "ie")}
+                    )
+                    for knee in ("intact", "deficient")
+                }
+            )
+            return profile.model_copy(
+                update={
+                    "body_weight_kg": self.patient.body_weight_kg,
+                    "laxity": laxity,
+                    "gait": self._gait_ref,
+                    "settings": SettingsModel.model_validate(self.run.settings.to_dict()),
+                }
+            )
 
-    # -------------------------------------------------------------------- output
-    def profile_settings(self) -> dict[str, float | bool]:
-        """The settings worth saving to the patient's profile (not display-only ones)."""
-        return dataclasses.asdict(self.control)
+    def save(self) -> str:
+        """Save the tab's changes as a new profile version; says exactly what changed."""
+        if self.store is None or not self.context.stored:
+            return "Saving needs a stored patient (this demo runs without a profile store)."
+        draft = self.profile_draft()
+        try:
+            changes = self.store.save(draft)
+        except ServiceError as error:
+            self.record_error("save_failed", error.message)
+            return f"**Not saved:** {error.message}"
+        if not changes:
+            return f"Nothing to save: **{self.patient_code}**'s profile already holds all this."
+        self.context = dataclasses.replace(self.context, profile=draft)
+        lines = [f"- {c['path']}: {_short(c['old'])} -> {_short(c['new'])}" for c in changes]
+        return f"Saved to **{self.patient_code}** ({len(changes)} change(s)):\n" + "\n".join(lines)
 
     def export_report(self) -> bytes:
         """A zip: ``timeseries.csv`` (recent samples), ``plots.png``, ``summary.json``."""
-        history = self.history()
+        history = self.run.history()
+        rec = self.run.completed_cycles()
         buffer = io.BytesIO()
         with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as archive:
             archive.writestr("timeseries.csv", _timeseries_csv(history))
-            archive.writestr("plots.png", _plots_png(history, self.recovery_table()))
+            motion = plot_motion(history, title=f"{self.patient_code}: recent motion")
+            archive.writestr("motion.png", _png(motion))
+            forces = plot_forces(
+                history, title="PAM forces", medial="f_medial_n", lateral="f_lateral_n"
+            )
+            archive.writestr("forces.png", _png(forces))
+            recovery = plot_recovery_per_cycle(
+                [c.cycle for c in rec],
+                [c.recovery_ap_pct for c in rec],
+                [c.recovery_ie_pct for c in rec],
+                title="recovery per gait cycle",
+            )
+            archive.writestr("recovery.png", _png(recovery))
             archive.writestr("summary.json", json.dumps(self.summary(), indent=2))
         return buffer.getvalue()
 
     def summary(self) -> dict[str, Any]:
         state = self.state_dict()
-        state["recovery_per_cycle"] = [_finite_or_none(r) for r in self.recovery_table()]
-        state["equations"] = (
-            "recovery: thesis Eq. 5.1; controller: kneebrace.control.controller.ThesisController "
-            "(Eq. 4.1-4.5, Appendix E); every force through kneebrace.safety.SafetySupervisor"
-        )
+        state["recovery_per_cycle"] = self.recovery_table()
+        state["settings_changes"] = [dataclasses.asdict(c) for c in self.run.changes]
         state["fault_log"] = self.fault_log()
         return state
+
+
+def _short(value: Any) -> str:
+    text = json.dumps(value) if not isinstance(value, str) else value
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _size_problem(file_name: str, content: bytes) -> list[DataProblem]:
@@ -510,50 +562,29 @@ def _size_problem(file_name: str, content: bytes) -> list[DataProblem]:
     return []
 
 
-def _finite_or_none(row: dict[str, float | int]) -> dict[str, float | int | None]:
-    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in row.items()}
+def _png(figure: Any) -> bytes:
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=90, bbox_inches="tight")
+    return buffer.getvalue()
 
 
-def _timeseries_csv(history: dict[str, Array]) -> str:
+def _timeseries_csv(history: dict[str, np.ndarray]) -> str:
     names = list(history)
-    table = (
-        np.column_stack([history[n].astype(float) for n in names])
-        if history[names[0]].size
-        else None
-    )
     out = io.StringIO()
     out.write(",".join(names) + "\n")
-    if table is not None:
+    if history[names[0]].size:
+        table = np.column_stack([history[n].astype(float) for n in names])
         np.savetxt(out, table, delimiter=",", fmt="%.6g")
     return out.getvalue()
 
 
-def _plots_png(history: dict[str, Array], recovery: list[dict[str, float | int]]) -> bytes:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(9, 9), dpi=80)
-    axes = fig.subplots(4, 1)
-    t = history["time_s"]
-    for ax, dof, unit in ((axes[0], "ap", "mm"), (axes[1], "ie", "deg")):
-        for knee in ("intact", "deficient", "braced"):
-            ax.plot(t, history[f"{knee}_{dof}_{unit}"], label=knee)
-        ax.set_ylabel(f"{dof.upper()} [{unit}]")
-        ax.legend(loc="upper right")
-    axes[2].plot(t, history["f_medial_n"], label="medial")
-    axes[2].plot(t, history["f_lateral_n"], label="lateral")
-    axes[2].set_ylabel("PAM force [N]")
-    axes[2].set_xlabel("time [s]")
-    axes[2].legend(loc="upper right")
-    cycles = [r["cycle"] for r in recovery]
-    axes[3].plot(cycles, [r["ap_recovery_pct"] for r in recovery], "o-", label="AP")
-    axes[3].plot(cycles, [r["ie_recovery_pct"] for r in recovery], "o-", label="IE")
-    axes[3].set_xlabel("gait cycle")
-    axes[3].set_ylabel("recovery [%] (Eq. 5.1)")
-    axes[3].legend(loc="lower right")
-    fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png")
-    return buffer.getvalue()
+__all__ = [
+    "DISPLAY_SETTINGS",
+    "NORMATIVE_GAIT_NAME",
+    "NUMBER_SETTINGS",
+    "DashboardSession",
+    "PatientContext",
+    "SessionRefused",
+    "SessionStore",
+    "SettingRefused",
+]

@@ -24,9 +24,11 @@ import viser
 import viser.transforms as vtf
 import viser.uplot as uplot
 
-from app.dashboard.engine import NORMATIVE_GAIT_NAME, LiveEngine
-from app.dashboard.session import SLIDERS, DashboardSession, SettingRefused
+from app.dashboard.session import NUMBER_SETTINGS, DashboardSession, SettingRefused
 from kneebrace.errors import DataProblem
+from kneebrace.gait import NORMATIVE_GAIT_NAME
+from kneebrace.live import LiveRun
+from kneebrace.plots import COLOURS
 
 
 def _mesh_dir() -> Path:
@@ -61,7 +63,7 @@ def force_colour(force_n: float, f_max_n: float) -> tuple[int, int, int]:
 
 
 def pose_for_scene(
-    engine: LiveEngine, flexion_deg: float, ap_mm: float, ie_deg: float, magnification: float
+    engine: LiveRun, flexion_deg: float, ap_mm: float, ie_deg: float, magnification: float
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """(wxyz, position in m) of the tibia from the brace geometry's own pose (flexion about the
     medio-lateral axis, AP along the flexed tibia, IE about its long axis), AP and IE magnified."""
@@ -77,6 +79,27 @@ def problems_markdown(problems: list[DataProblem]) -> str:
     if len(problems) > 12:
         lines.append(f"- ... and {len(problems) - 12} more")
     return "**Upload refused, nothing changed:**\n" + "\n".join(lines)
+
+
+def show_refusal(
+    client: viser.ClientHandle,
+    refused: Exception,
+    patients: list[str],
+    current: str,
+    on_patient: Callable[[str], None],
+) -> None:
+    """A tab whose patient cannot run: the reason, every problem, and the patient list."""
+    client.gui.configure_theme(show_share_button=False, control_width="large", show_logo=False)
+    problems = list(getattr(refused, "problems", []))
+    lines = [f"- {p}" for p in problems[:12]]
+    client.gui.add_markdown(
+        f"**Cannot run this patient.** {refused}\n\n"
+        + "\n".join(lines)
+        + "\n\nNothing is running. Correct the profile (REST API or a new upload), or choose "
+        "another patient."
+    )
+    dropdown = client.gui.add_dropdown("patient", patients, initial_value=current)
+    dropdown.on_update(lambda _: on_patient(str(dropdown.value)))
 
 
 class DashboardView:
@@ -98,7 +121,7 @@ class DashboardView:
         self._pam_colours: dict[str, tuple[int, int, int]] = {}
         client.gui.configure_theme(show_share_button=False, control_width="large", show_logo=False)
         self._build_scene()
-        self._build_gui(patients or [session.patient.patient_code], on_patient)
+        self._build_gui(patients or [session.patient_code], on_patient)
 
     # ------------------------------------------------------------------- scene
     def _build_scene(self) -> None:
@@ -111,7 +134,7 @@ class DashboardView:
         scene.add_mesh_simple("/knee/femur", femur_v, femur_f, color=(225, 215, 190))
         self.tibia = scene.add_frame("/knee/tibia", show_axes=False)
         scene.add_mesh_simple("/knee/tibia/bone", tibia_v, tibia_f, color=(225, 215, 190))
-        medial, _ = self.session.engine.pam_endpoints_mm(0.0, 0.0, 0.0)
+        medial, _ = self.session.run.pam_endpoints_mm(0.0, 0.0, 0.0)
         thigh_z, shank_z = float(medial[0, 2]) * MM, float(medial[1, 2]) * MM
         scene.add_box(
             "/knee/tibia/cuff",
@@ -153,46 +176,62 @@ class DashboardView:
             for name in ("speed", "magnification"):
                 self._add_slider(name, settings[name])
         with gui.add_folder("Controller"):
-            for name in ("priority_r", "gamma_ap", "gamma_ie", "slew_rate_n_per_s", "f_max_n"):
+            for name in (
+                "priority_r",
+                "gamma_ap_n_per_mm",
+                "gamma_ie_n_per_deg",
+                "slew_rate_n_per_s",
+                "f_max_n",
+            ):
                 self._add_slider(name, settings[name])
-            self.inverse_plant = gui.add_checkbox("inverse plant", bool(settings["inverse_plant"]))
-
-            @self.inverse_plant.on_update
-            def _(_: Any) -> None:
-                self.session.set_value("inverse_plant", bool(self.inverse_plant.value))
-
+            self.switches = {
+                name: self._add_switch(name, label, bool(settings[name]))
+                for name, label in (
+                    ("inverse_plant", "inverse plant"),
+                    ("anti_windup", "bound learning to PAM range"),
+                )
+            }
             gui.add_button("Reset learning").on_click(lambda _: s.reset_learning())
         with gui.add_folder("Safety"):
             self.fault_text = gui.add_markdown("")
             gui.add_button("Reset fault").on_click(lambda _: self._reset_fault())
         with gui.add_folder("Patient"):
             self.patient_dropdown = gui.add_dropdown(
-                "patient", patients, initial_value=s.patient.patient_code
+                "patient", patients, initial_value=s.patient_code
             )
             if on_patient is not None:
                 self.patient_dropdown.on_update(
                     lambda _: on_patient(str(self.patient_dropdown.value))
                 )
             self._add_slider("body_weight_kg", settings["body_weight_kg"])
-            laxity = gui.add_upload_button("Upload deficient laxity CSV", mime_type="text/csv")
+            self.sources_text = gui.add_markdown(self._sources_markdown())
+            laxity = gui.add_upload_button("Upload injured-knee laxity CSV", mime_type="text/csv")
             laxity.on_upload(lambda _: self._upload(s.upload_laxity, laxity.value))
             self.gait = gui.add_dropdown(
                 "gait",
                 (NORMATIVE_GAIT_NAME, "uploaded"),
-                initial_value=NORMATIVE_GAIT_NAME,
+                initial_value=NORMATIVE_GAIT_NAME if s.gait == NORMATIVE_GAIT_NAME else "uploaded",
             )
             self.gait.on_update(lambda _: self._choose_gait())
-            gait_upload = gui.add_upload_button("Upload gait CSV", mime_type="text/csv")
-            gait_upload.on_upload(
-                lambda _: self._upload(s.upload_gait, gait_upload.value, gait=True)
+            self.gait_side = gui.add_dropdown(
+                "motion file knee",
+                ("patient's knee", "right", "left"),
+                initial_value="patient's knee",
             )
+            self.gait_sign = gui.add_dropdown(
+                "motion file flexion sign", ("auto", "negative", "positive"), initial_value="auto"
+            )
+            gait_upload = gui.add_upload_button(
+                "Upload gait (CSV, OpenSim .mot/.sto)", mime_type=".csv,.mot,.sto,text/csv"
+            )
+            gait_upload.on_upload(lambda _: self._upload(self._gait_upload, gait_upload.value))
             self.upload_status = gui.add_markdown("")
         with gui.add_folder("Plots"):
             series = (
                 uplot.Series(label="t [s]"),
-                uplot.Series(label="intact", stroke="green", width=2),
-                uplot.Series(label="deficient", stroke="red", width=2),
-                uplot.Series(label="braced", stroke="blue", width=2),
+                uplot.Series(label="intact", stroke=COLOURS["intact"], width=2),
+                uplot.Series(label="deficient", stroke=COLOURS["deficient"], width=2),
+                uplot.Series(label="braced", stroke=COLOURS["braced"], width=2),
             )
             empty = (np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))
             self.plots = {
@@ -206,8 +245,8 @@ class DashboardView:
                     empty[:3],
                     (
                         uplot.Series(label="t [s]"),
-                        uplot.Series(label="medial", stroke="purple", width=2),
-                        uplot.Series(label="lateral", stroke="orange", width=2),
+                        uplot.Series(label="medial", stroke=COLOURS["medial"], width=2),
+                        uplot.Series(label="lateral", stroke=COLOURS["lateral"], width=2),
                     ),
                     title="PAM forces [N]",
                     aspect=2.0,
@@ -217,8 +256,8 @@ class DashboardView:
                     empty[:3],
                     (
                         uplot.Series(label="cycle"),
-                        uplot.Series(label="AP %", stroke="blue", width=2),
-                        uplot.Series(label="IE %", stroke="teal", width=2),
+                        uplot.Series(label="AP %", stroke=COLOURS["ap"], width=2),
+                        uplot.Series(label="IE %", stroke=COLOURS["ie"], width=2),
                     ),
                     title="Recovery per cycle [%] (Eq. 5.1)",
                     aspect=2.0,
@@ -231,10 +270,25 @@ class DashboardView:
             gui.add_button("Export report").on_click(lambda _: self._export())
             self.output_status = gui.add_markdown("")
 
+    def _add_switch(self, name: str, label: str, value: bool) -> Any:
+        handle = self.client.gui.add_checkbox(label, value)
+
+        @handle.on_update
+        def _(_: Any) -> None:
+            try:
+                self.session.set_value(name, bool(handle.value))
+            except SettingRefused as refused:
+                self.notice.content = f"**Not applied:** {refused}"
+                handle.value = bool(self.session.settings_dict()[name])  # type: ignore[misc]
+
+        return handle
+
     def _add_slider(self, name: str, value: float | bool) -> None:
-        spec = SLIDERS[name]
+        spec = NUMBER_SETTINGS[name]
         label = f"{spec.label} [{spec.unit}]" if spec.unit else spec.label
-        handle = self.client.gui.add_slider(label, spec.low, spec.high, spec.step, float(value))
+        handle = self.client.gui.add_slider(
+            label, spec.low, spec.high, spec.step, float(value), hint=spec.doc
+        )
         self.sliders[name] = handle
 
         @handle.on_update
@@ -246,8 +300,12 @@ class DashboardView:
                 applied = self.session.settings_dict()[name]
             except ValueError:
                 applied = self.session.settings_dict()[name]
+            else:
+                if self.notice.content.startswith("**Not applied:**"):
+                    self.notice.content = ""
             if applied != handle.value:
                 handle.value = applied  # type: ignore[misc]
+            self.sources_text.content = self._sources_markdown()
 
     # ---------------------------------------------------------------- handlers
     def _reset(self) -> None:
@@ -274,28 +332,52 @@ class DashboardView:
             self.session.pause()
             self.pause_button.label = "Resume"
 
-    def _upload(
-        self, handler: Callable[[str, bytes], list[DataProblem]], file: Any, *, gait: bool = False
-    ) -> None:
+    def _gait_upload(self, file_name: str, content: bytes) -> list[DataProblem]:
+        side = None if self.gait_side.value == "patient's knee" else str(self.gait_side.value)
+        problems = self.session.upload_gait(
+            file_name,
+            content,
+            side=side,  # type: ignore[arg-type]
+            flexion_sign=str(self.gait_sign.value),  # type: ignore[arg-type]
+        )
+        if not problems:
+            self.gait.value = "uploaded"  # type: ignore[misc]
+        return problems
+
+    def _upload(self, handler: Callable[[str, bytes], list[DataProblem]], file: Any) -> None:
         problems = handler(str(file.name), bytes(file.content))
         if problems:
             self.upload_status.content = problems_markdown(problems)
         else:
-            self.upload_status.content = f"Using **{file.name}**."
-            if gait:
-                self.gait.value = "uploaded"  # type: ignore[misc]
+            self.upload_status.content = (
+                f"Using **{file.name}** (stored; **Save to profile** keeps it in the profile)."
+            )
+        self.sources_text.content = self._sources_markdown()
 
     def _choose_gait(self) -> None:
-        if self.gait.value == NORMATIVE_GAIT_NAME:
-            if self.session.gait != NORMATIVE_GAIT_NAME:
-                self.session.use_default_gait()
-            return
-        if self.session.gait != NORMATIVE_GAIT_NAME:
-            return  # the upload that set this value is running
-        problems = self.session.use_uploaded_gait()
+        want_normative = self.gait.value == NORMATIVE_GAIT_NAME
+        if want_normative == (self.session.gait == NORMATIVE_GAIT_NAME):
+            return  # already running it (or the upload that set this value is)
+        problems = (
+            self.session.use_default_gait() if want_normative else self.session.use_uploaded_gait()
+        )
         if problems:
             self.upload_status.content = problems_markdown(problems)
-            self.gait.value = NORMATIVE_GAIT_NAME  # type: ignore[misc]
+            self.gait.value = self.session.gait if want_normative else NORMATIVE_GAIT_NAME  # type: ignore[misc]
+        self.sources_text.content = self._sources_markdown()
+
+    def _sources_markdown(self) -> str:
+        names = {
+            "intact_ap": "healthy knee AP",
+            "intact_ie": "healthy knee IE",
+            "deficient_ap": "injured knee AP",
+            "deficient_ie": "injured knee IE",
+            "gait": "gait",
+        }
+        sources = self.session.sources()
+        return "**Running on:**  \n" + "  \n".join(
+            f"{label}: {sources[key]['shown_as']}" for key, label in names.items()
+        )
 
     def _save(self) -> None:
         if self.on_save is None:
@@ -306,7 +388,7 @@ class DashboardView:
     def _export(self) -> None:
         data = self.session.export_report()
         self.client.send_file_download(
-            f"kneebrace_report_{self.session.patient.patient_code}.zip", data, save_immediately=True
+            f"kneebrace_report_{self.session.patient_code}.zip", data, save_immediately=True
         )
         self.output_status.content = f"Report exported ({len(data) // 1000} kB)."
 
@@ -320,24 +402,24 @@ class DashboardView:
         mag = s.magnification
         with self.client.atomic():
             self.tibia.wxyz, self.tibia.position = pose_for_scene(
-                s.engine,
+                s.run,
                 flexion,
                 float(batch.braced_ap_mm[-1]),
                 float(batch.braced_ie_deg[-1]),
                 mag,
             )
             self.ghost.wxyz, self.ghost.position = pose_for_scene(
-                s.engine,
+                s.run,
                 flexion,
                 float(batch.intact_ap_mm[-1]),
                 float(batch.intact_ie_deg[-1]),
                 mag,
             )
             # PAMs from the geometry the physics uses, at the drawn (magnified) pose.
-            medial, lateral = s.engine.pam_endpoints_mm(
+            medial, lateral = s.run.pam_endpoints_mm(
                 flexion, float(batch.braced_ap_mm[-1]) * mag, float(batch.braced_ie_deg[-1]) * mag
             )
-            f_max = s.control.f_max_n
+            f_max = s.run.settings.f_max_n
             for side, ends, force in (
                 ("medial", medial, batch.f_medial_n[-1]),
                 ("lateral", lateral, batch.f_lateral_n[-1]),
@@ -383,7 +465,7 @@ class DashboardView:
 
     def _render_faults(self) -> None:
         s = self.session
-        fault = s.engine.supervisor.fault
+        fault = s.run.loop.supervisor.fault
         head = (
             f"**Fault latched:** {fault.kind} at t = {fault.time_s:.3f} s ({fault.detail})"
             if fault is not None

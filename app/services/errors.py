@@ -62,3 +62,8 @@ class InvalidData(ServiceError):
 class Unavailable(ServiceError):
     status_code = 503
     code = "unavailable"
+
+
+class UnsupportedMedia(ServiceError):
+    status_code = 415
+    code = "unsupported_media_type"

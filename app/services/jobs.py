@@ -12,10 +12,9 @@ from sqlalchemy import select
 
 from app.db.models import Patient, SimulationJob
 from app.db.session import Database
-from app.schemas import SimulationRequest
+from app.schemas import SimulationOut, SimulationRequest
 from app.security import Principal
 from app.services import audit
-from app.services import datasets as ds
 from app.services.errors import Forbidden, NotFound, ServiceError
 from app.services.profiles import ProfileService
 from app.services.simulation import run_simulation
@@ -46,10 +45,10 @@ class SimulationService:
 
     def run(
         self, principal: Principal, patient_code: str, request: SimulationRequest
-    ) -> dict[str, Any]:
-        """Run now and return ``{"summary", "series"}``; audited as simulation.run."""
+    ) -> SimulationOut:
+        """Run now and return the summary, series and fault log; audited as simulation.run."""
         _, version, profile, blobs = self.profiles.snapshot(principal, patient_code)
-        result = run_simulation(profile, request, ds.blob_lookup(blobs))
+        result = run_simulation(profile, request, blobs, patient_code=patient_code)
         with self.db.write() as session:
             audit.record(
                 session,
@@ -90,7 +89,7 @@ class SimulationService:
             job_id = job.id
         with self._lock:
             self._pending.add(job_id)
-        self._executor().submit(self._work, job_id, profile, request, blobs)
+        self._executor().submit(self._work, job_id, patient_code, profile, request, blobs)
         return self.get(principal, job_id)
 
     def _set(self, job_id: int, **values: Any) -> None:
@@ -100,19 +99,23 @@ class SimulationService:
                 for key, value in values.items():
                     setattr(job, key, value)
 
-    def _work(self, job_id: int, profile: Any, request: SimulationRequest, blobs: Any) -> None:
+    def _work(
+        self, job_id: int, code: str, profile: Any, request: SimulationRequest, blobs: Any
+    ) -> None:
         try:
-            self._run_job(job_id, profile, request, blobs)
+            self._run_job(job_id, code, profile, request, blobs)
         finally:
             with self._lock:
                 self._pending.discard(job_id)
 
-    def _run_job(self, job_id: int, profile: Any, request: SimulationRequest, blobs: Any) -> None:
+    def _run_job(
+        self, job_id: int, code: str, profile: Any, request: SimulationRequest, blobs: Any
+    ) -> None:
         self._set(job_id, status="running")
         try:
-            result = run_simulation(profile, request, ds.blob_lookup(blobs))
+            out = run_simulation(profile, request, blobs, patient_code=code)
             # Round-trip through JSON now, so a bad value fails the job, not a later read.
-            result = json.loads(json.dumps(result, allow_nan=False))
+            result = json.loads(json.dumps(out.model_dump(mode="json"), allow_nan=False))
         except ServiceError as exc:
             self._set(job_id, status="failed", error=exc.message, finished_at=datetime.now(UTC))
         except Exception as exc:  # a crashing engine must not leave the job "running"

@@ -13,7 +13,7 @@ import hashlib
 import io
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from datetime import UTC, datetime
 from typing import Any, NoReturn
 
@@ -25,12 +25,12 @@ from app.db.models import Blob, Clinic, Patient, ProfileVersion
 from app.db.session import Database, as_utc
 from app.schemas import (
     PATIENT_CODE_PATTERN,
-    ControllerSettings,
     ExportedFile,
     ProfileData,
     ProfileExport,
     UploadedFile,
     UploadedGait,
+    missing_fields,
 )
 from app.security import Principal
 from app.services import audit
@@ -45,6 +45,8 @@ from app.services.errors import (
     PreconditionRequired,
 )
 from kneebrace.errors import DataProblem
+from kneebrace.patient import Patient as PatientModel
+from kneebrace.profile import upgrade_profile
 
 _CODE_RE = re.compile(PATIENT_CODE_PATTERN)
 _ETAG_RE = re.compile(r'^(?:W/)?"r(\d+)"$')
@@ -92,6 +94,20 @@ def flatten(value: Any, prefix: str = "") -> dict[str, Any]:
             out.update(flatten(item, f"{prefix}.{key}" if prefix else str(key)))
         return out
     return {prefix: value}
+
+
+def merge_patch(target: Any, patch: Any) -> Any:
+    """RFC 7396 JSON Merge Patch: objects merge recursively, null removes, anything else
+    replaces (lists included)."""
+    if not isinstance(patch, Mapping):
+        return patch
+    result = dict(target) if isinstance(target, Mapping) else {}
+    for key, value in patch.items():
+        if value is None:
+            result.pop(key, None)
+        else:
+            result[key] = merge_patch(result.get(key), value)
+    return result
 
 
 def diff_profiles(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[dict[str, Any]]:
@@ -158,17 +174,18 @@ class ProfileService:
             "profile": dict(data),
         }
 
-    def _blobs_of(self, session: Session, clinic_id: int, shas: list[str]) -> dict[str, bytes]:
+    def _blobs_of(self, session: Session, clinic_id: int, shas: list[str]) -> ds.StoredFiles:
+        """The clinic's stored files among ``shas``: bytes and upload time."""
         if not shas:
             return {}
         rows = session.scalars(
             select(Blob).where(Blob.clinic_id == clinic_id, Blob.sha256.in_(shas))
         )
-        return {row.sha256: row.content for row in rows}
+        return {row.sha256: (row.content, as_utc(row.created_at)) for row in rows}
 
-    def _validate(self, session: Session, clinic_id: int, profile: ProfileData) -> None:
+    def _validate(self, session: Session, clinic_id: int, profile: ProfileData) -> PatientModel:
         shas = list(ds.referenced_files(profile))
-        ds.validate_profile_data(profile, ds.blob_lookup(self._blobs_of(session, clinic_id, shas)))
+        return ds.validate_profile_data(profile, self._blobs_of(session, clinic_id, shas))
 
     @staticmethod
     def _check_revision(patient: Patient, wanted: list[int]) -> None:
@@ -279,7 +296,8 @@ class ProfileService:
         return self._out(session, patient, data)
 
     def _current(self, session: Session, patient: Patient) -> dict[str, Any]:
-        return dict(self._version(session, patient, patient.head_version).data)
+        """The head version, in the current profile format (``kneebrace.profile``)."""
+        return upgrade_profile(self._version(session, patient, patient.head_version).data)
 
     # --- patients ------------------------------------------------------------------------
     def list_patients(
@@ -378,26 +396,96 @@ class ProfileService:
             )
             return self._out(session, patient, data)
 
-    def save_settings(
-        self, principal: Principal, patient_code: str, settings: dict[str, Any], if_match: str
-    ) -> str:
-        """Replace the controller settings (dashboard seam); returns the new ETag.
-
-        ``settings`` follows :class:`app.schemas.ControllerSettings`; invalid values raise
-        InvalidData and nothing is stored.
-        """
-        try:
-            controller = ControllerSettings.model_validate(settings)
-        except ValidationError as exc:
-            raise InvalidData("invalid controller settings", problems=problems_of(exc)) from None
+    def patch_profile(
+        self,
+        principal: Principal,
+        patient_code: str,
+        patch: Mapping[str, Any],
+        if_match: str | None,
+        *,
+        comment: str = "",
+    ) -> dict[str, Any]:
+        """Apply a JSON Merge Patch (RFC 7396) to the current profile and save the result as a
+        new version (same ETag rules as a PUT; the result must be a whole valid profile)."""
+        parse_if_match(if_match)
+        self._require_write(principal)
         with self.db.read() as session:
             patient = self._patient(session, principal, patient_code)
-            current = ProfileData.model_validate(self._current(session, patient))
-        profile = current.model_copy(update={"controller": controller})
-        out = self.save_profile(
-            principal, patient_code, profile, if_match, comment="controller settings"
+            current = self._current(session, patient)
+        merged = merge_patch(current, patch)
+        missing = missing_fields(ProfileData, merged)
+        if missing:
+            raise InvalidData(
+                "the patch removes fields a profile needs",
+                problems=[DataProblem(f"{path} is required (null deletes it)") for path in missing],
+            )
+        try:
+            profile = ProfileData.model_validate(merged)
+        except ValidationError as exc:
+            raise InvalidData("invalid profile", problems=problems_of(exc)) from None
+        return self.save_profile(principal, patient_code, profile, if_match, comment=comment)
+
+    def store_file(
+        self,
+        principal: Principal,
+        patient_code: str,
+        *,
+        kind: str,
+        content: bytes,
+        file_name: str,
+        check: Callable[[bytes, str], object],
+    ) -> tuple[str, datetime]:
+        """Check and store an upload of the patient's clinic without changing the profile
+        (the dashboard saves the reference later, with its other changes); returns its sha256
+        and the time it was stored. ``check(content, file_name)`` is the kind's validation."""
+        self._require_write(principal)
+        if len(content) > self.max_upload_bytes:
+            raise_too_large(self.max_upload_bytes)
+        label = safe_file_name(file_name)
+        with self.db.read() as session:
+            self._patient(session, principal, patient_code)
+        check(content, label)
+        with self.db.write() as session:
+            digest = self._store_blob(session, principal.clinic_id, kind, content)
+            audit.record(
+                session,
+                actor=principal.actor,
+                action=f"upload.{kind.split('-')[0]}",
+                outcome="ok",
+                clinic_id=principal.clinic_id,
+                target=f"patient:{patient_code}",
+                detail=f"sha256={digest} (not yet in a version)",
+            )
+        with self.db.read() as session:
+            stored = self._blobs_of(session, principal.clinic_id, [digest])[digest][1]
+        return digest, stored or _now()
+
+    def stored_files(self, principal: Principal, shas: list[str]) -> ds.StoredFiles:
+        """The clinic's stored files among ``shas`` (bytes and upload time)."""
+        with self.db.read() as session:
+            return self._blobs_of(session, principal.clinic_id, shas)
+
+    def save_if_changed(
+        self,
+        principal: Principal,
+        patient_code: str,
+        profile: ProfileData,
+        if_match: str | None,
+        *,
+        comment: str,
+    ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+        """Save ``profile`` as a new version only if it differs from the current one; returns
+        the patient and the field-by-field changes (empty: nothing saved)."""
+        with self.db.read() as session:
+            patient = self._patient(session, principal, patient_code)
+            current = self._current(session, patient)
+            out = self._out(session, patient, current)
+        changes = diff_profiles(current, profile.model_dump(mode="json"))
+        if not changes:
+            return out, []
+        return self.save_profile(principal, patient_code, profile, if_match, comment=comment), (
+            changes
         )
-        return str(out["etag"])
 
     def archive(
         self, principal: Principal, patient_code: str, if_match: str | None, *, archived: bool
@@ -450,7 +538,7 @@ class ProfileService:
                 "created_at": as_utc(v.created_at),
                 "created_by": v.created_by,
                 "comment": v.comment,
-                "profile": dict(v.data),
+                "profile": upgrade_profile(v.data),
             }
 
     def diff_versions(
@@ -458,8 +546,8 @@ class ProfileService:
     ) -> dict[str, Any]:
         with self.db.read() as session:
             patient = self._patient(session, principal, patient_code)
-            old = self._version(session, patient, from_version).data
-            new = self._version(session, patient, to_version).data
+            old = upgrade_profile(self._version(session, patient, from_version).data)
+            new = upgrade_profile(self._version(session, patient, to_version).data)
             return {
                 "from_version": from_version,
                 "to_version": to_version,
@@ -472,7 +560,7 @@ class ProfileService:
         """Make an old version current again, as a new version."""
         with self.db.write() as session:
             patient = self._patient(session, principal, patient_code)
-            data = dict(self._version(session, patient, version).data)
+            data = upgrade_profile(self._version(session, patient, version).data)
             patient = self._bump(
                 session,
                 principal,
@@ -533,8 +621,8 @@ class ProfileService:
             profile = change(current, digest)
             shas = [s for s in ds.referenced_files(profile) if s != digest]
             blobs = self._blobs_of(session, principal.clinic_id, shas)
-        blobs[digest] = content
-        ds.validate_profile_data(profile, ds.blob_lookup(blobs))
+        blobs = {**blobs, digest: (content, None)}
+        ds.validate_profile_data(profile, blobs)
         with self.db.write() as session:
             self._store_blob(session, principal.clinic_id, kind, content)
             data = profile.model_dump(mode="json")
@@ -607,14 +695,23 @@ class ProfileService:
         content: bytes,
         file_name: str,
         if_match: str | None,
+        side: str | None = None,
+        flexion_sign: str = "auto",
     ) -> dict[str, Any]:
-        """Check a gait CSV or OpenSim .mot file and make it the profile's gait."""
+        """Check a gait CSV or OpenSim .mot file and make it the profile's gait (``side`` and
+        ``flexion_sign`` say how to read a motion file, :class:`app.schemas.UploadedGait`)."""
         if fmt not in ("csv", "mot"):
             raise NotFound("no such gait format")
         label = safe_file_name(file_name)
 
         def change(current: ProfileData, digest: str) -> ProfileData:
-            gait = UploadedGait(sha256=digest, file_name=label, format=fmt)  # type: ignore[arg-type]
+            gait = UploadedGait(
+                sha256=digest,
+                file_name=label,
+                format=fmt,  # type: ignore[arg-type]
+                side=side,  # type: ignore[arg-type]
+                flexion_sign=flexion_sign,  # type: ignore[arg-type]
+            )
             return current.model_copy(update={"gait": gait})
 
         return self._store_upload(
@@ -637,11 +734,11 @@ class ProfileService:
             blobs = self._blobs_of(session, principal.clinic_id, [sha256])
             if sha256 not in blobs:
                 raise NotFound("no such dataset")
-            return blobs[sha256]
+            return blobs[sha256][0]
 
     def snapshot(
         self, principal: Principal, patient_code: str
-    ) -> tuple[int, int, ProfileData, dict[str, bytes]]:
+    ) -> tuple[int, int, ProfileData, ds.StoredFiles]:
         """(patient id, version, profile, referenced files) for a simulation run."""
         with self.db.read() as session:
             patient = self._patient(session, principal, patient_code)
@@ -659,7 +756,7 @@ class ProfileService:
             refs = ds.referenced_files(profile)
             blobs = self._blobs_of(session, principal.clinic_id, list(refs))
             files = {
-                sha: {"kind": kind, "file_name": name, "content": blobs[sha].decode("utf-8")}
+                sha: {"kind": kind, "file_name": name, "content": blobs[sha][0].decode("utf-8")}
                 for sha, (kind, name) in refs.items()
                 if sha in blobs
             }
@@ -696,7 +793,7 @@ class ProfileService:
         if problems:
             raise InvalidData("the export's files do not match its profile", problems=problems)
         contents = {sha: f.content.encode("utf-8") for sha, f in document.files.items()}
-        ds.validate_profile_data(document.profile, ds.blob_lookup(contents))
+        ds.validate_profile_data(document.profile, {s: (c, None) for s, c in contents.items()})
         with self.db.write() as session:
             self._refuse_existing(session, principal, patient_code)
             for sha, exported in document.files.items():

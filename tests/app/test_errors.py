@@ -33,13 +33,23 @@ def test_every_kind_of_error_has_the_one_shape(sqlite_world: World) -> None:
     rw = world.key_headers(WRITE)
     created = client.post("/api/patients", json={"code": "P-0001", "profile": {}}, headers=rw)
     etag = created.json()["etag"]
-    put: dict[str, Any] = {"profile": {}}
+    put: dict[str, Any] = {"profile": created.json()["profile"]}
 
     assert_error(client.get("/api/patients"), 401, "unauthorized")
     assert_error(client.post("/api/patients", json=put, headers=world.key_headers("A:read")), 403)
     assert_error(client.get("/api/patients/NOPE-1", headers=rw), 404, "not_found")
     assert_error(client.get("/no/such/path", headers=rw), 404, "not_found")
-    assert_error(client.patch("/api/patients/P-0001", headers=rw), 405, "method_not_allowed")
+    assert_error(client.post("/api/patients/P-0001", headers=rw), 405, "method_not_allowed")
+    assert_error(
+        client.patch("/api/patients/P-0001", content=b"{}", headers=rw | {"If-Match": etag}),
+        415,
+        "unsupported_media_type",
+    )
+    assert_error(
+        client.put("/api/patients/P-0001", json={"profile": {}}, headers=rw | {"If-Match": etag}),
+        422,
+        "invalid_request",
+    )
     assert_error(
         client.post("/api/patients", json={"code": "P-0001", "profile": {}}, headers=rw),
         409,
@@ -158,7 +168,9 @@ def test_audit_log_records_who_what_when_and_outcome(sqlite_world: World) -> Non
     etag = created.json()["etag"]
     clinician.get("/api/patients/P-0001")
     updated = clinician.put(
-        "/api/patients/P-0001", json={"profile": {"notes": "n"}}, headers={"If-Match": etag}
+        "/api/patients/P-0001",
+        json={"profile": created.json()["profile"] | {"notes": "n"}},
+        headers={"If-Match": etag},
     )
     etag = updated.json()["etag"]
     restored = clinician.post("/api/patients/P-0001/versions/1/restore", headers={"If-Match": etag})

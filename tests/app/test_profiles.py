@@ -30,7 +30,7 @@ def put(world: World, code: str, profile: dict[str, Any], etag: str | None) -> A
 def test_create_read_update_versions_diff_restore(world: World) -> None:
     created = create(world, body_weight_kg=70.0, notes="first")
     assert created["version"] == 1
-    assert created["profile"]["controller"]["gamma_ap"] == 4.0  # thesis Sec. 5.2 default
+    assert created["profile"]["settings"]["gamma_ap_n_per_mm"] == 4.0  # thesis Sec. 5.2 default
     read = world.client.get("/api/patients/P-0001", headers=world.key_headers("A:read"))
     assert read.status_code == 200
     assert read.json()["profile"] == created["profile"]
@@ -89,13 +89,17 @@ def test_archive_hides_from_list_and_blocks_writes(world: World) -> None:
 @pytest.mark.parametrize(
     "bad",
     [
-        {"controller": {"r": 1.5}},
-        {"controller": {"f_max_n": 81.0}},
-        {"controller": {"slew_rate_n_per_s": 10.0}},
+        {"settings": {"priority_r": 1.5}},
+        {"settings": {"f_max_n": 81.0}},
+        {"settings": {"slew_rate_n_per_s": 10.0}},
+        {"settings": {"gamma_ap_n_per_mm": 20.5}},
+        {"settings": {"controller": "pid"}},
+        {"body_weight_kg": 300.5},
         {"body_weight_kg": 0.0},
         {"knee_side": "both"},
         {"brace": {"geometry": "../../etc/passwd"}},
-        {"controller": {"soft_limits": [{"flexion_deg": 60}, {"flexion_deg": 30}]}},
+        {"settings": {"soft_limits": [{"flexion_deg": 60}, {"flexion_deg": 30}]}},
+        {"controller": {"r": 1.0}},
         {"unknown_field": 1},
     ],
 )

@@ -124,6 +124,13 @@ PLAN: dict[tuple[str, str], Request] = {
         f"/api/patients/{t.code}",
         _json({"profile": t.export["profile"] | {"notes": "changed"}}),
     ),
+    ("PATCH", "/api/patients/{code}"): lambda t, e: (
+        f"/api/patients/{t.code}",
+        {
+            "content": b'{"notes": "patched"}',
+            "headers": {"Content-Type": "application/merge-patch+json"},
+        },
+    ),
     ("GET", "/api/patients/{code}/export"): lambda t, e: (f"/api/patients/{t.code}/export", {}),
     ("GET", "/api/patients/{code}/versions"): lambda t, e: (
         f"/api/patients/{t.code}/versions",

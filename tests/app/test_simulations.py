@@ -25,7 +25,9 @@ def test_sync_and_background_simulation(sqlite_world: World) -> None:
     sync = world.client.post("/api/patients/P-0001/simulations", json=request, headers=headers)
     assert sync.status_code == 200, sync.text
     summary, series = sync.json()["summary"], sync.json()["series"]
-    assert math.isfinite(summary["recovery_ap_pct"]) and math.isfinite(summary["recovery_ie_pct"])
+    window = summary["last_window"]
+    assert math.isfinite(window["recovery_ap_pct"]) and math.isfinite(window["recovery_ie_pct"])
+    assert summary["flexion"] == 30.0 and summary["settings"]["slew_rate_n_per_s"] == 1280.0
     assert len(series["time_s"]) == len(series["flexion_deg"]) > 10
     assert set(series["flexion_deg"]) == {30.0}
 
@@ -41,7 +43,7 @@ def test_sync_and_background_simulation(sqlite_world: World) -> None:
             break
         time.sleep(0.1)
     assert status["status"] == "done", status
-    assert status["result"]["summary"]["recovery_ap_pct"] == summary["recovery_ap_pct"]
+    assert status["result"]["summary"] == summary
     other = world.client.get(f"/api/simulations/{job_id}", headers=world.key_headers("B:read"))
     assert other.status_code == 404
     read_only = world.client.post(
@@ -66,7 +68,12 @@ def test_jobs_survive_a_lifespan_restart_and_queued_jobs_fail_on_shutdown(
     principal = Principal(None, world.clinic_ids["A"], "clinician", "apikey", "read-write", "t")
     headers = world.key_headers(WRITE)
     world.client.post("/api/patients", json={"code": "P-0001", "profile": {}}, headers=headers)
-    monkeypatch.setattr(jobs, "run_simulation", lambda *_: {"summary": {"ok": 1.0}})
+
+    class Done:
+        def model_dump(self, mode: str) -> dict[str, object]:
+            return {"summary": {"ok": 1.0}}
+
+    monkeypatch.setattr(jobs, "run_simulation", lambda *_, **__: Done())
     service.shutdown()  # what the lifespan does on stop
     job = service.submit(principal, "P-0001", SimulationRequest(duration_s=0.1))
     status = job

@@ -261,6 +261,8 @@ def test_valid_gait_uploads_csv_and_mot(patient: tuple[World, str]) -> None:
         "sha256": csv_up.json()["sha256"],
         "file_name": "walk.csv",
         "format": "csv",
+        "side": None,
+        "flexion_sign": "auto",
     }
     etag = csv_up.json()["patient"]["etag"]
     mot_up = _upload(world, etag, GAIT_MOT, path="gait?format=mot", file_name="walk.mot")
@@ -297,7 +299,7 @@ def test_non_finite_numbers_in_json_are_refused(
     before = world.app.state.profiles.count_rows()
     for path, method, body in (
         ("/api/patients", "POST", '{"code": "P-0002", "profile": {"body_weight_kg": %s}}'),
-        ("/api/patients/P-0001", "PUT", '{"profile": {"controller": {"r": %s}}}'),
+        ("/api/patients/P-0001", "PUT", '{"profile": {"settings": {"priority_r": %s}}}'),
         ("/api/patients/P-0001/simulations", "POST", '{"flexion_deg": %s}'),
     ):
         response = world.client.request(

@@ -1,8 +1,10 @@
 from __future__ import annotations
 
+import json
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Path, Response
+from fastapi import APIRouter, Path, Query, Request, Response
+from starlette.concurrency import run_in_threadpool
 
 from app.api.deps import CurrentPrincipal, IfMatch, ProfilesDep, WritePrincipal
 from app.schemas import (
@@ -15,6 +17,8 @@ from app.schemas import (
     VersionDiff,
     VersionOut,
 )
+from app.services.errors import InvalidData, UnsupportedMedia
+from kneebrace.errors import DataProblem
 
 router = APIRouter(prefix="/patients", tags=["patients"])
 CodePath = Annotated[str, Path(pattern=PATIENT_CODE_PATTERN, description="patient code")]
@@ -77,6 +81,56 @@ def update_patient(
     """Save a new version. Needs ``If-Match`` (428 without, 412 if stale)."""
     out = profiles.save_profile(principal, code, body.profile, if_match, comment=body.comment)
     return _with_etag(response, out)
+
+
+@router.patch(
+    "/{code}",
+    response_model=PatientOut,
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/merge-patch+json": {
+                    "schema": {"type": "object", "additionalProperties": True}
+                }
+            },
+        }
+    },
+)
+async def patch_patient(
+    code: CodePath,
+    request: Request,
+    principal: WritePrincipal,
+    profiles: ProfilesDep,
+    response: Response,
+    comment: Annotated[str, Query(max_length=500)] = "",
+    if_match: IfMatch = None,
+) -> dict[str, Any]:
+    """Change some fields: the body is a JSON Merge Patch (RFC 7396) of the profile, sent as
+    ``application/merge-patch+json`` (objects merge, ``null`` deletes, anything else replaces).
+    The result must be a whole valid profile. Needs ``If-Match`` (428 without, 412 if stale)."""
+    media = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if media not in ("application/merge-patch+json", "application/json"):
+        raise UnsupportedMedia("send the patch as application/merge-patch+json (RFC 7396)")
+    try:
+        patch = json.loads(await request.body(), parse_constant=_refuse_constant)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise InvalidData(
+            "the body is not a JSON object", problems=[DataProblem(f"not JSON: {exc}")]
+        ) from None
+    if not isinstance(patch, dict):
+        raise InvalidData(
+            "a merge patch of a profile is a JSON object",
+            problems=[DataProblem("the body must be a JSON object")],
+        )
+    out = await run_in_threadpool(
+        lambda: profiles.patch_profile(principal, code, patch, if_match, comment=comment)
+    )
+    return _with_etag(response, out)
+
+
+def _refuse_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a JSON number")
 
 
 @router.delete("/{code}", response_model=PatientOut)

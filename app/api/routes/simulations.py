@@ -7,15 +7,16 @@ from starlette.concurrency import run_in_threadpool
 
 from app.api.deps import CurrentPrincipal, SimulationsDep
 from app.api.routes.patients import CodePath
-from app.schemas import SimulationJobOut, SimulationRequest
+from app.schemas import SimulationJobOut, SimulationOut, SimulationRequest
 
 router = APIRouter(tags=["simulations"])
 
 
 @router.post(
     "/patients/{code}/simulations",
+    response_model=None,
     responses={
-        200: {"description": "synchronous run: summary and series"},
+        200: {"model": SimulationOut, "description": "synchronous run: summary and series"},
         202: {"model": SimulationJobOut, "description": "background job queued"},
     },
 )
@@ -25,11 +26,12 @@ async def simulate(
     principal: CurrentPrincipal,
     simulations: SimulationsDep,
     response: Response,
-) -> dict[str, Any]:
-    """Run the thesis controller on the patient's current profile (thesis Ch. 5).
+) -> SimulationOut | dict[str, Any]:
+    """Run the patient's current profile: its knees, gait, body weight and settings (thesis
+    Ch. 5), the same run as ``kneebrace simulate --profile <export>``.
 
-    ``background=false`` answers with ``{"summary": ..., "series": ...}``; ``background=true``
-    answers 202 with a job to poll at ``/api/simulations/{job_id}``.
+    ``background=false`` answers with ``{"summary", "series", "fault_log"}``;
+    ``background=true`` answers 202 with a job to poll at ``/api/simulations/{job_id}``.
     """
     if body.background:
         response.status_code = 202

@@ -3,6 +3,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Path, Query, Request, Response
+from starlette.concurrency import run_in_threadpool
 
 from app.api.deps import CurrentPrincipal, IfMatch, ProfilesDep, SettingsDep, WritePrincipal
 from app.api.routes.patients import CodePath
@@ -61,8 +62,6 @@ async def upload_laxity(
     """Upload a laxity CSV (body = the file) for the healthy (``intact``) or injured
     (``deficient``) knee. 422 lists every problem (row, column, reason); nothing is stored."""
     content = await read_limited(request, settings.max_upload_bytes)
-    from starlette.concurrency import run_in_threadpool
-
     out = await run_in_threadpool(
         lambda: profiles.store_laxity_upload(
             principal,
@@ -92,15 +91,32 @@ async def upload_gait(
     response: Response,
     format: Annotated[Literal["csv", "mot"], Query(description="CSV or OpenSim .mot")] = "csv",
     file_name: FileName = "gait.csv",
+    side: Annotated[
+        Literal["left", "right"] | None,
+        Query(description="knee column of a motion file with both knees (default: knee side)"),
+    ] = None,
+    flexion_sign: Annotated[
+        Literal["auto", "positive", "negative"],
+        Query(description="knee-angle sign of a motion file (default: detected)"),
+    ] = "auto",
     if_match: IfMatch = None,
 ) -> dict[str, Any]:
-    """Upload a gait profile (CSV or OpenSim .mot) and make it the patient's gait."""
-    content = await read_limited(request, settings.max_upload_bytes)
-    from starlette.concurrency import run_in_threadpool
+    """Upload a gait file (CSV, or OpenSim .mot/.sto) and make it the patient's gait.
 
+    One stride repeats with its duration as the stride; a longer file keeps its complete
+    strides (``docs/gait.md``). 422 lists every problem (row, column, reason); nothing is stored.
+    """
+    content = await read_limited(request, settings.max_upload_bytes)
     out = await run_in_threadpool(
         lambda: profiles.store_gait_upload(
-            principal, code, fmt=format, content=content, file_name=file_name, if_match=if_match
+            principal,
+            code,
+            fmt=format,
+            content=content,
+            file_name=file_name,
+            if_match=if_match,
+            side=side,
+            flexion_sign=flexion_sign,
         )
     )
     response.headers["ETag"] = str(out["patient"]["etag"])
