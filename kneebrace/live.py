@@ -95,6 +95,18 @@ class SettingsChange:
     new: Any
 
 
+@dataclass(frozen=True)
+class _Prepared:
+    """Everything a run derives from its patient."""
+
+    patient: Patient
+    plant: KneeBracePlant
+    geometry: BraceGeometry
+    cycle: GaitCycle
+    tables: InversePlantTables
+    reference: dict[str, np.ndarray]
+
+
 class _Ring:
     """Fixed-capacity ring buffer of :class:`StepBatch` columns."""
 
@@ -163,29 +175,38 @@ class LiveRun:
         self._keep_cycles = keep_cycles
         self.changes: deque[SettingsChange] = deque(maxlen=KEEP_SETTINGS_CHANGES)
         self._archived_log: list[dict[str, Any]] = []
-        self._use_patient(patient)
+        self._install(self._prepare(patient, self.sample_rate_hz))
         self.reset()
 
     # ------------------------------------------------------------------- building
-    def _use_patient(self, patient: Patient) -> None:
-        """Plant, cycle and reference of ``patient`` (validates before anything changes)."""
+    @staticmethod
+    def _prepare(patient: Patient, rate_hz: float) -> _Prepared:
+        """Plant, cycle, reference and inverse plant of ``patient`` (the slow part: fits and
+        identification), checked before anything of the run changes."""
         plant, geometry = patient_plant(patient)
-        cycle = patient.gait_cycle(self.sample_rate_hz)
+        cycle = patient.gait_cycle(rate_hz)
         check_operating_range(
             cycle.flexion_deg, cycle.ap_force_n, cycle.ie_torque_nmm, what=f"gait {cycle.name!r}"
         )
         unbraced = plant.solve(cycle.flexion_deg, cycle.ap_force_n, cycle.ie_torque_nmm, 0.0, 0.0)
-        tables = identify_patient_inverse_plant(plant)
-        self.plant: KneeBracePlant = plant
-        self.geometry: BraceGeometry = geometry
-        self.cycle_data: GaitCycle = cycle
-        self.tables: InversePlantTables = tables
-        self._reference = {
+        reference = {
             "intact_ap_mm": np.asarray(unbraced.intact_ap_mm),
             "intact_ie_deg": np.asarray(unbraced.intact_ie_deg),
             "deficient_ap_mm": np.asarray(unbraced.deficient_ap_mm),
             "deficient_ie_deg": np.asarray(unbraced.deficient_ie_deg),
         }
+        return _Prepared(
+            patient, plant, geometry, cycle, identify_patient_inverse_plant(plant), reference
+        )
+
+    def _install(self, prepared: _Prepared) -> None:
+        self.patient = prepared.patient
+        self.plant: KneeBracePlant = prepared.plant
+        self.geometry: BraceGeometry = prepared.geometry
+        self.cycle_data: GaitCycle = prepared.cycle
+        self.tables: InversePlantTables = prepared.tables
+        self._reference = prepared.reference
+        cycle = prepared.cycle
         self._inputs = [
             cycle.flexion_deg.tolist(),
             cycle.ap_force_n.tolist(),
@@ -194,7 +215,6 @@ class LiveRun:
             self._reference["intact_ie_deg"].tolist(),
         ]
         self._stride_starts = frozenset(cycle.stride_starts)
-        self.patient = patient
 
     def reset(self) -> None:
         """t = 0, nothing learned, a fresh supervisor and PAMs; history cleared."""
@@ -262,11 +282,12 @@ class LiveRun:
         KneebraceDataError, OperatingRangeError
             If the new data cannot be used; nothing changes then.
         """
+        prepared = self._prepare(patient, self.sample_rate_hz)
         with self.lock:
             old = self.patient
             old_period = self.cycle_data.stride_samples
             old_fraction = self.phase / self.cycle_data.n_samples
-            self._use_patient(patient)
+            self._install(prepared)
             self.loop.set_plant(self.plant, self.geometry, self.tables)
             self.phase = int(round(old_fraction * self.cycle_data.n_samples)) % (
                 self.cycle_data.n_samples

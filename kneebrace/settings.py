@@ -334,7 +334,9 @@ def number_specs() -> dict[str, NumberSpec]:
     ['priority_r', 'gamma_ap_n_per_mm', 'gamma_ie_n_per_deg', 'slew_rate_n_per_s', 'f_max_n']
     """
     return {
-        f.name: f.metadata["spec"] for f in dataclasses.fields(BraceSettings) if "spec" in f.metadata
+        f.name: f.metadata["spec"]
+        for f in dataclasses.fields(BraceSettings)
+        if "spec" in f.metadata
     }
 
 

@@ -51,7 +51,7 @@ Array = npt.NDArray[np.float64]
 DISPLAY_SETTINGS: dict[str, NumberSpec] = {
     "speed": NumberSpec("speed", "x real time", 0.1, 10.0, 0.1, "Simulated time per second.", ""),
     "magnification": NumberSpec(
-        "motion shown", "x", 1.0, 20.0, 0.5, "Knee motion drawn this many times larger.", ""
+        "magnification", "x", 1.0, 20.0, 0.5, "Knee motion drawn this many times larger.", ""
     ),
 }
 #: Every number a browser may set: the clinician's settings, the body weight, the display.

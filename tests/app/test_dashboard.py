@@ -12,31 +12,79 @@ import time
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import numpy as np
 import pytest
 
 from app.dashboard.loop import SessionLoop
-from app.dashboard.session import SLIDERS, DashboardSession, PatientContext, SettingRefused
+from app.dashboard.session import (
+    NUMBER_SETTINGS,
+    DashboardSession,
+    PatientContext,
+    SessionRefused,
+    SettingRefused,
+)
+from app.schemas import ProfileData, SettingsModel
+from kneebrace.loop import ClosedLoop
+from kneebrace.patient import sha256_hex
 from tests.utils import assert_close
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _session(**settings: float | bool) -> DashboardSession:
-    return DashboardSession(PatientContext(settings=dict(settings)))
+def _context(
+    *, body_weight_kg: float = 87.5, knee_side: str = "right", **settings: Any
+) -> PatientContext:
+    profile = ProfileData(
+        body_weight_kg=body_weight_kg,
+        knee_side=knee_side,  # type: ignore[arg-type]
+        settings=SettingsModel(**settings),
+    )
+    return PatientContext(patient_code="P-1", profile=profile)
+
+
+def _session(**settings: Any) -> DashboardSession:
+    return DashboardSession(_context(**settings))
+
+
+class FakeStore:
+    """The profile service as a tab sees it: checks run, files and saves recorded."""
+
+    def __init__(self) -> None:
+        self.files: dict[str, bytes] = {}
+        self.saved: list[ProfileData] = []
+
+    def store_upload(self, kind: str, content: bytes, file_name: str, check: Any) -> Any:
+        check(content, file_name)
+        self.files[sha256_hex(content)] = content
+        return sha256_hex(content), datetime(2026, 12, 18, tzinfo=UTC)
+
+    def save(self, profile: ProfileData) -> list[dict[str, Any]]:
+        from app.services.profiles import diff_profiles
+
+        before = (self.saved[-1] if self.saved else ProfileData()).model_dump(mode="json")
+        changes = diff_profiles(before, profile.model_dump(mode="json"))
+        if changes:
+            self.saved.append(profile)
+        return changes
+
+
+def _controller(session: DashboardSession) -> Any:
+    return session.run.loop.controller
 
 
 # ------------------------------------------------------------------------- settings
 def test_browser_values_are_clamped_and_validated() -> None:
     session = _session()
-    assert session.set_value("gamma_ap", 1e9) == SLIDERS["gamma_ap"].high
+    assert session.set_value("gamma_ap_n_per_mm", 1e9) == NUMBER_SETTINGS["gamma_ap_n_per_mm"].high
     assert session.set_value("priority_r", -3) == 0.0
-    assert session.control.priority_r == 0.0
+    assert session.run.settings.priority_r == 0.0
     with pytest.raises(ValueError):
-        session.set_value("gamma_ie", float("nan"))
+        session.set_value("gamma_ie_n_per_deg", float("nan"))
     with pytest.raises(ValueError):
         session.set_value("f_max_n", True)
     with pytest.raises(ValueError):
@@ -45,15 +93,32 @@ def test_browser_values_are_clamped_and_validated() -> None:
         session.set_value("inverse_plant", 1)
     with pytest.raises(KeyError):
         session.set_value("__class__", 1.0)
-    assert session.control.gamma_ie == 1.0  # refused values change nothing
+    assert session.run.settings.gamma_ie_n_per_deg == 1.0  # refused values change nothing
 
 
-def test_saved_profile_settings_are_applied_clamped() -> None:
-    session = _session(gamma_ap=25.0, priority_r=0.25, inverse_plant=False)
-    assert session.control.gamma_ap == 20.0
-    assert session.engine.controller.settings.gamma_ap_n_per_mm == 20.0
-    assert session.control.priority_r == 0.25
-    assert session.control.inverse_plant is False
+def test_stored_settings_are_what_runs() -> None:
+    session = _session(gamma_ap_n_per_mm=20.0, priority_r=0.25, inverse_plant=False)
+    assert _controller(session).settings == session.run.settings
+    assert session.run.settings.gamma_ap_n_per_mm == 20.0
+    assert session.run.settings.priority_r == 0.25
+    assert session.run.settings.inverse_plant is False
+    assert session.run.loop.supervisor.limits.rise_rate_n_per_s == 1280.0
+
+
+def test_every_range_the_gui_offers_is_the_engines_and_the_schemas() -> None:
+    """One range per setting: the slider's ends are accepted by the REST schema, the engine's
+    settings type and a live run, and one step beyond is refused by all of them."""
+    from kneebrace.settings import number_specs
+
+    for name, spec in number_specs().items():
+        assert NUMBER_SETTINGS[name] is spec
+        for end in (spec.low, spec.high):
+            session = _session(**{name: end})
+            assert session.run.settings.to_dict()[name] == end
+        for beyond in (spec.low - spec.step, spec.high + spec.step):
+            with pytest.raises(ValueError, match=name):
+                SettingsModel(**{name: beyond})
+            assert _session().set_value(name, beyond) in (spec.low, spec.high)  # clamped
 
 
 def test_moving_r_changes_the_allocation_at_the_next_sample() -> None:
@@ -73,8 +138,8 @@ def test_moving_r_changes_the_allocation_at_the_next_sample() -> None:
 
 
 def test_gain_controls_learning_and_reset_learning_forgets() -> None:
-    learning, frozen = _session(inverse_plant=False), _session(inverse_plant=False, gamma_ap=0.0)
-    frozen.set_value("gamma_ie", 0.0)
+    learning = _session(inverse_plant=False)
+    frozen = _session(inverse_plant=False, gamma_ap_n_per_mm=0.0, gamma_ie_n_per_deg=0.0)
     for _ in range(40):
         learning.advance(33)
         frozen.advance(33)
@@ -82,52 +147,27 @@ def test_gain_controls_learning_and_reset_learning_forgets() -> None:
     assert frozen.latest is not None
     assert_close(frozen.latest.f_medial_n, 0.0)
     assert_close(frozen.latest.braced_ap_mm, frozen.latest.deficient_ap_mm, atol=1e-6)
-    assert_close(frozen.engine.controller.ilc_ap.learned_signal, 0.0)
-    controller = learning.engine.controller
+    assert_close(_controller(frozen).ilc_ap.learned_signal, 0.0)
+    controller = _controller(learning)
     assert np.abs(controller.ilc_ap.learned_signal).max() > 1.0
     learned = controller.ilc_ap.learned_signal.copy()
-    learning.set_value("gamma_ap", 2.0)  # a setting change keeps the learned signal
-    assert learning.engine.controller is controller and controller.ilc_ap.gamma == 2.0
+    learning.set_value("gamma_ap_n_per_mm", 2.0)  # a setting change keeps the learned signal
+    assert _controller(learning) is controller and controller.ilc_ap.gamma == 2.0
     assert_close(controller.ilc_ap.learned_signal, learned)
     learning.reset_learning()
     assert_close(controller.ilc_ap.learned_signal, 0.0)
     # The ILC's iteration stays one gait cycle: its phase follows the gait after the reset.
-    assert controller.ilc_ap.phase == controller.ilc_ie.phase == learning.engine.phase != 0
+    assert controller.ilc_ap.phase == controller.ilc_ie.phase == learning.run.phase != 0
 
 
-def test_session_steps_exactly_like_kneebrace_simulate() -> None:
-    # Same plant, gait, controller, supervisor and PAMs as kneebrace.simulation.simulate at the
-    # thesis's ideal-actuator setting (the supervisor's 5120 N/s ceiling). simulate gets the
-    # session's own cycle repeated, so the inputs are bit-identical over several cycles (the
-    # Appendix E state machine switches discontinuously: 1e-12 of load difference can flip it).
-    import dataclasses
+def test_session_steps_exactly_like_the_batch_run_of_its_patient() -> None:
+    from kneebrace.simulation import simulate_patient
 
-    from kneebrace.control.controller import ControllerSettings
-    from kneebrace.gait import normative_gait
-    from kneebrace.model import default_plant
-    from kneebrace.simulation import simulate
-
-    session = _session(slew_rate_n_per_s=5120.0)
-    n = 3 * session.engine.cycle_samples + 1
+    session = _session(priority_r=0.5, slew_rate_n_per_s=640.0, gamma_ie_n_per_deg=2.0)
+    n = 3 * session.run.cycle_data.n_samples + 1
     batch = session.advance(n)
-    cycle = session.engine.gait
-    reps = -(-n // cycle.samples)
-    gait = normative_gait(duration_s=(n - 1) / 1000.0)  # both ends included
-    gait = dataclasses.replace(
-        gait,
-        flexion_deg=np.tile(cycle.flexion_deg, reps)[: gait.time_s.size],
-        ap_force_n=np.tile(cycle.ap_force_n, reps)[: gait.time_s.size],
-        ie_torque_nmm=np.tile(cycle.ie_torque_nmm, reps)[: gait.time_s.size],
-    )
-    assert gait.time_s.size == n
-    plant, geometry = default_plant()
-    result = simulate(
-        plant=plant,
-        geometry=geometry,
-        gait=gait,
-        flexion="gait",
-        settings=ControllerSettings(anti_windup=True),
-        with_oracle=False,
+    result = simulate_patient(
+        session.patient, session.run.settings, duration_s=(n - 1) / 1000.0, with_oracle=False
     )
     series = result.series
     for ours, theirs in (
@@ -142,8 +182,9 @@ def test_session_steps_exactly_like_kneebrace_simulate() -> None:
 
 
 def test_learning_raises_ap_recovery_over_cycles() -> None:
-    learning, fixed = _session(), _session(gamma_ap=0.0, gamma_ie=0.0)
-    cycle_samples = learning.engine.cycle_samples
+    learning = _session(slew_rate_n_per_s=5120.0)
+    fixed = _session(slew_rate_n_per_s=5120.0, gamma_ap_n_per_mm=0.0, gamma_ie_n_per_deg=0.0)
+    cycle_samples = learning.run.cycle_data.n_samples
     for session in (learning, fixed):
         for _ in range(5):
             session.advance(cycle_samples)
@@ -154,8 +195,8 @@ def test_learning_raises_ap_recovery_over_cycles() -> None:
     ap = [row["ap_recovery_pct"] for row in table]
     # The inverse plant alone gives a fixed recovery every cycle; the ILC adds to it (Eq. 4.3).
     assert_close([row["ap_recovery_pct"] for row in baseline[1:]], baseline[1]["ap_recovery_pct"])
-    assert all(b > a for a, b in zip(ap, ap[1:], strict=False))
-    assert ap[-1] > baseline[-1]["ap_recovery_pct"] + 10.0
+    assert all(b > a for a, b in zip(ap, ap[1:], strict=False))  # type: ignore[operator]
+    assert ap[-1] > baseline[-1]["ap_recovery_pct"] + 10.0  # type: ignore[operator]
     state = learning.state_dict()
     assert state["cycle"] == 5
     assert state["latest_recovery"]["cycle"] == 4
@@ -166,8 +207,8 @@ def test_learning_raises_ap_recovery_over_cycles() -> None:
 def test_every_force_of_the_session_passes_the_supervisor(monkeypatch: pytest.MonkeyPatch) -> None:
     from kneebrace.safety import UnsupervisedCommandError
 
-    session = _session()
-    supervisor = session.engine.supervisor
+    session = _session(slew_rate_n_per_s=5120.0)
+    supervisor = session.run.loop.supervisor
     sealed: list[tuple[float, float]] = []
     original = supervisor.step
 
@@ -179,7 +220,7 @@ def test_every_force_of_the_session_passes_the_supervisor(monkeypatch: pytest.Mo
     monkeypatch.setattr(supervisor, "step", recording)
     batch = session.advance(300)
     assert supervisor.sample_count == 300 == len(sealed)
-    # With the thesis's ideal-range PAMs the delivered force is the supervised one.
+    # The PAM model delivers the supervised force (same slew, the 80 N rating above f_max).
     assert_close(np.array(sealed), np.column_stack([batch.f_medial_n, batch.f_lateral_n]))
     assert batch.f_medial_n.max() > 1.0  # the controller is actually pulling
 
@@ -194,12 +235,12 @@ def _nan_sensor(sequence: int, ap_mm: float, ie_deg: float) -> tuple[float, floa
 
 
 def test_nan_sensor_latches_a_fault_ramps_to_zero_and_needs_a_valid_reset() -> None:
-    from kneebrace.simulation import _perfect_sensor
-
     session = _session()
+    loop: ClosedLoop = session.run.loop
+    perfect = loop.sensor
     before = session.advance(500)
     assert max(before.f_medial_n.max(), before.f_lateral_n.max()) > 1.0
-    session.engine.loop.sensor = _nan_sensor
+    loop.sensor = _nan_sensor
     batch = session.advance(200)  # 1280 N/s ramp: 80 N reach 0 within 62.5 ms
     assert_close(batch.f_medial_n[-100:], 0.0)
     assert_close(batch.f_lateral_n[-100:], 0.0)
@@ -210,38 +251,37 @@ def test_nan_sensor_latches_a_fault_ramps_to_zero_and_needs_a_valid_reset() -> N
     json.dumps(session.fault_log(), allow_nan=False)
     assert not session.reset()  # a simulation reset must not clear the fault
     assert not session.reset_fault()  # the sensor still gives NaN
-    session.engine.loop.sensor = _perfect_sensor
+    loop.sensor = perfect
     session.advance(1)
     assert session.reset_fault()
     assert session.state_dict()["fault"] is None
     after = session.advance(600)
     assert max(after.f_medial_n.max(), after.f_lateral_n.max()) > 1.0  # the brace pulls again
-    assert session.reset() and session.engine.supervisor.fault_log() == []
+    assert session.reset() and session.run.loop.supervisor.fault_log() == []
     assert any(e["kind"] == "non_finite_measurement" for e in session.fault_log())  # archived
 
 
 def test_profile_soft_limits_reach_the_supervisor_and_restrain() -> None:
-    from app.dashboard.manager import patient_from_profile
-
     rows = [{"flexion_deg": 0.0, "max_anterior_ap_mm": 0.0, "max_internal_ie_deg": None}]
-    profile = {
-        "profile": {
-            "knee_side": "left",
-            "body_weight_kg": 70.0,
-            "controller": {"r": 0.5, "gamma_ap": 0.0, "gamma_ie": 0.0, "soft_limits": rows},
-        }
-    }
-    patient = patient_from_profile("P-1", profile)
-    limited = DashboardSession(patient)
-    limits = limited.engine.supervisor.limits
+    limited = DashboardSession(
+        _context(
+            knee_side="left",
+            body_weight_kg=70.0,
+            priority_r=0.5,
+            gamma_ap_n_per_mm=0.0,
+            gamma_ie_n_per_deg=0.0,
+            soft_limits=rows,
+        )
+    )
+    limits = limited.run.loop.supervisor.limits
     assert limits.soft_limits is not None and limits.soft_limits.max_ap_mm_at(45.0) == 0.0
-    assert limited.control.priority_r == 0.5 and limited.control.body_weight_kg == 70.0
-    assert limited.engine.geometry.knee_side == "left"
-    free = DashboardSession(patient_from_profile("P-1", {"profile": {"body_weight_kg": 70.0}}))
+    assert limited.run.settings.priority_r == 0.5 and limited.patient.body_weight_kg == 70.0
+    assert limited.run.geometry.knee_side == "left"
+    free = DashboardSession(_context(body_weight_kg=70.0))
     for session in (limited, free):
         session.set_value("inverse_plant", False)
-        session.set_value("gamma_ap", 0.0)
-        session.set_value("gamma_ie", 0.0)
+        session.set_value("gamma_ap_n_per_mm", 0.0)
+        session.set_value("gamma_ie_n_per_deg", 0.0)
     a, b = limited.advance(1100), free.advance(1100)
     assert_close(b.f_medial_n, 0.0)  # no controller force at all without the limit
     # Past the 0 mm anterior limit the supervisor adds posterior pull on both PAMs (Sec. 2.4.2).
@@ -249,51 +289,19 @@ def test_profile_soft_limits_reach_the_supervisor_and_restrain() -> None:
     assert np.mean(a.braced_ap_mm) < np.mean(b.braced_ap_mm) - 0.5
 
 
-def test_too_heavy_body_weight_is_refused_with_the_largest_normative_weight() -> None:
-    from kneebrace.gait import normative_max_body_weight_kg
-
+def test_a_body_weight_the_model_cannot_run_is_refused_and_changes_nothing() -> None:
     session = _session()
-    gait = session.engine.gait
-    with pytest.raises(SettingRefused, match=f"{normative_max_body_weight_kg():.1f} kg"):
+    cycle = session.run.cycle_data
+    with pytest.raises(SettingRefused, match="operating range"):
         session.set_value("body_weight_kg", 95.0)
-    assert session.control.body_weight_kg == 87.5
-    assert session.engine.gait is gait
+    assert session.patient.body_weight_kg == 87.5
+    assert session.run.cycle_data is cycle
     assert session.fault_log()[-1]["kind"] == "setting_refused"
     assert session.set_value("body_weight_kg", 60.0) == 60.0  # lighter is fine: loads rescale
-    assert_close(session.engine.gait.ap_force_n.min(), gait.ap_force_n.min() * 60.0 / 87.5)
-    heavy = DashboardSession(PatientContext(body_weight_kg=120.0))  # a profile: runs, says why
-    assert heavy.control.body_weight_kg <= normative_max_body_weight_kg()
-    assert heavy.fault_log()[0]["kind"] == "body_weight_refused"
-
-
-def test_slider_ranges_fit_the_engine_and_the_profile_schema() -> None:
-    from app.schemas import ControllerSettings as ProfileSettings
-    from app.schemas import ProfileData
-    from kneebrace.control.controller import ControllerSettings
-    from kneebrace.safety import SafetyLimits
-
-    for end in ("low", "high"):
-        v = {name: getattr(SLIDERS[name], end) for name in SLIDERS}
-        ControllerSettings(
-            priority_r=v["priority_r"],
-            gamma_ap_n_per_mm=v["gamma_ap"],
-            gamma_ie_n_per_deg=v["gamma_ie"],
-            f_max_n=v["f_max_n"],
-        )
-        SafetyLimits(
-            f_max_n=v["f_max_n"],
-            rise_rate_n_per_s=v["slew_rate_n_per_s"],
-            fall_rate_n_per_s=v["slew_rate_n_per_s"],
-            fault_ramp_rate_n_per_s=min(1280.0, v["slew_rate_n_per_s"]),
-        )
-        ProfileSettings(
-            r=v["priority_r"],
-            gamma_ap=v["gamma_ap"],
-            gamma_ie=v["gamma_ie"],
-            f_max_n=v["f_max_n"],
-            slew_rate_n_per_s=v["slew_rate_n_per_s"],
-        )
-        ProfileData(body_weight_kg=v["body_weight_kg"])
+    assert_close(session.run.cycle_data.ap_force_n.min(), cycle.ap_force_n.min() * 60.0 / 87.5)
+    # A stored profile that cannot run is refused loudly, with the reason, not run otherwise.
+    with pytest.raises(SessionRefused, match="operating range"):
+        DashboardSession(_context(body_weight_kg=120.0))
 
 
 def test_slew_setting_limits_the_force_rate_from_the_next_sample() -> None:
@@ -311,8 +319,8 @@ def test_slew_setting_limits_the_force_rate_from_the_next_sample() -> None:
 
 
 def test_drawing_mirrors_a_left_knee_and_rotates_internally_about_the_long_axis() -> None:
-    right = _session().engine
-    left = DashboardSession(PatientContext(knee_side="left")).engine
+    right = _session().run
+    left = DashboardSession(_context(knee_side="left")).run
     # Body frame y points to the subject's left: medial for a right knee, lateral for a left.
     (femur_r, _), _ = right.pam_endpoints_mm(0.0, 0.0, 0.0)
     (femur_l, _), _ = left.pam_endpoints_mm(0.0, 0.0, 0.0)
@@ -336,9 +344,10 @@ GOOD_LAXITY = b"""flexion_deg,ap_force_n,ap_displacement_mm
 
 
 def test_invalid_laxity_upload_is_refused_with_row_and_column_and_changes_nothing() -> None:
-    session = _session()
+    store = FakeStore()
+    session = DashboardSession(_context(), store=store)
     session.advance(100)
-    plant = session.engine.plant
+    plant = session.run.plant
     before = session.state_dict()
     bad = GOOD_LAXITY.replace(b"90,0,13", b"90,zero,13").replace(b"0,100,9", b"0,900,9")
     problems = session.upload_laxity("mine.csv", bad)
@@ -346,26 +355,36 @@ def test_invalid_laxity_upload_is_refused_with_row_and_column_and_changes_nothin
     assert (5, "ap_force_n") in where  # the non-number
     assert (3, "ap_force_n") in where  # 900 N is outside the operating range
     assert all(p.file == "mine.csv" for p in problems)
-    assert session.engine.plant is plant and session.engine.loop.plant is plant
-    assert session.state_dict()["laxity_source"] == before["laxity_source"]
+    assert session.run.plant is plant and session.run.loop.plant is plant
+    assert session.state_dict()["sources"] == before["sources"]
     assert session.upload_laxity("x.csv", b"a,b\n1,2\n")
     assert session.upload_laxity("big.csv", b"0" * 2_000_000)[0].reason.startswith("file larger")
+    assert store.files == {}  # nothing refused was stored
 
 
-def test_valid_laxity_upload_changes_the_deficient_knee_and_keeps_learning() -> None:
-    session = _session()
+def test_valid_laxity_upload_is_stored_runs_keeps_learning_and_saves_exactly_that() -> None:
+    store = FakeStore()
+    session = DashboardSession(PatientContext("P-1", ProfileData(), stored=True), store=store)
     for _ in range(40):
         session.advance(33)
-    learned = session.engine.controller.ilc_ap.learned_signal.copy()
+    learned = _controller(session).ilc_ap.learned_signal.copy()
     assert session.upload_laxity("mine.csv", GOOD_LAXITY) == []
-    assert session.state_dict()["laxity_source"]["ap"] == "mine.csv"
-    assert_close(session.engine.controller.ilc_ap.learned_signal, learned)
-    assert session.engine.loop.plant is session.engine.plant  # the loop runs the new knee
+    assert sha256_hex(GOOD_LAXITY) in store.files  # stored by the service, not only in the tab
+    source = session.state_dict()["sources"]["deficient_ap"]
+    assert source["name"] == "mine.csv" and source["shown_as"] == "mine.csv, uploaded 2026-12-18"
+    assert_close(_controller(session).ilc_ap.learned_signal, learned)
+    assert session.run.loop.plant is session.run.plant  # the loop runs the new knee
     # The refitted curve is what the plant now uses; the upload says 100 N -> 9 mm at 0 deg,
     # the cadaver deficient knee 6.6 mm at 72.7 N (data README).
-    knee = session.engine.plant.deficient
+    knee = session.run.plant.deficient
     assert_close(knee.ap_displacement_mm(100.0, 0.0), 9.0, atol=0.5)
     assert_close(knee.ap_displacement_mm(100.0, 90.0), 30.0, atol=1.0)
+    message = session.save()
+    assert "laxity.deficient.ap" in message and "mine.csv" in message
+    saved = store.saved[-1]
+    assert saved.laxity.deficient.ap.sha256 == sha256_hex(GOOD_LAXITY)  # type: ignore[union-attr]
+    assert session.save().startswith("Nothing to save")  # a second save changes nothing
+    assert len(store.saved) == 1
 
 
 def test_gait_upload_validates_and_switches() -> None:
@@ -379,8 +398,27 @@ def test_gait_upload_validates_and_switches() -> None:
     assert session.upload_gait("g.csv", good) == []
     assert session.state_dict()["gait"] == "g.csv"
     batch = session.advance(10)
-    weight_n = session.control.body_weight_kg * 9.81
+    weight_n = session.patient.body_weight_kg * 9.81
     assert_close(batch.ap_force_n, 0.05 * weight_n)
+    assert session.use_default_gait() == [] and session.gait == "normative level walking"
+    assert session.use_uploaded_gait() == [] and session.gait == "g.csv"
+
+
+def test_a_12_s_gait_csv_and_a_one_stride_motion_file_run_in_the_dashboard() -> None:
+    """What REST accepts the dashboard accepts: the 12 s CSV that `kneebrace gait` writes and
+    an OpenSim one-stride .mot with both knees (the patient's side chosen)."""
+    from kneebrace.gait import normative_gait
+    from tests.kneebrace.test_one_loop import _one_stride_mot
+
+    session = _session()
+    buffer = io.StringIO()
+    normative_gait(duration_s=12.0).write_csv(buffer)
+    assert session.upload_gait("gait.csv", buffer.getvalue().encode()) == []
+    assert session.run.cycle_data.n_strides == 10
+    assert session.upload_gait("normal_gait.mot", _one_stride_mot(-1.0), side="left") == []
+    assert "left knee" in session.run.cycle_data.details
+    assert session.run.cycle_data.stride_samples == 1000
+    assert session.upload_gait("gait.txt", b"x")[0].reason.startswith("unknown gait file type")
 
 
 # ----------------------------------------------------------------- loop and report
@@ -463,7 +501,7 @@ def test_a_busy_session_is_skipped_not_waited_for_and_owes_no_burst() -> None:
     held, release = threading.Event(), threading.Event()
 
     def hold() -> None:
-        with session._lock:  # what an upload refit does while it runs
+        with session.run.lock:  # what applying a change does while it runs
             held.set()
             release.wait(10)
 
@@ -477,7 +515,7 @@ def test_a_busy_session_is_skipped_not_waited_for_and_owes_no_burst() -> None:
         holder.join(10)
     # The skipped round's samples are dropped (simulated time slips), not stepped in a burst.
     assert loop.tick() in (33, 34)
-    assert session.engine.sample_index == loop.stats.samples
+    assert session.run.sample_index == loop.stats.samples
 
 
 def test_a_fast_tab_gets_its_extra_samples_only_within_its_budget() -> None:
@@ -491,20 +529,30 @@ def test_a_fast_tab_gets_its_extra_samples_only_within_its_budget() -> None:
     assert loop.tick(budget_s=None) == 333
     session.set_value("speed", 1.0)  # a 1x tab is never cut, whatever the budget
     assert sum(loop.tick(budget_s=0.0) for _ in range(30)) in (999, 1000, 1001)
-    assert session.engine.sample_index == loop.stats.samples
+    assert session.run.sample_index == loop.stats.samples
 
 
 def test_export_report_contains_csv_png_and_json() -> None:
     session = _session()
-    session.advance(session.engine.cycle_samples + 5)
+    n = session.run.cycle_data.n_samples
+    session.advance(n + 5)
+    session.set_value("priority_r", 0.5)
     with zipfile.ZipFile(io.BytesIO(session.export_report())) as archive:
-        assert sorted(archive.namelist()) == ["plots.png", "summary.json", "timeseries.csv"]
+        assert sorted(archive.namelist()) == [
+            "forces.png",
+            "motion.png",
+            "recovery.png",
+            "summary.json",
+            "timeseries.csv",
+        ]
         csv_text = archive.read("timeseries.csv").decode()
         assert csv_text.splitlines()[0].startswith("time_s,cycle,flexion_deg")
-        assert len(csv_text.splitlines()) == session.engine.cycle_samples + 6
-        assert archive.read("plots.png")[:8] == b"\x89PNG\r\n\x1a\n"
+        assert len(csv_text.splitlines()) == n + 6
+        assert archive.read("motion.png")[:8] == b"\x89PNG\r\n\x1a\n"
         summary = json.loads(archive.read("summary.json"))
         assert summary["recovery_per_cycle"][0]["cycle"] == 0
+        change = summary["settings_changes"][-1]
+        assert (change["what"], change["old"], change["new"]) == ("priority_r", 1.0, 0.5)
 
 
 def test_meshes_are_reproducible_from_the_script(tmp_path: Path) -> None:
@@ -521,7 +569,7 @@ def test_meshes_are_reproducible_from_the_script(tmp_path: Path) -> None:
 def test_pam_lines_are_drawn_from_the_physics_geometry() -> None:
     from kneebrace.geometry import brace_loads
 
-    stepper = _session().engine
+    stepper = _session().run
     (femur0, tibia0), _ = stepper.pam_endpoints_mm(0.0, 0.0, 0.0)
     (femur5, tibia5), _ = stepper.pam_endpoints_mm(0.0, 5.0, 0.0)
     assert_close(femur5, femur0)  # femur ends are fixed
@@ -691,11 +739,11 @@ def test_rest_fault_log_shows_a_fault_injected_in_a_live_session(served_app) -> 
                 session_id = str(sessions[-1]["session_id"])
                 session = manager.session_for(FakePrincipal(1, "alice"), session_id)
                 assert session is not None
-                session.engine.loop.sensor = _nan_sensor
+                session.run.loop.sensor = _nan_sensor
                 for _ in range(200):
                     with contextlib.suppress(asyncio.TimeoutError):
                         await asyncio.wait_for(ws.recv(), 0.05)
-                    if session.engine.supervisor.fault is not None:
+                    if session.run.loop.supervisor.fault is not None:
                         break
                 faults = (await http.get(f"/api/dashboard/sessions/{session_id}/faults")).json()
                 missing = await http.get("/api/dashboard/sessions/nope/faults")

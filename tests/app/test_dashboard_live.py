@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import io
 import json
 import math
 import socket
@@ -92,7 +93,7 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
     import uvicorn
 
     from app.main import create_app
-    from app.schemas import ControllerSettings, ProfileData
+    from app.schemas import ProfileData, SettingsModel
 
     port = _free_port()
     base = f"http://127.0.0.1:{port}"
@@ -115,9 +116,11 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
     db, profiles = app.state.db, app.state.profiles
     principals: dict[str, Principal] = {}
     patients = {
-        "A": ProfileData(body_weight_kg=70.0, controller=ControllerSettings(gamma_ap=2.0, r=1.0)),
+        "A": ProfileData(
+            body_weight_kg=70.0, settings=SettingsModel(gamma_ap_n_per_mm=2.0, priority_r=1.0)
+        ),
         "B": ProfileData(
-            body_weight_kg=60.0, knee_side="left", controller=ControllerSettings(r=0.5)
+            body_weight_kg=60.0, knee_side="left", settings=SettingsModel(priority_r=0.5)
         ),
     }
     for clinic in ("A", "B"):
@@ -348,20 +351,21 @@ def test_every_browser_value_is_validated_and_clamped_on_the_server(live: Live) 
         await tab.set_value("speed [x real time]", 1.0)
         await settle("speed", 1.0)
         # NaN, a string, a list and extra keys change nothing (and the tab keeps working).
-        await tab.set_value("gamma AP [N/mm]", float("nan"))
-        await tab.set_value("gamma AP [N/mm]", "abc")
-        await tab.set_value("gamma AP [N/mm]", [1, 2])
-        await tab.set_value("gamma AP [N/mm]", 7.0, max=1000.0)
+        await tab.set_value("AP learning gain [N/mm]", float("nan"))
+        await tab.set_value("AP learning gain [N/mm]", "abc")
+        await tab.set_value("AP learning gain [N/mm]", [1, 2])
+        await tab.set_value("AP learning gain [N/mm]", 7.0, max=1000.0)
         await tab.set_value("max PAM force [N]", float("inf"))
         await tab.set_value("patient", "PB-1")  # another clinic's patient
-        await tab.set_value("gamma IE [N/deg]", 3.0)  # a valid one after the garbage
-        await settle("gamma_ie", 3.0)
+        await tab.set_value("IE learning gain [N/deg]", 3.0)  # a valid one after the garbage
+        await settle("gamma_ie_n_per_deg", 3.0)
         # The GUI control reaches the thesis controller itself (Eq. 4.3 gain), loop running.
-        controller = live.manager._entries[int(sid)].session.engine.controller
+        session = live.manager._entries[int(sid)].session
+        controller = session.run.loop.controller
         assert controller.ilc_ie.gamma == 3.0 and controller.ilc_ap.gamma == 2.0
         assert controller.settings.priority_r == 0.0
         now = settings()
-        assert now["gamma_ap"] == 2.0  # the profile's value, untouched
+        assert now["gamma_ap_n_per_mm"] == 2.0  # the profile's value, untouched
         assert now["f_max_n"] == 80.0
         state = live.session("clinician_a", sid)
         assert state is not None and state["patient_code"] == "PA-1"
@@ -389,9 +393,9 @@ def test_share_url_is_disabled(live: Live) -> None:
         theme = [x for x in tab.messages if x.get("type") == "ThemeConfigurationMessage"]
         assert theme and all(x["show_share_button"] is False for x in theme)
         await tab.send({"type": "ShareUrlRequest"})
-        await tab.set_value("gamma IE [N/deg]", 2.5)  # the tab still works afterwards
+        await tab.set_value("IE learning gain [N/deg]", 2.5)  # the tab still works afterwards
         sid = tab.client_id
-        await _until(lambda: live.setting("clinician_a", sid, "gamma_ie") == 2.5)
+        await _until(lambda: live.setting("clinician_a", sid, "gamma_ie_n_per_deg") == 2.5)
         assert not any(x.get("type") == "ShareUrlUpdated" for x in tab.messages)
         await _close(tab)
 
@@ -414,9 +418,11 @@ def test_scene_and_gui_are_complete_and_drawn_from_the_physics_geometry(live: Li
             kinds
         )
         for label in (
-            "AP-IE priority r", "gamma AP [N/mm]", "gamma IE [N/deg]", "PAM slew rate [N/s]",
-            "max PAM force [N]", "inverse plant", "Reset learning", "body weight [kg]",
-            "Upload deficient laxity CSV", "gait", "Upload gait CSV", "Save to profile",
+            "AP-IE priority r", "AP learning gain [N/mm]", "IE learning gain [N/deg]",
+            "PAM slew rate [N/s]", "max PAM force [N]", "inverse plant",
+            "bound learning to PAM range", "Reset learning", "body weight [kg]",
+            "Upload injured-knee laxity CSV", "gait", "Upload gait (CSV, OpenSim .mot/.sto)",
+            "motion file knee", "motion file flexion sign", "Save to profile",
             "Export report", "magnification [x]", "speed [x real time]", "Pause",
             "Reset simulation", "Reset fault", "patient",
         ):  # fmt: skip
@@ -438,16 +444,16 @@ def test_scene_and_gui_are_complete_and_drawn_from_the_physics_geometry(live: Li
         batch = session.latest
         flexion = float(batch.flexion_deg[-1])
         ap, ie = float(batch.braced_ap_mm[-1]), float(batch.braced_ie_deg[-1])
-        medial, lateral = session.engine.pam_endpoints_mm(flexion, ap * 10.0, ie * 10.0)
+        medial, lateral = session.run.pam_endpoints_mm(flexion, ap * 10.0, ie * 10.0)
         assert_close(np.asarray(view.pams["medial"].points)[0], medial * MM, atol=1e-6)
         assert_close(np.asarray(view.pams["lateral"].points)[0], lateral * MM, atol=1e-6)
-        wxyz, position = pose_for_scene(session.engine, flexion, ap, ie, 10.0)
+        wxyz, position = pose_for_scene(session.run, flexion, ap, ie, 10.0)
         assert_close(np.asarray(view.tibia.position), position, atol=1e-9)
         assert_close(np.asarray(view.tibia.wxyz), wxyz, atol=1e-9)
-        colour = force_colour(float(batch.f_medial_n[-1]), session.control.f_max_n)
+        colour = force_colour(float(batch.f_medial_n[-1]), session.run.settings.f_max_n)
         assert tuple(np.asarray(view.pams["medial"].colors)[0, 0]) == colour
         intact = pose_for_scene(
-            session.engine, flexion, float(batch.intact_ap_mm[-1]),
+            session.run, flexion, float(batch.intact_ap_mm[-1]),
             float(batch.intact_ie_deg[-1]), 10.0,
         )  # fmt: skip
         assert_close(np.asarray(view.ghost.position), intact[1], atol=1e-9)
@@ -464,7 +470,7 @@ def test_magnification_scales_the_drawn_displacement_only() -> None:
     from app.dashboard.session import DashboardSession, PatientContext
     from app.dashboard.view import MM, pose_for_scene
 
-    engine = DashboardSession(PatientContext()).engine
+    engine = DashboardSession(PatientContext()).run
     _, one = pose_for_scene(engine, 0.0, 1.0, 0.0, 1.0)
     _, ten = pose_for_scene(engine, 0.0, 1.0, 0.0, 10.0)
     assert_close(one, [1.0 * MM, 0.0, 0.0], atol=1e-12)
@@ -489,19 +495,20 @@ def test_laxity_upload_through_the_gui_shows_row_and_column_and_changes_nothing(
     async def scenario() -> None:
         tab = await _open_tab(live, "clinician_a")
         session = live.manager._entries[int(tab.client_id)].session
-        plant = session.engine.plant
-        await tab.upload("Upload deficient laxity CSV", "mine.csv", BAD_LAXITY)
+        plant = session.run.plant
+        await tab.upload("Upload injured-knee laxity CSV", "mine.csv", BAD_LAXITY)
         text = await _until(
             lambda: next((t for t in tab.markdown_texts() if "Upload refused" in t), None)
         )
         assert "row 3" in text and "row 5" in text and "'ap_force_n'" in text
         assert "mine.csv" in text
-        assert session.engine.plant is plant
-        assert session.state_dict()["laxity_source"]["ap"] == "acl_deficient_ap.csv"
+        assert session.run.plant is plant
+        source = session.state_dict()["sources"]["deficient_ap"]
+        assert source["shown_as"] == "built-in cadaver knee C926B_R"
         good = BAD_LAXITY.replace(b"0,900,9", b"0,100,9").replace(b"zero", b"0")
-        await tab.upload("Upload deficient laxity CSV", "mine.csv", good)
-        await _until(lambda: session.state_dict()["laxity_source"]["ap"] == "mine.csv")
-        assert session.engine.plant is not plant
+        await tab.upload("Upload injured-knee laxity CSV", "mine.csv", good)
+        await _until(lambda: session.state_dict()["sources"]["deficient_ap"]["name"] == "mine.csv")
+        assert session.run.plant is not plant
         await _close(tab)
 
     _run(scenario)
@@ -516,7 +523,7 @@ def test_patient_and_gait_choice_through_the_gui(live: Live) -> None:
         tab = await _open_tab(live, "clinician_a")
         sid = tab.client_id
         first = live.manager._entries[int(sid)]
-        assert first.session.patient.patient_code == "PA-1"
+        assert first.session.patient_code == "PA-1"
         await tab.set_value("patient", "PA-2")
         await _until(lambda: live.manager._entries[int(sid)] is not first)
         state = live.session("clinician_a", sid)
@@ -527,7 +534,7 @@ def test_patient_and_gait_choice_through_the_gui(live: Live) -> None:
         # A fresh GUI was drawn for PA-2: use its controls from here on.
         await _until(lambda: tab.component("patient")["value"] == "PA-2")
         session = live.manager._entries[int(sid)].session
-        await tab.upload("Upload gait CSV", "walk.csv", gait_csv)
+        await tab.upload("Upload gait (CSV, OpenSim .mot/.sto)", "walk.csv", gait_csv)
         await _until(lambda: session.gait == "walk.csv")
         await _until(
             lambda: any(
@@ -548,7 +555,7 @@ def test_patient_and_gait_choice_through_the_gui(live: Live) -> None:
     _run(scenario)
 
 
-def test_save_to_profile_writes_the_settings_with_the_profile_etag(live: Live) -> None:
+def test_save_to_profile_writes_exactly_the_changes_with_the_profile_etag(live: Live) -> None:
     profiles = live.app.state.profiles
     owner = live.principals["clinician_a"]
     before = profiles.get_profile(owner, "PA-1")
@@ -560,25 +567,105 @@ def test_save_to_profile_writes_the_settings_with_the_profile_etag(live: Live) -
         await tab.set_value("PAM slew rate [N/s]", 640.0)
         await _until(lambda: live.setting("clinician_a", sid, "slew_rate_n_per_s") == 640.0)
         await tab.click("Save to profile")
-        await _until(lambda: any("Saved to" in t for t in tab.markdown_texts()))
+        text = await _until(
+            lambda: next((t for t in tab.markdown_texts() if "Saved to" in t), None)
+        )
+        assert "settings.priority_r: 1.0 -> 0.35" in text
+        assert "settings.slew_rate_n_per_s: 1280.0 -> 640.0" in text
         saved = profiles.get_profile(owner, "PA-1")
-        controller = saved["profile"]["controller"]
-        assert controller["r"] == 0.35 and controller["slew_rate_n_per_s"] == 640.0
-        assert controller["gamma_ap"] == 2.0 and saved["etag"] != before["etag"]
+        settings = saved["profile"]["settings"]
+        assert settings["priority_r"] == 0.35 and settings["slew_rate_n_per_s"] == 640.0
+        assert settings["gamma_ap_n_per_mm"] == 2.0 and saved["etag"] != before["etag"]
+        # A second save with nothing changed creates no version.
+        await tab.click("Save to profile")
+        await _until(lambda: any("Nothing to save" in t for t in tab.markdown_texts()))
+        assert profiles.get_profile(owner, "PA-1")["version"] == saved["version"]
         # Someone else saves in between: the tab's ETag is stale and nothing is overwritten.
-        changed = dict(controller, r=0.9)
-        profiles.save_settings(owner, "PA-1", changed, saved["etag"])
+        from app.schemas import ProfileData
+
+        other = ProfileData.model_validate(saved["profile"])
+        other = other.model_copy(update={"notes": "changed elsewhere"})
+        profiles.save_profile(owner, "PA-1", other, saved["etag"])
+        await tab.set_value("AP-IE priority r", 0.5)
+        await _until(lambda: live.setting("clinician_a", sid, "priority_r") == 0.5)
         await tab.click("Save to profile")
         await _until(lambda: any("Not saved" in t for t in tab.markdown_texts()))
-        assert profiles.get_profile(owner, "PA-1")["profile"]["controller"]["r"] == 0.9
-        faults = live.session("clinician_a", sid)
-        assert faults is not None
+        assert profiles.get_profile(owner, "PA-1")["profile"]["settings"]["priority_r"] == 0.35
         with live.rest("clinician_a") as http:
             log = http.get(f"/api/dashboard/sessions/{sid}/faults").json()
         assert any(e["kind"] == "save_failed" for e in log)
         await _close(tab)
 
     _run(scenario)
+
+
+def test_rest_uploads_are_what_the_dashboard_runs_and_dashboard_uploads_are_versioned(
+    live: Live,
+) -> None:
+    """A patient's laxity and gait uploaded over REST are what its dashboard session reports and
+    runs; an upload in the dashboard plus "Save to profile" is a new version with that diff."""
+    from kneebrace.gait import normative_gait
+    from kneebrace.patient import sha256_hex
+
+    owner = live.principals["clinician_a"]
+    profiles = live.app.state.profiles
+    deficient_ap = BAD_LAXITY.replace(b"0,900,9", b"0,100,9").replace(b"zero", b"0")
+    buffer = io.StringIO()
+    normative_gait(duration_s=3.3, body_weight_kg=70.0).write_csv(buffer)
+    gait_csv = buffer.getvalue().encode()
+    second = io.StringIO()
+    normative_gait(duration_s=2.2, body_weight_kg=80.0).write_csv(second)
+    other_gait = second.getvalue().encode()
+    with live.rest("clinician_a") as http:
+        etag = profiles.get_profile(owner, "PA-2")["etag"]
+        up = http.put(
+            "/api/patients/PA-2/laxity/deficient/ap?file_name=knee_ap.csv",
+            content=deficient_ap,
+            headers={"If-Match": etag, "Content-Type": "text/csv", "Origin": live.origin},
+        )
+        assert up.status_code == 200, up.text
+        up = http.put(
+            "/api/patients/PA-2/gait?format=csv&file_name=walk.csv",
+            content=gait_csv,
+            headers={
+                "If-Match": up.json()["patient"]["etag"],
+                "Content-Type": "text/csv",
+                "Origin": live.origin,
+            },
+        )
+        assert up.status_code == 200, up.text
+        version = up.json()["patient"]["version"]
+
+    async def scenario() -> None:
+        tab = await _open_tab(live, "clinician_a")
+        sid = tab.client_id
+        await tab.set_value("patient", "PA-2")
+        await _until(lambda: (live.session("clinician_a", sid) or {}).get("patient_code") == "PA-2")
+        state = live.session("clinician_a", sid)
+        assert state is not None
+        assert state["sources"]["deficient_ap"]["sha256"] == sha256_hex(deficient_ap)
+        assert state["sources"]["deficient_ap"]["shown_as"].startswith("knee_ap.csv, uploaded 20")
+        assert state["sources"]["gait"]["name"] == "walk.csv" and state["gait"] == "walk.csv"
+        assert state["sources"]["intact_ap"]["shown_as"] == "built-in cadaver knee C926B_R"
+        session = live.manager._entries[int(sid)].session
+        assert session.patient.deficient_ap.content == deficient_ap  # what runs is the upload
+        assert session.run.cycle_data.n_strides == 3
+        # An upload in the dashboard, then Save: one new version whose diff is that upload.
+        await _until(lambda: tab.component("patient")["value"] == "PA-2")
+        await tab.upload("Upload gait (CSV, OpenSim .mot/.sto)", "walk2.csv", other_gait)
+        await _until(lambda: session.gait == "walk2.csv")
+        await tab.click("Save to profile")
+        await _until(lambda: any("Saved to" in t for t in tab.markdown_texts()))
+        await _close(tab)
+
+    _run(scenario)
+    with live.rest("clinician_a") as http:
+        diff = http.get(f"/api/patients/PA-2/versions/{version}/diff/{version + 1}").json()
+    changes = {c["path"]: c["new"] for c in diff["changes"]}
+    assert changes == {
+        "gait.sha256": sha256_hex(other_gait),
+        "gait.file_name": "walk2.csv",
+    }
 
 
 def test_websocket_needs_a_session_and_an_allowed_origin(live: Live) -> None:

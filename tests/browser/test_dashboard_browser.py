@@ -190,14 +190,18 @@ def test_dashboard_in_a_real_browser(live_app: LiveApp, tmp_path: Path) -> None:
             # directly (clicking waits for the constantly re-rendered panel to hold still).
             upload = page.locator("input[type=file]").first
             upload.set_input_files(str(laxity))
-            _wait_for(lambda: _sessions(page, base)[0]["laxity_source"]["ap"] == "my_laxity.csv")
+            _wait_for(
+                lambda: (
+                    _sessions(page, base)[0]["sources"]["deficient_ap"]["name"] == "my_laxity.csv"
+                )
+            )
             page.get_by_text("Using my_laxity.csv", exact=False).wait_for(timeout=10_000)
 
             with page.expect_download(timeout=30_000) as download_info:
                 page.get_by_text("Export report").click(force=True)
             report = Path(download_info.value.path())
             with zipfile.ZipFile(io.BytesIO(report.read_bytes())) as archive:
-                assert {"timeseries.csv", "plots.png", "summary.json"} <= set(archive.namelist())
+                assert {"timeseries.csv", "motion.png", "summary.json"} <= set(archive.namelist())
 
             page.get_by_text("Resume", exact=True).click(force=True)
             _wait_for(lambda: not _sessions(page, base)[0]["paused"])
@@ -216,7 +220,7 @@ def test_dashboard_in_a_real_browser(live_app: LiveApp, tmp_path: Path) -> None:
             (second_id,) = set(by_id) - {first_id}
             assert by_id[first_id]["settings"]["priority_r"] == pytest.approx(0.8)
             assert by_id[second_id]["settings"]["priority_r"] == 1.0
-            assert by_id[second_id]["laxity_source"]["ap"] != "my_laxity.csv"
+            assert by_id[second_id]["sources"]["deficient_ap"]["name"] != "my_laxity.csv"
             assert by_id[first_id]["paused"] and not by_id[second_id]["paused"]
             second.close()  # its session goes with the tab
             _wait_for(lambda: [s["session_id"] for s in _sessions(page, base)] == [first_id])
