@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import json
 import logging
 from collections.abc import AsyncIterator
@@ -17,10 +15,12 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from app.api.errors import error_body, install_error_handlers, status_code_name
 from app.api.routes import api_router, health
 from app.core.config import Settings
+from app.dashboard import mount_dashboard
 from app.db.session import Database
 from app.services.bootstrap import first_start
 from app.services.jobs import SimulationService
 from app.services.profiles import ProfileService
+from kneebrace import __version__
 
 log = logging.getLogger("kneebrace.app")
 
@@ -163,7 +163,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(
         title="kneebrace",
         summary="Patient profiles, uploads and simulations for the soft robotic knee brace",
-        version="0.1.0",
+        version=__version__,
         lifespan=lifespan,
     )
     app.state.settings = settings
@@ -184,12 +184,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 
 def _mount_dashboard(app: FastAPI, settings: Settings) -> None:
-    if importlib.util.find_spec("app.dashboard") is None:
-        return
-    module: Any = importlib.import_module("app.dashboard")
-    mount = getattr(module, "mount_dashboard", None)
-    if mount is None:
-        return
     # No try/except: a dashboard that cannot start (e.g. viser cannot bind its loopback port)
     # stops the server loudly instead of leaving a product without its face.
-    mount(app, settings)
+    mount_dashboard(app, settings)

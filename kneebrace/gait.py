@@ -46,6 +46,7 @@ from kneebrace.conventions import (
     IE_TORQUE_LIMIT_NMM,
 )
 from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
+from kneebrace.settings import BODY_WEIGHT
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -397,7 +398,8 @@ class NormativeGaitSpec:
     """Options of :func:`normative_gait`, validated on construction."""
 
     body_weight_kg: float = DEFAULT_BODY_WEIGHT_KG
-    """Body weight in kg, (0, 400]; loads scale linearly with it."""
+    """Body weight in kg, in the range of :data:`kneebrace.settings.BODY_WEIGHT`; loads scale
+    linearly with it."""
     duration_s: float = 12.0
     """Duration in s, (0, 3600]; the last sample is at ``duration_s`` (Sec. 4.3 uses 12 s)."""
     rate_hz: float = 1000.0
@@ -406,8 +408,8 @@ class NormativeGaitSpec:
     """Stride duration in s, [0.5, 3.0] (about 1.1 s at natural speed)."""
 
     def __post_init__(self) -> None:
+        BODY_WEIGHT.check("body_weight_kg", self.body_weight_kg)
         ranges = {
-            "body_weight_kg": (0.0, 400.0, False),
             "duration_s": (0.0, 3600.0, False),
             "rate_hz": (10.0, 100_000.0, True),
             "stride_time_s": (0.5, 3.0, True),

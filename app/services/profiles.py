@@ -96,6 +96,13 @@ def flatten(value: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix: value}
 
 
+def stored_document(data: Mapping[str, Any]) -> dict[str, Any]:
+    """A stored version as the current format states it: upgraded (``kneebrace.profile``) and
+    with every field present (defaults filled), so reads and diffs compare meaning, not layout.
+    The stored row itself is never rewritten."""
+    return ProfileData.model_validate(upgrade_profile(data)).model_dump(mode="json")
+
+
 def merge_patch(target: Any, patch: Any) -> Any:
     """RFC 7396 JSON Merge Patch: objects merge recursively, null removes, anything else
     replaces (lists included)."""
@@ -296,8 +303,8 @@ class ProfileService:
         return self._out(session, patient, data)
 
     def _current(self, session: Session, patient: Patient) -> dict[str, Any]:
-        """The head version, in the current profile format (``kneebrace.profile``)."""
-        return upgrade_profile(self._version(session, patient, patient.head_version).data)
+        """The head version, in the current profile format (:func:`stored_document`)."""
+        return stored_document(self._version(session, patient, patient.head_version).data)
 
     # --- patients ------------------------------------------------------------------------
     def list_patients(
@@ -538,7 +545,7 @@ class ProfileService:
                 "created_at": as_utc(v.created_at),
                 "created_by": v.created_by,
                 "comment": v.comment,
-                "profile": upgrade_profile(v.data),
+                "profile": stored_document(v.data),
             }
 
     def diff_versions(
@@ -546,8 +553,8 @@ class ProfileService:
     ) -> dict[str, Any]:
         with self.db.read() as session:
             patient = self._patient(session, principal, patient_code)
-            old = upgrade_profile(self._version(session, patient, from_version).data)
-            new = upgrade_profile(self._version(session, patient, to_version).data)
+            old = stored_document(self._version(session, patient, from_version).data)
+            new = stored_document(self._version(session, patient, to_version).data)
             return {
                 "from_version": from_version,
                 "to_version": to_version,
@@ -560,7 +567,7 @@ class ProfileService:
         """Make an old version current again, as a new version."""
         with self.db.write() as session:
             patient = self._patient(session, principal, patient_code)
-            data = upgrade_profile(self._version(session, patient, version).data)
+            data = stored_document(self._version(session, patient, version).data)
             patient = self._bump(
                 session,
                 principal,

@@ -82,9 +82,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     patient.add_argument(
         "--side",
-        choices=("left", "right"),
+        choices=("left", "right", "l", "r"),
         default=None,
-        help="knee column of a motion file with both knees (default: the knee side)",
+        help="knee column of a motion file with both knees, left/l or right/r (OpenSim's "
+        "knee_angle_l / knee_angle_r; default: the knee side)",
     )
     patient.add_argument(
         "--flexion-sign",
@@ -143,7 +144,7 @@ def _patient(args: argparse.Namespace) -> tuple[Patient, BraceSettings]:
         changes["gait"] = InputFile(args.gait.name, args.gait.read_bytes())
         changes["gait_format"] = None
     if args.side is not None:
-        changes["gait_side"] = args.side
+        changes["gait_side"] = {"l": "left", "r": "right"}.get(args.side, args.side)
     if args.flexion_sign is not None:
         changes["gait_flexion_sign"] = args.flexion_sign
     return patient.replace(**changes), settings.replace(**_setting_changes(args))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import threading
 from typing import Any
 
@@ -165,3 +166,85 @@ def test_audit_log_is_append_only_in_the_database(world: World) -> None:
     entries = admin.get("/api/audit").json()
     actions = {e["action"] for e in entries}
     assert {"patient.create", "auth.login", "apikey.use"} <= actions
+
+
+def _patch(world: World, code: str, body: Any, etag: str | None, **headers: str) -> Any:
+    headers = world.key_headers(WRITE) | {"Content-Type": "application/merge-patch+json"} | headers
+    if etag is not None:
+        headers["If-Match"] = etag
+    content = body if isinstance(body, bytes) else json.dumps(body).encode()
+    return world.client.patch(f"/api/patients/{code}", content=content, headers=headers)
+
+
+def test_patch_is_a_json_merge_patch_with_the_etag_rules(world: World) -> None:
+    created = create(world, body_weight_kg=70.0, notes="first")
+    # Nested objects merge: one setting changes, the others stay.
+    patched = _patch(world, "P-0001", {"settings": {"priority_r": 0.5}}, created["etag"])
+    assert patched.status_code == 200, patched.text
+    profile = patched.json()["profile"]
+    assert profile["settings"]["priority_r"] == 0.5
+    assert profile["settings"]["gamma_ap_n_per_mm"] == 4.0 and profile["body_weight_kg"] == 70.0
+    assert patched.json()["version"] == 2
+    assert _patch(world, "P-0001", {"notes": "x"}, None).status_code == 428
+    assert _patch(world, "P-0001", {"notes": "x"}, created["etag"]).status_code == 412
+    etag = patched.json()["etag"]
+    # null deletes (RFC 7396); a field a profile needs cannot be deleted
+    gone = _patch(world, "P-0001", {"settings": {"priority_r": None}}, etag)
+    assert gone.status_code == 422 and "settings.priority_r" in gone.text
+    # the merged result is validated like any profile; nothing stored on refusal
+    assert _patch(world, "P-0001", {"settings": {"priority_r": 2}}, etag).status_code == 422
+    assert _patch(world, "P-0001", [1, 2], etag).status_code == 422
+    assert _patch(world, "P-0001", b"{", etag).status_code == 422
+    wrong_type = _patch(world, "P-0001", {"notes": "x"}, etag, **{"Content-Type": "text/plain"})
+    assert wrong_type.status_code == 415
+    versions = world.client.get("/api/patients/P-0001/versions", headers=world.key_headers(WRITE))
+    assert [v["version"] for v in versions.json()] == [1, 2]
+
+
+def test_put_needs_every_field_so_nothing_is_reset_silently(world: World) -> None:
+    created = create(world, body_weight_kg=70.0, notes="keep me")
+    partial = put(world, "P-0001", {"notes": "only this"}, created["etag"])
+    assert partial.status_code == 422
+    assert "body_weight_kg" in partial.text and "PATCH" in partial.text
+    current = world.client.get("/api/patients/P-0001", headers=world.key_headers(WRITE)).json()
+    assert current["profile"]["body_weight_kg"] == 70.0 and current["version"] == 1
+
+
+def test_a_version_1_profile_reads_as_version_2_and_diffs_by_meaning(sqlite_world: World) -> None:
+    """Profiles stored by kneebrace 0.1 are never rewritten; every read upgrades them."""
+    from app.db.models import Patient, ProfileVersion
+
+    world = sqlite_world
+    created = create(world)
+    v1 = {
+        "knee_side": "right",
+        "body_weight_kg": 87.5,
+        "controller": {
+            "r": 0.5,
+            "gamma_ap": 4.0,
+            "gamma_ie": 1.0,
+            "inverse_plant": True,
+            "f_max_n": 80.0,
+            "slew_rate_n_per_s": 1280.0,
+            "soft_limits": [],
+        },
+    }
+    with world.app.state.db.write() as session:
+        patient = session.query(Patient).filter_by(code="P-0001").one()
+        row = session.query(ProfileVersion).filter_by(patient_id=patient.id, version=1).one()
+        row_id = row.id
+    with world.app.state.db.engine.begin() as connection:  # as 0.1 stored it
+        connection.execute(text("DROP TRIGGER IF EXISTS profile_versions_no_update"))
+        connection.execute(
+            text("UPDATE profile_versions SET data = :d WHERE id = :i"),
+            {"d": json.dumps(v1), "i": row_id},
+        )
+    read = world.client.get("/api/patients/P-0001", headers=world.key_headers(WRITE)).json()
+    assert read["profile"]["format_version"] == 2
+    assert read["profile"]["settings"]["priority_r"] == 0.5
+    updated = put(world, "P-0001", read["profile"] | {"notes": "v2"}, created["etag"])
+    assert updated.status_code == 200, updated.text
+    diff = world.client.get(
+        "/api/patients/P-0001/versions/1/diff/2", headers=world.key_headers(WRITE)
+    ).json()
+    assert [c["path"] for c in diff["changes"]] == ["notes"]

@@ -55,6 +55,26 @@ def test_simulate_json_has_the_documented_keys(capsys) -> None:
     assert 0.0 <= summary["peak_force_n"]["medial"] <= 80.0
 
 
+@pytest.mark.parametrize("sign", [-1.0, 1.0])
+def test_simulate_runs_an_opensim_one_stride_file_with_both_knees(tmp_path, capsys, sign) -> None:
+    """`kneebrace simulate --gait normal_gait.mot --side r --flexion gait --json` on a file shaped
+    like OpenSim's tutorial normal_gait.mot (51 rows, 1 s, both knees), either flexion sign."""
+    from tests.kneebrace.test_one_loop import _one_stride_mot
+
+    path = tmp_path / "normal_gait.mot"
+    path.write_bytes(_one_stride_mot(sign))
+    argv = ["simulate", "--gait", str(path), "--side", "r", "--flexion", "gait", "--json"]
+    assert main([*argv, "--duration", "3"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["stride_samples"] == 1000  # one stride of 1 s, repeated
+    assert summary["sources"]["gait"]["name"] == "normal_gait.mot"
+    assert [c["cycle"] for c in summary["per_cycle"]] == [0, 1, 2, 3]
+    # the flexion sign can be forced; forcing the wrong one is refused with the hint
+    wrong = "positive" if sign < 0 else "negative"
+    assert main([*argv, "--duration", "1", "--flexion-sign", wrong]) == 2
+    assert "flexion sign" in capsys.readouterr().err
+
+
 def test_simulate_out_writes_csv_and_plots(tmp_path) -> None:
     assert main(["simulate", "--duration", "1.1", "--flexion", "gait", "--out", str(tmp_path)]) == 0
     names = {p.name for p in tmp_path.iterdir()}
