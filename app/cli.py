@@ -12,6 +12,7 @@ APP_COMMANDS: dict[str, tuple[str, str]] = {
     "serve": ("app.commands.serve", "start the clinician dashboard and REST API"),
     "users": ("app.commands.users", "manage clinician accounts"),
     "apikeys": ("app.commands.apikeys", "manage API keys for clinic software"),
+    "audit": ("app.commands.audit", "verify the audit chain; list failed logins"),
 }
 
 

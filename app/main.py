@@ -1,9 +1,7 @@
-"""The FastAPI application: REST API, OpenAPI at /docs, the dashboard if installed."""
+"""The FastAPI application: REST API, OpenAPI at /docs, the dashboard."""
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import json
 import logging
 from collections.abc import AsyncIterator
@@ -12,15 +10,20 @@ from http import HTTPStatus
 from typing import Any
 
 from fastapi import FastAPI
+from starlette.middleware.trustedhost import TrustedHostMiddleware
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from app.api.docs import install_docs
 from app.api.errors import error_body, install_error_handlers, status_code_name
 from app.api.routes import api_router, health
 from app.core.config import Settings
+from app.core.headers import SecurityHeaders, dashboard_policy
+from app.core.ratelimit import AddressLimiter
 from app.db.session import Database
 from app.services.bootstrap import first_start
 from app.services.jobs import SimulationService
 from app.services.profiles import ProfileService
+from app.services.workers import WorkerPool
 
 log = logging.getLogger("kneebrace.app")
 
@@ -145,11 +148,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         settings.resolved_database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms
     )
     profiles = ProfileService(db, max_upload_bytes=settings.max_upload_bytes)
-    simulations = SimulationService(db, profiles, workers=settings.simulation_workers)
+    pool = WorkerPool(
+        workers=settings.simulation_workers,
+        queue_limit=settings.simulation_queue_limit,
+        clinic_quota=settings.simulation_clinic_quota,
+    )
+    simulations = SimulationService(db, profiles, pool=pool)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
         first_start(db, settings, profiles)
+        simulations.start()
         try:
             yield
         finally:
@@ -165,31 +174,35 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         summary="Patient profiles, uploads and simulations for the soft robotic knee brace",
         version="0.1.0",
         lifespan=lifespan,
+        docs_url=None,  # served from packaged assets by app.api.docs, not a CDN
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.db = db
     app.state.profiles = profiles
     app.state.simulations = simulations
+    app.state.workers = pool
+    app.state.login_limiter = AddressLimiter(per_minute=settings.login_rate_per_minute)
     install_error_handlers(app)
+    install_docs(app)
     app.include_router(health.router)
     app.include_router(api_router)
+    # Added innermost first: SecurityHeaders sees every response, ErrorModelGuard rewrites the
+    # Host check's and the body limit's plain-text refusals into the error model.
     app.add_middleware(
         BodySizeLimit,
         limit=BODY_LIMIT_FACTOR * settings.max_upload_bytes,
     )
-    app.add_middleware(ErrorModelGuard)  # outermost of the two: also sees BodySizeLimit
+    app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.resolved_allowed_hosts))
+    app.add_middleware(ErrorModelGuard)
+    dashboard_csp = None
     if settings.dashboard:
-        _mount_dashboard(app, settings)
+        from app.dashboard import mount_dashboard
+        from app.dashboard.proxy import page_script_hashes
+
+        # No try/except: a dashboard that cannot start (e.g. viser cannot bind its loopback
+        # port) stops the server loudly instead of leaving a product without its face.
+        mount_dashboard(app, settings)
+        dashboard_csp = dashboard_policy(page_script_hashes())
+    app.add_middleware(SecurityHeaders, dashboard_csp=dashboard_csp)
     return app
-
-
-def _mount_dashboard(app: FastAPI, settings: Settings) -> None:
-    if importlib.util.find_spec("app.dashboard") is None:
-        return
-    module: Any = importlib.import_module("app.dashboard")
-    mount = getattr(module, "mount_dashboard", None)
-    if mount is None:
-        return
-    # No try/except: a dashboard that cannot start (e.g. viser cannot bind its loopback port)
-    # stops the server loudly instead of leaving a product without its face.
-    mount(app, settings)

@@ -103,7 +103,7 @@ def _origin_of(value: str) -> str | None:
 def origin_allowed(conn: HTTPConnection) -> bool:
     """True if the request's Origin (or, lacking it, its Referer) is a configured origin."""
     settings: Settings = conn.app.state.settings
-    allowed = {o.lower().rstrip("/") for o in settings.allowed_origins}
+    allowed = {o.lower().rstrip("/") for o in settings.resolved_allowed_origins}
     origin = conn.headers.get("origin")
     if origin is not None:
         return origin.lower().rstrip("/") in allowed
@@ -153,11 +153,19 @@ def principal_for_api_key(db: Database, key: str) -> Principal | None:
 
 
 def principal_for_session_token(
-    db: Database, token: str, *, idle_timeout_s: float
+    db: Database,
+    token: str,
+    *,
+    idle_timeout_s: float,
+    max_age_s: float = float("inf"),
+    touch: bool = True,
 ) -> Principal | None:
-    """The user behind a session cookie, or None if unknown, idle too long or disabled.
+    """The user behind a session cookie, or None if unknown, idle too long, older than
+    ``max_age_s`` (absolute lifetime since sign-in) or disabled.
 
-    Touches ``last_seen_at`` (the idle timeout restarts) at most once per second.
+    ``touch`` (a request, a dashboard action) restarts the idle timeout, at most once per
+    second; a check without it (an open dashboard tab being re-validated) does not, so a tab
+    left open does not keep its session alive.
     """
     digest = sha256_hex(token)
     now = _now()
@@ -169,7 +177,8 @@ def principal_for_session_token(
             return None
         user = session.get(User, row.user_id)
         idle = now - as_utc(row.last_seen_at) > timedelta(seconds=idle_timeout_s)
-        if user is None or user.disabled or idle:
+        too_old = now - as_utc(row.created_at) > timedelta(seconds=max_age_s)
+        if user is None or user.disabled or idle or too_old:
             expired = True
         else:
             expired = False
@@ -181,7 +190,7 @@ def principal_for_session_token(
                 scope="read-write",
                 display_name=user.username,
             )
-        needs_touch = now - as_utc(row.last_seen_at) > timedelta(seconds=1)
+        needs_touch = touch and now - as_utc(row.last_seen_at) > timedelta(seconds=1)
         session_id = row.id
     if expired:
         with db.write() as session:
@@ -197,23 +206,34 @@ def principal_for_session_token(
     return principal
 
 
-def resolve_principal(db: Database, settings: Settings, conn: HTTPConnection) -> Principal | None:
+def resolve_principal(
+    db: Database, settings: Settings, conn: HTTPConnection, *, touch: bool = True
+) -> Principal | None:
     key = bearer_token(conn)
     if key is not None:
         return principal_for_api_key(db, key)
     token = conn.cookies.get(settings.session_cookie_name)
     if token:
         return principal_for_session_token(
-            db, token, idle_timeout_s=settings.session_idle_timeout_s
+            db,
+            token,
+            idle_timeout_s=settings.session_idle_timeout_s,
+            max_age_s=settings.session_max_age_s,
+            touch=touch,
         )
     return None
 
 
-async def principal_from_connection(conn: HTTPConnection) -> Principal | None:
-    """The caller of a Request or WebSocket (API key first, then session cookie), or None."""
+async def principal_from_connection(
+    conn: HTTPConnection, *, touch: bool = True
+) -> Principal | None:
+    """The caller of a Request or WebSocket (API key first, then session cookie), or None.
+
+    Called again on a WebSocket (its handshake's cookie), it re-checks the caller against the
+    store: the dashboard does so on every action and twice a second (``touch=False``)."""
     db: Database = conn.app.state.db
     settings: Settings = conn.app.state.settings
-    return await run_in_threadpool(resolve_principal, db, settings, conn)
+    return await run_in_threadpool(resolve_principal, db, settings, conn, touch=touch)
 
 
 def clinic_name(db: Database, clinic_id: int) -> str:

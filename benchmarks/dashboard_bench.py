@@ -89,7 +89,7 @@ def run(sessions: int, seconds: float) -> dict[str, Any]:
     port = _free_port()
     origin = f"http://127.0.0.1:{port}"
 
-    async def principal(conn: Any) -> BenchPrincipal | None:
+    async def principal(conn: Any, *, touch: bool = True) -> BenchPrincipal | None:
         return BenchPrincipal(1, "bench") if conn.cookies.get("bench") == "1" else None
 
     app = FastAPI()

@@ -6,16 +6,28 @@ header. The ticket names the principal. When viser reports the new connection, t
 the ticket from that connection's handshake, so viser client id -> principal is known before the
 tab gets any scene or GUI; an upstream connection without a valid ticket (anyone on the loopback
 interface who is not the proxy) is closed at once.
+
+Revocation reaches open tabs: the proxy hands the manager, with the principal, a ``recheck``
+coroutine that resolves the tab's credential (its handshake's cookie or key) against the store
+again. The manager re-checks before a save or a patient switch, the proxy before forwarding any
+other action (:meth:`TabGrant.allowed`), and a watcher thread re-checks every tab every
+:data:`REVALIDATE_PERIOD_S` without extending the session's idle timer. A tab whose principal
+is gone or changed (logout, disabled, new password, moved to another clinic, idle or absolute
+session expiry, a revoked key) is closed with websocket code :data:`REVOKED_CLOSE_CODE`.
 """
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import io
 import logging
 import secrets
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Awaitable, Callable
+from concurrent.futures import Future
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import viser
@@ -30,6 +42,15 @@ log = logging.getLogger("kneebrace.dashboard")
 
 TICKET_HEADER = "X-Kneebrace-Ticket"
 TICKET_TTL_S = 30.0
+#: Every open tab's principal is re-checked against the store this often (s).
+REVALIDATE_PERIOD_S = 0.5
+#: A re-check that has not answered after this long counts as a refusal (fail closed).
+RECHECK_TIMEOUT_S = 5.0
+#: Websocket close code of a tab whose principal was revoked (4000-4999: application codes).
+REVOKED_CLOSE_CODE = 4401
+
+#: Resolves a tab's credential against the store again (``touch``: counts as activity).
+Recheck = Callable[[bool], Awaitable[Any]]
 
 
 class PrincipalLike(Protocol):
@@ -63,9 +84,53 @@ def principal_key(principal: PrincipalLike) -> str:
 
 
 @dataclass
+class TabGrant:
+    """One browser tab's right to the dashboard: who it is and how to check that it still is.
+
+    Made by :meth:`DashboardManager.grant` on the proxy's event loop; ``recheck`` runs there."""
+
+    principal: Any
+    recheck: Recheck
+    loop: asyncio.AbstractEventLoop
+    ticket: str = field(default_factory=lambda: secrets.token_urlsafe(32))
+    expires: float = field(default_factory=lambda: time.monotonic() + TICKET_TTL_S)
+    client_id: int | None = None
+    revoked: bool = False
+
+    async def allowed(self, *, touch: bool = True) -> bool:
+        """Re-check on the proxy's loop (an action): False if the principal was revoked."""
+        if self.revoked:
+            return False
+        try:
+            current = await asyncio.wait_for(self.recheck(touch), RECHECK_TIMEOUT_S)
+        except Exception:  # the store cannot answer: fail closed
+            log.exception("dashboard principal re-check failed")
+            current = None
+        if current != self.principal:
+            self.revoked = True
+        return not self.revoked
+
+    def allowed_from_thread(self, *, touch: bool = True) -> bool:
+        """The same from another thread (viser's callbacks, the watcher); never call it on
+        ``loop``'s own thread."""
+        if self.revoked:
+            return False
+        future: Future[bool] = asyncio.run_coroutine_threadsafe(
+            self.allowed(touch=touch), self.loop
+        )
+        try:
+            return future.result(RECHECK_TIMEOUT_S + 1.0)
+        except Exception:
+            future.cancel()
+            self.revoked = True
+            return False
+
+
+@dataclass
 class _Entry:
     session: DashboardSession
     principal: Any
+    grant: TabGrant | None = None
     view: DashboardView | None = None
     loop: SessionLoop | None = None
     etag: str | None = None
@@ -126,12 +191,15 @@ class DashboardManager:
         self._patients = patients
         self.push_rate_hz = push_rate_hz
         self._lock = threading.Lock()
-        self._tickets: dict[str, tuple[Any, float]] = {}
-        self._client_principal: dict[int, Any] = {}
+        self._tickets: dict[str, TabGrant] = {}
+        self._grants: dict[int, TabGrant] = {}
         self._entries: dict[int, _Entry] = {}
         #: One thread steps every tab round-robin (``app.dashboard.loop``).
         self.scheduler = LoopScheduler(push_rate_hz=push_rate_hz)
-        self.server = viser.ViserServer(host="127.0.0.1", port=viser_port, verbose=False)
+        # viser prints a banner with its internal port, which no browser can use (only the
+        # proxy reaches it): keep it off the terminal; `kneebrace serve` prints /viser/.
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server = viser.ViserServer(host="127.0.0.1", port=viser_port, verbose=False)
         host, port = self.server.get_host(), self.server.get_port()
         if host != "127.0.0.1" or port <= 0 or (viser_port and port != viser_port):
             self.server.stop()
@@ -141,35 +209,89 @@ class DashboardManager:
         self.server._websock_server.on_client_connect(self._check_ticket)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
+        self._stop = threading.Event()
+        self._watcher = threading.Thread(
+            target=self._watch, name="kneebrace-tab-watch", daemon=True
+        )
+        self._watcher.start()
 
     # ------------------------------------------------------------------ tickets
-    def issue_ticket(self, principal: Any) -> str:
-        """A one-time ticket the proxy sends upstream for an authenticated browser."""
-        ticket = secrets.token_urlsafe(32)
+    def grant(self, principal: Any, recheck: Recheck) -> TabGrant:
+        """A tab's grant with a one-time ticket the proxy sends upstream (call it on the
+        proxy's event loop: ``recheck`` runs there)."""
+        grant = TabGrant(principal, recheck, asyncio.get_running_loop())
         now = time.monotonic()
         with self._lock:
-            self._tickets = {k: v for k, v in self._tickets.items() if v[1] > now}
-            self._tickets[ticket] = (principal, now + TICKET_TTL_S)
-        return ticket
+            self._tickets = {k: g for k, g in self._tickets.items() if g.expires > now}
+            self._tickets[grant.ticket] = grant
+        return grant
 
-    def _redeem(self, ticket: str | None) -> Any | None:
+    def _redeem(self, ticket: str | None) -> TabGrant | None:
         if not ticket:
             return None
         with self._lock:
-            principal, expires = self._tickets.pop(ticket, (None, 0.0))
-        return principal if expires > time.monotonic() else None
+            grant = self._tickets.pop(ticket, None)
+        return grant if grant is not None and grant.expires > time.monotonic() else None
 
     async def _check_ticket(self, conn: Any) -> None:
         live = self.server._websock_server._live_connections.get(conn.client_id)
         headers = live.request.headers if live is not None and live.request is not None else {}
-        principal = self._redeem(headers.get(TICKET_HEADER))
-        if principal is None:
+        grant = self._redeem(headers.get(TICKET_HEADER))
+        if grant is None:
             log.warning("viser connection %s without a valid proxy ticket: closed", conn.client_id)
             if live is not None:
                 await live.close(1008, "not via the kneebrace proxy")
             return
+        grant.client_id = conn.client_id
         with self._lock:
-            self._client_principal[conn.client_id] = principal
+            self._grants[conn.client_id] = grant
+
+    # --------------------------------------------------------------- revocation
+    def _principal_now(self, client_id: int) -> Any | None:
+        """The tab's principal if the store still vouches for it (an action: counts as
+        activity), else None and the tab is being closed. Call from viser's threads."""
+        with self._lock:
+            grant = self._grants.get(client_id)
+        if grant is None or not grant.allowed_from_thread(touch=True):
+            self.close_tab(client_id, "signed out")
+            return None
+        return grant.principal
+
+    def close_tab(self, client_id: int, reason: str) -> None:
+        """Stop the tab's loop and close its viser connection with REVOKED_CLOSE_CODE (the
+        proxy passes the code on to the browser). Safe from any thread."""
+        with self._lock:
+            grant = self._grants.get(client_id)
+            entry = self._entries.pop(client_id, None)
+        if grant is not None:
+            grant.revoked = True
+        if entry is not None and entry.loop is not None:
+            entry.loop.stop()
+        live = self.server._websock_server._live_connections.get(client_id)
+        if live is not None:
+            asyncio.run_coroutine_threadsafe(
+                live.close(REVOKED_CLOSE_CODE, reason), self.server._event_loop
+            )
+
+    def _watch(self) -> None:
+        """Re-check every open tab's principal every REVALIDATE_PERIOD_S; close revoked ones."""
+        while not self._stop.wait(REVALIDATE_PERIOD_S):
+            with self._lock:
+                grants = list(self._grants.items())
+            pending = {
+                cid: asyncio.run_coroutine_threadsafe(g.allowed(touch=False), g.loop)
+                for cid, g in grants
+                if not g.loop.is_closed()
+            }
+            for cid, future in pending.items():
+                try:
+                    still = future.result(RECHECK_TIMEOUT_S + 1.0)
+                except Exception:
+                    future.cancel()
+                    still = False
+                if not still:
+                    log.info("dashboard tab %s: principal revoked, closing", cid)
+                    self.close_tab(cid, "signed out")
 
     # ----------------------------------------------------------------- sessions
     def _patient_for(
@@ -191,15 +313,23 @@ class DashboardManager:
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         with self._lock:
-            principal = self._client_principal.get(client.client_id)
-        if principal is None:
-            return  # refused in _check_ticket; nothing is drawn for it
-        self._start(client, principal, None)
+            grant = self._grants.get(client.client_id)
+        if grant is None or grant.revoked:
+            return  # refused in _check_ticket (or already revoked); nothing is drawn for it
+        self._start(client, grant.principal, None)
 
     def _start(self, client: viser.ClientHandle, principal: Any, code: str | None) -> None:
         patient, etag, codes = self._patient_for(principal, code)
         session = DashboardSession(patient, owner=principal_key(principal))
-        entry = _Entry(session=session, principal=principal, etag=etag, view_patients=tuple(codes))
+        with self._lock:
+            grant = self._grants.get(client.client_id)
+        entry = _Entry(
+            session=session,
+            principal=principal,
+            grant=grant,
+            etag=etag,
+            view_patients=tuple(codes),
+        )
         with self._lock:
             old = self._entries.get(client.client_id)
         if old is not None and old.loop is not None:
@@ -228,16 +358,22 @@ class DashboardManager:
             return
         if code not in entry.view_patients:
             return  # not a patient of this tab's list (the browser is not trusted)
-        self._start(client, entry.principal, code)
+        principal = self._principal_now(client.client_id)
+        if principal is None:
+            return  # revoked: the tab is being closed
+        self._start(client, principal, code)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             entry = self._entries.pop(client.client_id, None)
-            self._client_principal.pop(client.client_id, None)
+            self._grants.pop(client.client_id, None)
         if entry is not None and entry.loop is not None:
             entry.loop.stop()
 
     def _save(self, entry: _Entry) -> str:
+        client_id = None if entry.grant is None else entry.grant.client_id
+        if client_id is None or self._principal_now(client_id) is None:
+            return "Not saved: you are signed out (this tab closes)."
         source = self._patients()
         code = entry.session.patient.patient_code
         if source is None or code == "DEMO" and entry.etag is None:
@@ -292,6 +428,7 @@ class DashboardManager:
         return None if session is None else session.fault_log()
 
     def close(self) -> None:
+        self._stop.set()
         with self._lock:
             entries = list(self._entries.values())
             self._entries.clear()

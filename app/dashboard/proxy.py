@@ -3,66 +3,125 @@
 HTTP (the viser page) goes through ``httpx``; the websocket through the ``websockets`` client.
 Both require an authenticated principal; the websocket also requires an allowed Origin (browsers
 send one on every websocket handshake, so a foreign page cannot ride the session cookie).
-Messages from the browser are checked before they reach viser: binary msgpack only, size-capped,
-and viser's share-URL requests dropped.
+
+Browser -> viser frames are checked before they reach viser (:class:`ClientFilter`): binary
+msgpack only, size-capped, and only the message types the dashboard's GUI uses
+(:data:`ALLOWED_CLIENT_MESSAGES`), each with exactly viser's fields. Everything else (form
+dirty/submit signals that viser re-broadcasts to every tab, command-palette triggers, the share
+tunnel, scene clicks, ...) is dropped, so a tab cannot message another tab or grow viser's
+persistent buffer. Uploads are counted: a declared size above the dashboard's limit is refused
+at the first message, parts must belong to a transfer the filter accepted, stay inside its
+declared size and part count, and at most :data:`MAX_OPEN_UPLOADS` transfers are open per tab
+(viser itself frees a half-finished upload when its tab disconnects). Every action (any message
+but the camera) is forwarded only after the tab's principal passed a re-check against the store
+(``TabGrant.allowed``); a revoked tab is closed with ``REVOKED_CLOSE_CODE``.
 """
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
+import math
 from collections.abc import Awaitable, Callable
-from typing import Any
+from functools import cache
+from pathlib import Path
+from typing import Any, Protocol
 
 import httpx
 import msgspec
+import viser
 import websockets
 from fastapi import APIRouter, Request, WebSocket
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from starlette.requests import HTTPConnection
 from starlette.websockets import WebSocketDisconnect
+from viser import _messages
 
-from app.dashboard.manager import TICKET_HEADER, DashboardManager
+from app.core.headers import inline_script_hashes
+from app.dashboard.manager import REVOKED_CLOSE_CODE, TICKET_HEADER, DashboardManager
+from app.dashboard.session import MAX_UPLOAD_BYTES
 
 log = logging.getLogger("kneebrace.dashboard")
 
-PrincipalProvider = Callable[[HTTPConnection], Awaitable[Any]]
+
+class PrincipalProvider(Protocol):
+    """``app.security.principal_from_connection``: the caller, or None; ``touch=False`` for a
+    re-check that must not count as activity."""
+
+    def __call__(self, conn: HTTPConnection, *, touch: bool = True) -> Awaitable[Any]: ...
+
+
 OriginCheck = Callable[[HTTPConnection], bool]
 
 #: Largest browser -> server message forwarded (uploads arrive in parts of viser's chunk size).
 MAX_CLIENT_MESSAGE_BYTES = 2 * 1024 * 1024
-#: viser messages a browser may never trigger (the share tunnel; see manager._disable_share).
-BLOCKED_CLIENT_MESSAGES = frozenset({"ShareUrlRequest", "ShareUrlDisconnect"})
+#: The client messages the dashboard uses: the camera (viser starts a tab on it), GUI values and
+#: button clicks, and uploads. Their fields are viser 1.1's dataclass fields.
+ALLOWED_CLIENT_MESSAGES: dict[str, frozenset[str]] = {
+    cls.__name__: frozenset(f.name for f in dataclasses.fields(cls)) | {"type"}
+    for cls in (
+        _messages.ViewerCameraMessage,
+        _messages.GuiUpdateMessage,
+        _messages.FileTransferStartUpload,
+        _messages.FileTransferPart,
+    )
+}
+#: Upload transfers a tab may have open at once.
+MAX_OPEN_UPLOADS = 2
+#: Smallest part size the filter accepts a declared part count for (viser's client sends parts
+#: of 512 kB; a small file is one part).
+MIN_PART_BYTES = 16 * 1024
 _decoder = msgspec.msgpack.Decoder()
 
 #: Shown instead of the dashboard to a browser without a session; posts to the REST login.
-SIGN_IN_PAGE = """<!doctype html><html lang="en"><head><meta charset="utf-8">
-<title>kneebrace: sign in</title></head><body style="font-family:sans-serif;margin:4em">
-<h1>kneebrace dashboard</h1><form id="f"><p><label>User <input id="u" autocomplete="username">
-</label></p><p><label>Password <input id="p" type="password" autocomplete="current-password">
-</label></p><p><button type="submit">Sign in</button></p><p id="e" role="alert"></p></form>
-<script>document.getElementById("f").onsubmit=async(ev)=>{ev.preventDefault();
+SIGN_IN_SCRIPT = """document.getElementById("f").onsubmit=async(ev)=>{ev.preventDefault();
 const r=await fetch("/api/auth/login",{method:"POST",headers:{"content-type":"application/json"},
 body:JSON.stringify({username:document.getElementById("u").value,
 password:document.getElementById("p").value})});
 if(r.ok){location.reload();}else{
 document.getElementById("e").textContent="Sign-in failed ("+r.status+")";}};
-</script></body></html>"""
+"""
+SIGN_IN_PAGE = f"""<!doctype html><html lang="en"><head><meta charset="utf-8">
+<title>kneebrace: sign in</title></head><body style="font-family:sans-serif;margin:4em">
+<h1>kneebrace dashboard</h1><form id="f"><p><label>User <input id="u" autocomplete="username">
+</label></p><p><label>Password <input id="p" type="password" autocomplete="current-password">
+</label></p><p><button type="submit">Sign in</button></p><p id="e" role="alert"></p></form>
+<script>{SIGN_IN_SCRIPT}</script></body></html>"""
 
 
-def client_message_allowed(raw: bytes) -> bool:
-    """True if a browser -> viser frame may be forwarded."""
+@cache
+def page_script_hashes() -> tuple[str, ...]:
+    """CSP hashes of the inline scripts of the pages served under ``/viser/``: viser's client
+    bootstrap (read from the installed package, so a viser update keeps its page working)
+    and the sign-in page."""
+    index = Path(viser.__file__).parent / "client" / "build" / "index.html"
+    return tuple(
+        inline_script_hashes(index.read_text(encoding="utf-8"))
+        + [*inline_script_hashes(SIGN_IN_PAGE)]
+    )
+
+
+def _decode(raw: bytes) -> dict[str, Any] | None:
     if len(raw) > MAX_CLIENT_MESSAGE_BYTES:
-        return False
+        return None
     try:
         message = _decoder.decode(raw)
     except msgspec.DecodeError:
-        return False
-    if not (
-        isinstance(message, dict)
-        and isinstance(message.get("type"), str)
-        and message["type"] not in BLOCKED_CLIENT_MESSAGES
-    ):
+        return None
+    if not isinstance(message, dict):
+        return None
+    fields = ALLOWED_CLIENT_MESSAGES.get(message.get("type"))  # type: ignore[arg-type]
+    if fields is None or set(message) != fields:
+        return None
+    return message
+
+
+def client_message_allowed(raw: bytes) -> bool:
+    """True if a browser -> viser frame has an allowed type and shape (uploads also need a
+    :class:`ClientFilter` to be counted)."""
+    message = _decode(raw)
+    if message is None:
         return False
     if message["type"] == "GuiUpdateMessage":
         # The viser client only ever sends {"value": ...}; viser would setattr any other key
@@ -74,6 +133,78 @@ def client_message_allowed(raw: bytes) -> bool:
             and set(updates) == {"value"}
         )
     return True
+
+
+@dataclasses.dataclass
+class _Upload:
+    size_bytes: int
+    part_count: int
+    parts: set[int] = dataclasses.field(default_factory=set)
+    received_bytes: int = 0
+
+
+class ClientFilter:
+    """One tab's browser -> viser filter: message shapes plus upload accounting.
+
+    :meth:`check` returns the frame to forward (possibly a replacement) or None to drop it.
+    An upload declared larger than ``max_upload_bytes`` is replaced by a zero-byte upload whose
+    file name says why, so the GUI shows the refusal while viser buffers nothing of it.
+    """
+
+    def __init__(self, *, max_upload_bytes: int = MAX_UPLOAD_BYTES) -> None:
+        self.max_upload_bytes = max_upload_bytes
+        self.uploads: dict[str, _Upload] = {}
+        self.dropped = 0
+
+    def check(self, raw: bytes) -> bytes | None:
+        if not client_message_allowed(raw):
+            self.dropped += 1
+            return None
+        message = _decode(raw)
+        assert message is not None
+        if message["type"] == "FileTransferStartUpload":
+            return self._start(raw, message)
+        if message["type"] == "FileTransferPart":
+            return raw if self._part(message) else None
+        return raw
+
+    def _start(self, raw: bytes, message: dict[str, Any]) -> bytes | None:
+        size, parts, uid = message["size_bytes"], message["part_count"], message["transfer_uuid"]
+        if not (isinstance(size, int) and isinstance(parts, int) and isinstance(uid, str)):
+            return None
+        if uid in self.uploads or len(self.uploads) >= MAX_OPEN_UPLOADS:
+            return None
+        if size > self.max_upload_bytes or size < 0:
+            name = str(message["filename"])[:80]
+            refused = dict(
+                message,
+                filename=f"{name} (refused: larger than {self.max_upload_bytes} bytes)",
+                part_count=0,
+                size_bytes=0,
+            )
+            log.warning("dashboard upload of %s bytes refused at its first message", size)
+            return msgspec.msgpack.encode(refused)
+        if not 0 <= parts <= max(1, math.ceil(size / MIN_PART_BYTES)) or (size > 0) != (parts > 0):
+            return None
+        if parts > 0:
+            self.uploads[uid] = _Upload(size_bytes=size, part_count=parts)
+        return raw
+
+    def _part(self, message: dict[str, Any]) -> bool:
+        upload = self.uploads.get(message["transfer_uuid"])
+        index, content = message["part_index"], message["content"]
+        if upload is None or not isinstance(index, int) or not isinstance(content, bytes):
+            return False
+        if index in upload.parts or not 0 <= index < upload.part_count:
+            return False
+        if upload.received_bytes + len(content) > upload.size_bytes:
+            self.uploads.pop(message["transfer_uuid"])  # lies about its size: forget it
+            return False
+        upload.parts.add(index)
+        upload.received_bytes += len(content)
+        if len(upload.parts) == upload.part_count:
+            self.uploads.pop(message["transfer_uuid"])
+        return True
 
 
 def build_router(
@@ -126,12 +257,16 @@ def build_router(
             for p in websocket.headers.get("sec-websocket-protocol", "").split(",")
             if p.strip().startswith("viser-v")
         ]
-        ticket = manager.issue_ticket(principal)
+
+        async def recheck(touch: bool) -> Any:
+            return await principal_provider(websocket, touch=touch)
+
+        grant = manager.grant(principal, recheck)
         try:
             upstream = await websockets.connect(
                 upstream_ws,
                 subprotocols=[websockets.Subprotocol(p) for p in offered] or None,
-                additional_headers={TICKET_HEADER: ticket},
+                additional_headers={TICKET_HEADER: grant.ticket},
                 max_size=64 * 1024 * 1024,
                 compression=None,
                 open_timeout=10,
@@ -141,6 +276,8 @@ def build_router(
             await websocket.close(code=1011, reason="dashboard unavailable")
             return
         await websocket.accept(subprotocol=upstream.subprotocol)
+        checks = ClientFilter()
+        close: dict[str, Any] = {"code": 1000, "reason": ""}
 
         async def browser_to_viser() -> None:
             while True:
@@ -148,9 +285,15 @@ def build_router(
                 if message["type"] == "websocket.disconnect":
                     return
                 raw = message.get("bytes")
-                if raw is None or not client_message_allowed(raw):
+                forward = None if raw is None else checks.check(raw)
+                if forward is None:
                     continue
-                await upstream.send(raw)
+                if _decoder.decode(forward)["type"] != "ViewerCameraMessage" and not (
+                    await grant.allowed()
+                ):
+                    close.update(code=REVOKED_CLOSE_CODE, reason="signed out")
+                    return  # an action of a revoked principal: never reaches viser
+                await upstream.send(forward)
 
         async def viser_to_browser() -> None:
             async for raw in upstream:
@@ -158,6 +301,8 @@ def build_router(
                     await websocket.send_bytes(raw)
                 else:
                     await websocket.send_text(raw)
+            if upstream.close_code == REVOKED_CLOSE_CODE:  # the manager closed a revoked tab
+                close.update(code=REVOKED_CLOSE_CODE, reason=upstream.close_reason or "")
 
         tasks = [asyncio.create_task(browser_to_viser()), asyncio.create_task(viser_to_browser())]
         try:
@@ -168,7 +313,7 @@ def build_router(
             await asyncio.gather(*tasks, return_exceptions=True)
             await upstream.close()
             try:
-                await websocket.close()
+                await websocket.close(code=close["code"], reason=close["reason"])
             except (RuntimeError, WebSocketDisconnect):
                 pass
 

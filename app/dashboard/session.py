@@ -483,15 +483,16 @@ class DashboardSession:
         """The settings worth saving to the patient's profile (not display-only ones)."""
         return dataclasses.asdict(self.control)
 
+    def report_inputs(
+        self,
+    ) -> tuple[dict[str, Array], list[dict[str, float | int]], dict[str, Any]]:
+        """What the report is built from (plain arrays and dicts: they cross to a worker
+        process, ``app.api.routes.dashboard``): history, recovery per cycle, summary."""
+        return self.history(), self.recovery_table(), self.summary()
+
     def export_report(self) -> bytes:
         """A zip: ``timeseries.csv`` (recent samples), ``plots.png``, ``summary.json``."""
-        history = self.history()
-        buffer = io.BytesIO()
-        with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-            archive.writestr("timeseries.csv", _timeseries_csv(history))
-            archive.writestr("plots.png", _plots_png(history, self.recovery_table()))
-            archive.writestr("summary.json", json.dumps(self.summary(), indent=2))
-        return buffer.getvalue()
+        return build_report(*self.report_inputs())
 
     def summary(self) -> dict[str, Any]:
         state = self.state_dict()
@@ -502,6 +503,18 @@ class DashboardSession:
         )
         state["fault_log"] = self.fault_log()
         return state
+
+
+def build_report(
+    history: dict[str, Array], recovery: list[dict[str, float | int]], summary: dict[str, Any]
+) -> bytes:
+    """The report zip of :meth:`DashboardSession.export_report` from its inputs."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr("timeseries.csv", _timeseries_csv(history))
+        archive.writestr("plots.png", _plots_png(history, recovery))
+        archive.writestr("summary.json", json.dumps(summary, indent=2))
+    return buffer.getvalue()
 
 
 def _size_problem(file_name: str, content: bytes) -> list[DataProblem]:

@@ -14,6 +14,7 @@ from sqlalchemy import (
     String,
     Text,
     UniqueConstraint,
+    text,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
@@ -121,7 +122,9 @@ class Blob(Base):
 
 
 class AuditEntry(Base):
-    """Append-only: the code has no update/delete path and triggers refuse both."""
+    """Append-only: the code has no update/delete path and triggers refuse both. Each row
+    carries the hash of the previous row and its own (``app.services.audit``: the chain that
+    ``kneebrace audit verify`` checks)."""
 
     __tablename__ = "audit_log"
 
@@ -133,6 +136,24 @@ class AuditEntry(Base):
     target: Mapped[str] = mapped_column(String(200), default="")
     outcome: Mapped[str] = mapped_column(String(32))
     detail: Mapped[str] = mapped_column(Text, default="")
+    prev_hash: Mapped[str] = mapped_column(String(64), default="", server_default=text("''"))
+    row_hash: Mapped[str] = mapped_column(String(64), default="", server_default=text("''"))
+
+
+class LoginFailure(Base):
+    """Failed logins that are not a known account's own (unknown names, locked accounts),
+    counted per user name, client address, reason and time window instead of a row each."""
+
+    __tablename__ = "login_failures"
+    __table_args__ = (UniqueConstraint("username", "address", "reason", "window_start"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    username: Mapped[str] = mapped_column(String(64))
+    address: Mapped[str] = mapped_column(String(64))
+    reason: Mapped[str] = mapped_column(String(16))  # unknown | locked
+    window_start: Mapped[datetime] = mapped_column(DateTime(timezone=True), index=True)
+    count: Mapped[int] = mapped_column(Integer, default=0)
+    last_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 
 class SimulationJob(Base):
@@ -148,3 +169,7 @@ class SimulationJob(Base):
     error: Mapped[str] = mapped_column(Text, default="")
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    #: The server that runs it, and when that server last said it is alive (a lease: a job
+    #: whose heartbeat is older than ``app.services.jobs.LEASE_S`` is an orphan).
+    server_id: Mapped[str] = mapped_column(String(64), default="", server_default=text("''"))
+    heartbeat_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)

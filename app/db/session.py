@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
+
+#: Modes of the data directory and of the SQLite files (health data: owner only).
+DATA_DIR_MODE = 0o700
+DATA_FILE_MODE = 0o600
 
 
 def as_utc(value: datetime) -> datetime:
@@ -16,10 +23,26 @@ def as_utc(value: datetime) -> datetime:
     return value if value.tzinfo is not None else value.replace(tzinfo=UTC)
 
 
+def secure_sqlite_files(database: Path) -> None:
+    """Create the database's directory 0700 (if missing) and the database 0600 before SQLite
+    opens it (SQLite gives its -wal and -shm files the database's mode); tighten existing files.
+    An existing directory keeps its mode here (it may be shared); ``first_start`` tightens the
+    configured data directory."""
+    database.parent.mkdir(mode=DATA_DIR_MODE, parents=True, exist_ok=True)
+    os.close(os.open(database, os.O_CREAT | os.O_RDWR, DATA_FILE_MODE))
+    for path in (database, Path(f"{database}-wal"), Path(f"{database}-shm")):
+        if path.exists():
+            os.chmod(path, DATA_FILE_MODE)
+
+
 def make_engine(url: str, *, busy_timeout_ms: int = 10_000) -> Engine:
-    """An engine whose SQLite connections use WAL, a busy timeout and foreign keys."""
+    """An engine whose SQLite connections use WAL, a busy timeout and foreign keys; a SQLite
+    file is created owner-only (:func:`secure_sqlite_files`)."""
     if not url.startswith("sqlite"):
         return create_engine(url, pool_pre_ping=True)
+    database = make_url(url).database
+    if database and database != ":memory:" and not database.startswith("file:"):
+        secure_sqlite_files(Path(database))
     engine = create_engine(url, connect_args={"timeout": busy_timeout_ms / 1000.0})
 
     @event.listens_for(engine, "connect")

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import re
+import threading
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 
 from sqlalchemy import func, select
+from sqlalchemy.orm import Session
 
-from app.db.models import ApiKey, BrowserSession, Clinic, User
+from app.db.models import ApiKey, BrowserSession, Clinic, LoginFailure, User
 from app.db.session import Database, as_utc
 from app.security import (
     ROLES,
@@ -33,11 +35,13 @@ class AccountError(ValueError):
 
 @dataclass(frozen=True)
 class LoginResult:
-    """``token`` is set on success; ``locked`` tells a lockout from a wrong password."""
+    """``token`` is set on success; ``locked`` tells a lockout (429, ``retry_after_s``) from a
+    wrong password."""
 
     token: str | None
     principal: Principal | None
     locked: bool = False
+    retry_after_s: float = 0.0
 
 
 def _now() -> datetime:
@@ -194,58 +198,171 @@ def set_clinic(db: Database, username: str, clinic_id: int, *, actor: str = "cli
         )
 
 
-def login(
-    db: Database, username: str, password: str, *, max_failures: int, lockout_s: float
-) -> LoginResult:
-    """Check a password, count failures, lock the account after ``max_failures`` in a row."""
-    now = _now()
-    with db.write() as session:
-        user = session.scalars(select(User).where(User.username == username)).first()
-        if user is not None and user.locked_until is not None and as_utc(user.locked_until) > now:
-            audit.record(
-                session,
-                actor=f"user:{username}"[:120],
-                action="auth.login",
-                outcome="locked",
-                clinic_id=user.clinic_id,
+#: Password checks running at once (argon2 costs ~50-300 ms of a core each): more logins
+#: wait for a slot, so a login flood cannot take every core from the API and the dashboard.
+HASH_SLOTS = threading.BoundedSemaphore(2)
+
+
+def _failure_window(now: datetime, lockout_s: float) -> datetime:
+    """Start of the counting window of unknown-name and locked failures (lockout-sized)."""
+    width = max(60.0, lockout_s)
+    return datetime.fromtimestamp(now.timestamp() // width * width, UTC)
+
+
+def _count_failure(
+    session: Session, *, username: str, address: str, reason: str, window: datetime
+) -> None:
+    """One more failure in the (name, address, reason, window) counter: an upsert, no new row
+    per attempt (so the table grows with distinct names and addresses, not with attempts)."""
+    values = {
+        "username": username[:64],
+        "address": address[:64],
+        "reason": reason,
+        "window_start": window,
+        "count": 1,
+        "last_at": _now(),
+    }
+    keys = ["username", "address", "reason", "window_start"]
+    dialect = session.get_bind().dialect.name
+    if dialect == "postgresql":
+        from sqlalchemy.dialects.postgresql import insert as pg_insert
+
+        pg = pg_insert(LoginFailure).values(**values)
+        session.execute(
+            pg.on_conflict_do_update(
+                index_elements=keys,
+                set_={"count": LoginFailure.count + 1, "last_at": pg.excluded.last_at},
             )
-            return LoginResult(None, None, locked=True)
-        ok = verify_password(user.password_hash if user else None, password)
-        if user is None or user.disabled or not ok:
-            if user is not None:
-                user.failed_logins += 1
-                if user.failed_logins >= max_failures:
-                    user.locked_until = now + timedelta(seconds=lockout_s)
-                    user.failed_logins = 0
+        )
+    else:
+        from sqlalchemy.dialects.sqlite import insert as sqlite_insert
+
+        lite = sqlite_insert(LoginFailure).values(**values)
+        session.execute(
+            lite.on_conflict_do_update(
+                index_elements=keys,
+                set_={"count": LoginFailure.count + 1, "last_at": lite.excluded.last_at},
+            )
+        )
+
+
+def _unknown_name_failures(session: Session, username: str, window: datetime) -> int:
+    total = session.scalar(
+        select(func.coalesce(func.sum(LoginFailure.count), 0)).where(
+            LoginFailure.username == username[:64],
+            LoginFailure.reason == "unknown",
+            LoginFailure.window_start == window,
+        )
+    )
+    return int(total or 0)
+
+
+def login(
+    db: Database,
+    username: str,
+    password: str,
+    *,
+    max_failures: int,
+    lockout_s: float,
+    address: str = "",
+) -> LoginResult:
+    """Check a password, count failures, lock a name after ``max_failures`` in a row.
+
+    The same work whatever the outcome, so timing tells nothing: one short read, one argon2
+    verification outside any transaction (a dummy hash for unknown names and locked accounts),
+    one short write. Unknown names lock like real ones (after ``max_failures`` in a window),
+    so a 429 does not reveal that an account exists either. Failures of unknown names and of
+    locked accounts are counted in ``login_failures`` (per name, address and window, visible
+    with ``kneebrace audit failed-logins``), not written to the audit log one row each.
+    """
+    now = _now()
+    window = _failure_window(now, lockout_s)
+    with db.read() as session:
+        user = session.scalars(select(User).where(User.username == username)).first()
+        unknown_failures = (
+            0 if user is not None else _unknown_name_failures(session, username, window)
+        )
+    locked = (
+        user.locked_until is not None and as_utc(user.locked_until) > now
+        if user is not None
+        else unknown_failures >= max_failures
+    )
+    retry_after = (
+        (as_utc(user.locked_until) - now).total_seconds()
+        if user is not None and locked and user.locked_until is not None
+        else (window + timedelta(seconds=max(60.0, lockout_s)) - now).total_seconds()
+    )
+    with HASH_SLOTS:
+        ok = verify_password(None if user is None or locked else user.password_hash, password)
+    with db.write() as session:
+        live = None if user is None else session.get(User, user.id)
+        if live is None or locked:
+            _count_failure(
+                session,
+                username=username,
+                address=address,
+                reason="locked" if locked else "unknown",
+                window=window,
+            )
+            return LoginResult(None, None, locked=locked, retry_after_s=max(1.0, retry_after))
+        assert user is not None
+        ok = ok and live.password_hash == user.password_hash  # not changed meanwhile
+        if live.disabled or not ok:
+            live.failed_logins += 1
+            lock = live.failed_logins >= max_failures
+            if lock:
+                live.locked_until = now + timedelta(seconds=lockout_s)
+                live.failed_logins = 0
             audit.record(
                 session,
                 actor=f"user:{username}"[:120],
                 action="auth.login",
                 outcome="failed",
-                clinic_id=user.clinic_id if user else None,
-                detail="disabled" if user is not None and user.disabled and ok else "",
+                clinic_id=live.clinic_id,
+                detail="disabled" if live.disabled and ok else "",
             )
             return LoginResult(None, None)
-        user.failed_logins = 0
-        user.locked_until = None
+        live.failed_logins = 0
+        live.locked_until = None
         token = new_session_token()
-        session.add(BrowserSession(token_sha256=sha256_hex(token), user_id=user.id))
+        session.add(BrowserSession(token_sha256=sha256_hex(token), user_id=live.id))
         audit.record(
             session,
-            actor=f"user:{user.username}",
+            actor=f"user:{live.username}",
             action="auth.login",
             outcome="ok",
-            clinic_id=user.clinic_id,
+            clinic_id=live.clinic_id,
         )
         principal = Principal(
-            user_id=user.id,
-            clinic_id=user.clinic_id,
-            role=user.role,
+            user_id=live.id,
+            clinic_id=live.clinic_id,
+            role=live.role,
             via="session",
             scope="read-write",
-            display_name=user.username,
+            display_name=live.username,
         )
         return LoginResult(token, principal)
+
+
+def failed_logins(db: Database, *, since: datetime | None = None) -> list[dict[str, object]]:
+    """The aggregated failures (newest window first): name, address, reason, window, count."""
+    with db.read() as session:
+        stmt = select(LoginFailure).order_by(
+            LoginFailure.window_start.desc(), LoginFailure.count.desc()
+        )
+        if since is not None:
+            stmt = stmt.where(LoginFailure.window_start >= since)
+        return [
+            {
+                "window_start": as_utc(f.window_start).isoformat(),
+                "username": f.username,
+                "address": f.address,
+                "reason": f.reason,
+                "count": f.count,
+                "last_at": as_utc(f.last_at).isoformat(),
+            }
+            for f in session.scalars(stmt)
+        ]
 
 
 def logout(db: Database, token: str, principal: Principal) -> None:

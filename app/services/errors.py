@@ -23,6 +23,16 @@ class ServiceError(Exception):
         self.problems = list(problems)
         self.headers = headers or {}
 
+    def __reduce__(self) -> tuple[object, ...]:
+        # Picklable with its problems (it crosses the process boundary of app.services.workers).
+        return (_rebuild, (type(self), self.message, self.problems, self.headers))
+
+
+def _rebuild(
+    cls: type[ServiceError], message: str, problems: list[DataProblem], headers: dict[str, str]
+) -> ServiceError:
+    return cls(message, problems=problems, headers=headers)
+
 
 class NotFound(ServiceError):
     status_code = 404
@@ -62,3 +72,10 @@ class InvalidData(ServiceError):
 class Unavailable(ServiceError):
     status_code = 503
     code = "unavailable"
+
+
+class TooManyRequests(ServiceError):
+    """429; always carries ``Retry-After``."""
+
+    status_code = 429
+    code = "too_many_requests"

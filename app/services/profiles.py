@@ -21,6 +21,7 @@ from pydantic import ValidationError
 from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
+from app.core.text import printable
 from app.db.models import Blob, Clinic, Patient, ProfileVersion
 from app.db.session import Database, as_utc
 from app.schemas import (
@@ -69,11 +70,13 @@ def parse_if_match(if_match: str | None) -> list[int]:
 
 
 def escape_csv_cell(value: object) -> str:
-    """Neutralise spreadsheet formulas: text starting with = + - @ TAB CR gets a leading '.
+    """Neutralise spreadsheet formulas: text starting with = + - @ TAB CR gets a leading ';
+    control characters (NUL, ESC, C1, bidi overrides such as U+202E) become U+FFFD
+    (:func:`app.core.text.printable`).
 
     Plain numbers (``-3.5``) stay numbers.
     """
-    text = "" if value is None else str(value)
+    text = printable("" if value is None else str(value))
     if text.startswith(FORMULA_PREFIXES):
         try:
             if math.isfinite(float(text)):

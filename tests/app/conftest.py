@@ -57,6 +57,9 @@ def make_settings(tmp_path: Path, database_url: str | None = None, **overrides: 
         "dashboard": False,
         "import_examples": False,
         "max_upload_bytes": 64 * 1024,
+        # TestClient's Host; the tests of the login limit set their own rate
+        "allowed_hosts": ("testserver", "test", "127.0.0.1", "localhost"),
+        "login_rate_per_minute": 10_000,
     }
     values.update(overrides)
     return Settings.model_validate(values)

@@ -17,6 +17,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 import pytest
+from starlette.requests import Request as StarletteRequest
 
 from app.dashboard.loop import SessionLoop
 from app.dashboard.session import SLIDERS, DashboardSession, PatientContext, SettingRefused
@@ -574,10 +575,25 @@ def served_app():
     port = _free_port()
     origin = f"http://127.0.0.1:{port}"
 
-    async def principal(conn):
+    from fastapi import HTTPException
+
+    from app.api.deps import current_principal
+    from app.api.errors import install_error_handlers
+    from app.api.routes import dashboard as dashboard_routes
+
+    async def principal(conn, *, touch=True):
         return FakePrincipal(1, "alice") if conn.cookies.get("kb") == "ok" else None
 
+    async def rest_principal(request: StarletteRequest) -> FakePrincipal:
+        found = await principal(request)
+        if found is None:
+            raise HTTPException(status_code=401, detail="sign in first")
+        return found
+
     app = FastAPI()
+    install_error_handlers(app)
+    app.include_router(dashboard_routes.router, prefix="/api")
+    app.dependency_overrides[current_principal] = rest_principal
     manager = mount_dashboard(
         app,
         None,

@@ -23,6 +23,7 @@ import pytest
 import viser
 from fastapi.testclient import TestClient
 from sqlalchemy import select, update
+from starlette.routing import Mount
 from starlette.websockets import WebSocketDisconnect
 
 from app.db.models import AuditEntry, BrowserSession
@@ -39,8 +40,9 @@ LAXITY_IE = (LAXITY / "acl_intact_ie.csv").read_bytes()
 PUBLIC = {
     ("GET", "/openapi.json"),
     ("GET", "/docs"),
-    ("GET", "/docs/oauth2-redirect"),
     ("GET", "/redoc"),
+    ("GET", "/static-docs/*"),  # the docs pages' packaged JS/CSS (app.api.docs)
+    ("GET", "/static-docs/vendor/*"),
     ("GET", "/health"),
     ("POST", "/api/auth/login"),
 }
@@ -76,6 +78,9 @@ def app_routes(app: Any) -> set[tuple[str, str]]:
     out = set()
     for route in contexts:
         path = route.path
+        if isinstance(getattr(route, "route", route), Mount):  # static files
+            out.add(("GET", path + "/*"))
+            continue
         methods = route.methods
         if not methods:
             out.add((WS, path))

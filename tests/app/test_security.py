@@ -13,8 +13,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from sqlalchemy import select, text, update
 
+from app.core.text import printable
 from app.db.models import ApiKey, BrowserSession, User
 from app.main import create_app
+from app.services import accounts
 from app.services.bootstrap import first_start
 from app.services.profiles import FORMULA_PREFIXES, escape_csv_cell
 from tests.app.conftest import ORIGIN, PASSWORD, World, make_settings
@@ -45,9 +47,15 @@ def test_failed_logins_lock_the_account_and_are_audited(sqlite_world: World) -> 
         assert bad.status_code == 401
     locked = client.post("/api/auth/login", json={"username": "clinician_a", "password": PASSWORD})
     assert locked.status_code == 429
+    assert int(locked.headers["Retry-After"]) > 0
     admin = sqlite_world.login("admin_a")
     outcomes = [e["outcome"] for e in admin.get("/api/audit").json() if e["action"] == "auth.login"]
-    assert outcomes.count("failed") == 5 and outcomes.count("locked") == 1
+    assert outcomes.count("failed") == 5 and outcomes.count("locked") == 0
+    # Attempts on a locked account are counted, not written one audit row each.
+    counted = accounts.failed_logins(sqlite_world.app.state.db)
+    assert [(r["username"], r["reason"], r["count"]) for r in counted] == [
+        ("clinician_a", "locked", 1)
+    ]
 
 
 def test_cookie_writes_need_an_allowed_origin(sqlite_world: World) -> None:
@@ -179,7 +187,8 @@ def test_escaped_cells_never_start_a_formula(value: str) -> None:
     cell = escape_csv_cell(value)
     if cell.startswith(FORMULA_PREFIXES):
         float(cell)  # only plain numbers such as "-3.5" may keep a leading sign
-    assert cell.removeprefix("'") == value or cell == value
+    shown = printable(value)  # control characters neutralised (tests/app/test_hardening.py)
+    assert cell.removeprefix("'") == shown or cell == shown
 
 
 def test_exported_csv_neutralises_formulas(sqlite_world: World) -> None:

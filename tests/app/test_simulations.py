@@ -5,8 +5,6 @@ from __future__ import annotations
 import math
 import time
 
-import pytest
-
 from tests.app.conftest import World
 
 WRITE = "A:read-write"
@@ -52,11 +50,12 @@ def test_sync_and_background_simulation(sqlite_world: World) -> None:
     assert read_only.status_code == 403
 
 
-def test_jobs_survive_a_lifespan_restart_and_queued_jobs_fail_on_shutdown(
-    sqlite_world: World, monkeypatch: pytest.MonkeyPatch
+def test_jobs_survive_a_pool_restart_and_a_stop_fails_unfinished_jobs_at_once(
+    sqlite_world: World,
 ) -> None:
-    """The lifespan stops the job pool; a second lifespan (or any later submit) gets a new one.
-    A job still queued when the server stops is marked failed, not left "queued" forever."""
+    """The lifespan stops the worker pool; a later submit gets a new one. A stop kills the
+    running worker and marks its job failed at once, not after the run (issue 10, finding 5:
+    a graceful stop took 43 s behind one running job)."""
     import app.services.jobs as jobs
     from app.schemas import SimulationRequest
     from app.security import Principal
@@ -66,32 +65,23 @@ def test_jobs_survive_a_lifespan_restart_and_queued_jobs_fail_on_shutdown(
     principal = Principal(None, world.clinic_ids["A"], "clinician", "apikey", "read-write", "t")
     headers = world.key_headers(WRITE)
     world.client.post("/api/patients", json={"code": "P-0001", "profile": {}}, headers=headers)
-    monkeypatch.setattr(jobs, "run_simulation", lambda *_: {"summary": {"ok": 1.0}})
     service.shutdown()  # what the lifespan does on stop
-    job = service.submit(principal, "P-0001", SimulationRequest(duration_s=0.1))
+    job = service.submit(principal, "P-0001", SimulationRequest(flexion_deg=30.0, duration_s=1.0))
     status = job
-    for _ in range(600):  # bounded wait for the worker thread
+    for _ in range(600):  # bounded wait for the worker process
         status = service.get(principal, job["job_id"])
         if status["status"] in ("done", "failed"):
             break
-        time.sleep(0.05)
-    assert status["status"] == "done" and status["result"] == {"summary": {"ok": 1.0}}
-    # a job the pool dropped at shutdown (queued, never started)
-    with world.app.state.db.write() as session:
-        from app.db.models import Patient, SimulationJob
-
-        patient_id = session.query(Patient.id).filter_by(code="P-0001").scalar()
-        row = SimulationJob(
-            clinic_id=principal.clinic_id,
-            patient_id=patient_id,
-            profile_version=1,
-            status="queued",
-            request={},
-        )
-        session.add(row)
-        session.flush()
-        dropped = row.id
-    service._pending.add(dropped)
+        time.sleep(0.1)
+    assert status["status"] == "done", status["error"]
+    long = service.submit(principal, "P-0001", SimulationRequest(duration_s=120.0))
+    queued = service.submit(principal, "P-0001", SimulationRequest(duration_s=120.0))
+    time.sleep(1.0)  # the first one is running in the worker by now
+    begin = time.monotonic()
     service.shutdown()
-    after = service.get(principal, dropped)
-    assert after["status"] == "failed" and after["error"] == jobs.STOPPED_ERROR
+    stop_s = time.monotonic() - begin
+    for submitted in (long, queued):
+        after = service.get(principal, submitted["job_id"])
+        assert after["status"] == "failed" and after["error"] == jobs.STOPPED_ERROR
+    assert stop_s < 10.0, stop_s  # a container's stop timeout; it takes well under 1 s
+    service.start()

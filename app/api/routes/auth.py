@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import math
+
 from fastapi import APIRouter, HTTPException, Request, Response
 from starlette.concurrency import run_in_threadpool
 
@@ -27,11 +29,22 @@ def _me(db: DatabaseDep, principal: Principal) -> dict[str, object]:
 async def login(
     body: LoginIn, request: Request, response: Response, db: DatabaseDep, settings: SettingsDep
 ) -> dict[str, object]:
-    """Password login; sets an HttpOnly, SameSite=Strict session cookie."""
+    """Password login; sets an HttpOnly, SameSite=Strict session cookie.
+
+    At most ``KNEEBRACE_LOGIN_RATE_PER_MINUTE`` attempts per client address (429 with
+    ``Retry-After`` beyond); a name with too many failures in a row is locked (429 too)."""
     if (request.headers.get("origin") or request.headers.get("referer")) and not origin_allowed(
         request
     ):
         raise HTTPException(status_code=403, detail="request origin not allowed")
+    address = request.client.host if request.client is not None else ""
+    wait_s = request.app.state.login_limiter.hit(address)
+    if wait_s is not None:
+        raise HTTPException(
+            status_code=429,
+            detail="too many login attempts from your address; try again later",
+            headers={"Retry-After": str(max(1, math.ceil(wait_s)))},
+        )
     result = await run_in_threadpool(
         accounts.login,
         db,
@@ -39,9 +52,14 @@ async def login(
         body.password,
         max_failures=settings.login_max_failures,
         lockout_s=settings.login_lockout_s,
+        address=address,
     )
     if result.locked:
-        raise HTTPException(status_code=429, detail="too many failed logins; try again later")
+        raise HTTPException(
+            status_code=429,
+            detail="too many failed logins; try again later",
+            headers={"Retry-After": str(max(1, math.ceil(result.retry_after_s)))},
+        )
     if result.token is None or result.principal is None:
         raise HTTPException(status_code=401, detail="wrong username or password")
     response.set_cookie(

@@ -28,13 +28,15 @@ async def simulate(
 ) -> dict[str, Any]:
     """Run the thesis controller on the patient's current profile (thesis Ch. 5).
 
-    ``background=false`` answers with ``{"summary": ..., "series": ...}``; ``background=true``
-    answers 202 with a job to poll at ``/api/simulations/{job_id}``.
+    ``background=false`` answers with ``{"summary": ..., "series": ...}`` and may simulate at
+    most 30 s (422 beyond); ``background=true`` answers 202 with a job to poll at
+    ``/api/simulations/{job_id}``. Both run in the server's worker processes: 429 with
+    ``Retry-After`` when its queue or your clinic's share of it is full.
     """
     if body.background:
         response.status_code = 202
         return await run_in_threadpool(simulations.submit, principal, code, body)
-    return await run_in_threadpool(simulations.run, principal, code, body)
+    return await simulations.run(principal, code, body)
 
 
 @router.get("/simulations/{job_id}", response_model=SimulationJobOut)
