@@ -296,11 +296,14 @@ def build_router(
                 await upstream.send(forward)
 
         async def viser_to_browser() -> None:
-            async for raw in upstream:
-                if isinstance(raw, bytes):
-                    await websocket.send_bytes(raw)
-                else:
-                    await websocket.send_text(raw)
+            try:
+                async for raw in upstream:
+                    if isinstance(raw, bytes):
+                        await websocket.send_bytes(raw)
+                    else:
+                        await websocket.send_text(raw)
+            except websockets.ConnectionClosed:
+                pass  # e.g. closed with an application code (below)
             if upstream.close_code == REVOKED_CLOSE_CODE:  # the manager closed a revoked tab
                 close.update(code=REVOKED_CLOSE_CODE, reason=upstream.close_reason or "")
 
