@@ -93,9 +93,12 @@ def run(attackers: int, seconds: float, login_rate: int | None) -> dict[str, Any
         while time.monotonic() - begin < seconds:
             i += 1
             t0 = time.monotonic()
-            r = writer.post("/api/patients", json={"code": f"P-{i:04d}", "profile": {}})
+            try:
+                r = writer.post("/api/patients", json={"code": f"P-{i:04d}", "profile": {}})
+                write_status.append(r.status_code)
+            except httpx.HTTPError:
+                write_status.append(0)
             latencies.append(time.monotonic() - t0)
-            write_status.append(r.status_code)
     stop.set()
     for t in threads:
         t.join(60)

@@ -66,7 +66,7 @@ def dashboard_policy(script_hashes: Iterable[str]) -> str:
     return (
         f"default-src 'none'; script-src {hashes} 'strict-dynamic' 'wasm-unsafe-eval'; "
         "style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; font-src 'self' data:; "
-        "connect-src 'self'; worker-src 'self' blob:; frame-ancestors 'none'; "
+        "connect-src 'self' data: blob:; worker-src 'self' blob:; frame-ancestors 'none'; "
         "base-uri 'none'; form-action 'self'"
     )
 

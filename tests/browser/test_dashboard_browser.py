@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import io
 import os
-import re
 import socket
 import subprocess
 import sys
@@ -70,18 +69,20 @@ class LiveApp:
 
 @pytest.fixture(scope="module")
 def live_app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveApp]:
-    """``kneebrace serve`` on a free port with an empty KNEEBRACE_DATA_DIR."""
-    if not CHROMIUM.exists():
-        pytest.skip("/usr/bin/chromium is not installed")
+    """``kneebrace serve`` on a free port with an empty KNEEBRACE_DATA_DIR (no terminal, so the
+    one-time password lands in the data dir's owner-only file, never in the log)."""
+    # Fails rather than skips: CI installs chromium (.ci/run), and so must a developer
+    # (README, "Tests").
+    assert CHROMIUM.exists(), "/usr/bin/chromium is missing: apt-get install chromium"
     data_dir = tmp_path_factory.mktemp("data")
     port = _free_port()
     base = f"http://127.0.0.1:{port}"
-    env = dict(os.environ, KNEEBRACE_DATA_DIR=str(data_dir), KNEEBRACE_ALLOWED_ORIGINS=base)
+    env = dict(os.environ, KNEEBRACE_DATA_DIR=str(data_dir))  # origins: the served port
     log_path = data_dir / "server.log"
     with log_path.open("w") as log:
         process = subprocess.Popen(
             [*_kneebrace_command(), "serve", "--host", "127.0.0.1", "--port", str(port)],
-            cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
+            cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
         )  # fmt: skip
     try:
         deadline = time.monotonic() + 60
@@ -95,9 +96,12 @@ def live_app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveApp]:
             time.sleep(0.2)
         else:
             raise AssertionError("server did not start:\n" + log_path.read_text())
-        match = re.search(r"one-time password: (\S+)", log_path.read_text())
-        assert match, log_path.read_text()
-        yield LiveApp(base, match.group(1), env)
+        password = (data_dir / "initial-admin-password").read_text().strip()
+        log_text = log_path.read_text()
+        assert password not in log_text and "initial-admin-password" in log_text
+        # Only the public address is printed, not viser's internal port.
+        assert f"{base}/viser/" in log_text and "Websocket" not in log_text
+        yield LiveApp(base, password, env)
     finally:
         process.terminate()
         process.wait(10)
@@ -235,5 +239,51 @@ def test_dashboard_in_a_real_browser(live_app: LiveApp, tmp_path: Path) -> None:
             assert theirs[0]["settings"]["priority_r"] == 1.0
             assert [s["session_id"] for s in _sessions(page, base)] == [first_id]
             assert other.get_by_text("DEMO-001").count() == 0
+        finally:
+            browser.close()
+
+
+def test_pages_render_under_their_csp_and_docs_work_offline(live_app: LiveApp) -> None:
+    """The dashboard page and /docs render with the security headers' CSP and log no CSP
+    violation; /docs and /redoc render with every request to another origin blocked (their
+    assets are served by kneebrace, not a CDN)."""
+    from playwright.sync_api import sync_playwright
+
+    base = live_app.base
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            context = browser.new_context(viewport={"width": 1200, "height": 800})
+            outside: list[str] = []
+
+            def only_this_server(route: Any) -> None:
+                if route.request.url.startswith(base):
+                    route.continue_()
+                else:
+                    outside.append(route.request.url)
+                    route.abort()
+
+            context.route("**/*", only_this_server)
+            page = context.new_page()
+            messages: list[str] = []
+            page.on("console", lambda m: messages.append(m.text))
+            page.goto(f"{base}/docs")
+            page.wait_for_selector(".swagger-ui .info .title", timeout=30_000)
+            assert page.locator(".opblock").count() > 10  # the operations are listed
+            page.goto(f"{base}/redoc")
+            page.wait_for_selector("redoc .api-content, [role=main]", timeout=30_000)
+            _sign_in(page, base, "admin", live_app.password)
+            page.wait_for_timeout(1000)
+            # ReDoc's footer shows a logo from its vendor's CDN: the docs CSP refuses it (the
+            # one external reference of the packaged assets; nothing else is missing).
+            violations = [
+                m[:300]
+                for m in messages
+                if "Content Security Policy" in m and "cdn.redoc.ly/redoc/logo" not in m
+            ]
+            assert violations == [], violations
+            assert [u for u in outside if "cdn.redoc.ly/redoc/logo" not in u] == [], outside
+            headers = page.request.get(f"{base}/viser/").headers
+            assert "frame-ancestors 'none'" in headers["content-security-policy"]
         finally:
             browser.close()
