@@ -28,10 +28,17 @@ def _apikeys() -> ModuleType:
     return apikeys
 
 
+def _audit() -> ModuleType:
+    from app.commands import audit
+
+    return audit
+
+
 APP_COMMANDS: dict[str, Command] = {
     "serve": (_serve, "start the clinician dashboard and REST API"),
     "users": (_users, "manage clinician accounts"),
     "apikeys": (_apikeys, "manage API keys for clinic software"),
+    "audit": (_audit, "verify the audit chain; list failed logins"),
 }
 
 

@@ -168,7 +168,8 @@ def _settings_model() -> type[_SettingsBase]:
             annotation = bool
             info = Field(default=getattr(defaults, f.name), description=docs[f.name])
         fields[f.name] = (annotation, info)
-    return create_model("BraceSettings", __base__=_SettingsBase, **fields)
+    # named as its module attribute, so it pickles (process pools) and reads as such in OpenAPI
+    return create_model("SettingsModel", __base__=_SettingsBase, **fields)
 
 
 if TYPE_CHECKING:  # the generated model's fields are the engine's; its base has to_engine()

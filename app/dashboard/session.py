@@ -520,28 +520,17 @@ class DashboardSession:
         lines = [f"- {c['path']}: {_short(c['old'])} -> {_short(c['new'])}" for c in changes]
         return f"Saved to **{self.patient_code}** ({len(changes)} change(s)):\n" + "\n".join(lines)
 
+    def report_inputs(
+        self,
+    ) -> tuple[dict[str, Array], list[dict[str, float | int | None]], dict[str, Any]]:
+        """What the report is built from (plain arrays and dicts: they cross to a worker
+        process, ``app.api.routes.dashboard``): history, recovery per cycle, summary."""
+        return self.run.history(), self.recovery_table(), self.summary()
+
     def export_report(self) -> bytes:
-        """A zip: ``timeseries.csv`` (recent samples), ``plots.png``, ``summary.json``."""
-        history = self.run.history()
-        rec = self.run.completed_cycles()
-        buffer = io.BytesIO()
-        with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-            archive.writestr("timeseries.csv", _timeseries_csv(history))
-            motion = plot_motion(history, title=f"{self.patient_code}: recent motion")
-            archive.writestr("motion.png", _png(motion))
-            forces = plot_forces(
-                history, title="PAM forces", medial="f_medial_n", lateral="f_lateral_n"
-            )
-            archive.writestr("forces.png", _png(forces))
-            recovery = plot_recovery_per_cycle(
-                [c.cycle for c in rec],
-                [c.recovery_ap_pct for c in rec],
-                [c.recovery_ie_pct for c in rec],
-                title="recovery per gait cycle",
-            )
-            archive.writestr("recovery.png", _png(recovery))
-            archive.writestr("summary.json", json.dumps(self.summary(), indent=2))
-        return buffer.getvalue()
+        """A zip: ``timeseries.csv`` (recent samples), ``motion.png``, ``forces.png``,
+        ``recovery.png`` (``kneebrace.plots``, the dashboard's colours), ``summary.json``."""
+        return build_report(*self.report_inputs())
 
     def summary(self) -> dict[str, Any]:
         state = self.state_dict()
@@ -554,6 +543,32 @@ class DashboardSession:
 def _short(value: Any) -> str:
     text = json.dumps(value) if not isinstance(value, str) else value
     return text if len(text) <= 60 else text[:57] + "..."
+
+
+def build_report(
+    history: dict[str, Array],
+    recovery: list[dict[str, float | int | None]],
+    summary: dict[str, Any],
+) -> bytes:
+    """The report zip of :meth:`DashboardSession.export_report` from its inputs."""
+    code = summary.get("patient_code", "")
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr("timeseries.csv", _timeseries_csv(history))
+        archive.writestr("motion.png", _png(plot_motion(history, title=f"{code}: recent motion")))
+        forces = plot_forces(
+            history, title="PAM forces", medial="f_medial_n", lateral="f_lateral_n"
+        )
+        archive.writestr("forces.png", _png(forces))
+        figure = plot_recovery_per_cycle(
+            [int(r["cycle"] or 0) for r in recovery],
+            [r["ap_recovery_pct"] for r in recovery],
+            [r["ie_recovery_pct"] for r in recovery],
+            title="recovery per gait cycle",
+        )
+        archive.writestr("recovery.png", _png(figure))
+        archive.writestr("summary.json", json.dumps(summary, indent=2))
+    return buffer.getvalue()
 
 
 def _size_problem(file_name: str, content: bytes) -> list[DataProblem]:

@@ -23,6 +23,16 @@ class ServiceError(Exception):
         self.problems = list(problems)
         self.headers = headers or {}
 
+    def __reduce__(self) -> tuple[object, ...]:
+        # Picklable with its problems (it crosses the process boundary of app.services.workers).
+        return (_rebuild, (type(self), self.message, self.problems, self.headers))
+
+
+def _rebuild(
+    cls: type[ServiceError], message: str, problems: list[DataProblem], headers: dict[str, str]
+) -> ServiceError:
+    return cls(message, problems=problems, headers=headers)
+
 
 class NotFound(ServiceError):
     status_code = 404
@@ -67,3 +77,10 @@ class Unavailable(ServiceError):
 class UnsupportedMedia(ServiceError):
     status_code = 415
     code = "unsupported_media_type"
+
+
+class TooManyRequests(ServiceError):
+    """429; always carries ``Retry-After``."""
+
+    status_code = 429
+    code = "too_many_requests"

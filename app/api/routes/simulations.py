@@ -30,13 +30,15 @@ async def simulate(
     """Run the patient's current profile: its knees, gait, body weight and settings (thesis
     Ch. 5), the same run as ``kneebrace simulate --profile <export>``.
 
-    ``background=false`` answers with ``{"summary", "series", "fault_log"}``;
-    ``background=true`` answers 202 with a job to poll at ``/api/simulations/{job_id}``.
+    ``background=false`` answers with ``{"summary", "series", "fault_log"}`` and may simulate at
+    most 30 s (422 beyond); ``background=true`` answers 202 with a job to poll at
+    ``/api/simulations/{job_id}``. Both run in the server's worker processes: 429 with
+    ``Retry-After`` when its queue or your clinic's share of it is full.
     """
     if body.background:
         response.status_code = 202
         return await run_in_threadpool(simulations.submit, principal, code, body)
-    return await run_in_threadpool(simulations.run, principal, code, body)
+    return await simulations.run(principal, code, body)
 
 
 @router.get("/simulations/{job_id}", response_model=SimulationJobOut)
