@@ -164,4 +164,22 @@ def test_rest_cli_and_dashboard_run_the_same_patient_the_same_way(
             if ours is not None:
                 assert abs(ours - theirs) <= TOLERANCE
     assert len(dashboard_cycles) == len(rest_summary["per_cycle"]) - 1  # the last is in progress
+    force_gap = max(
+        float(np.abs(live[o][::step] - np.asarray(rest_series[t], dtype=float)).max())
+        for o, t in (("f_medial_n", "medial_n"), ("f_lateral_n", "lateral_n"))
+    )
+    cycle_gap = max(
+        (
+            abs(row[f"{d}_recovery_pct"] - rest_row[f"recovery_{d}_pct"])
+            for row, rest_row in zip(dashboard_cycles, rest_summary["per_cycle"], strict=False)
+            for d in ("ap", "ie")
+            if row[f"{d}_recovery_pct"] is not None
+        ),
+        default=0.0,
+    )
+    print(
+        f"\n{name}: REST vs CLI recovery max |diff| {np.nanmax(np.abs(rest_rec - cli_rec)):.1e} pp;"
+        f" REST vs dashboard forces max |diff| {force_gap:.1e} N, per-cycle recovery"
+        f" {cycle_gap:.1e} pp; AP recovery last 2 s {rest_summary['last_window']['recovery_ap_pct']:.2f} %"
+    )
     assert live["f_medial_n"].max() > 1.0  # the brace pulls: no trivial agreement of zeros
