@@ -18,8 +18,9 @@ RUN useradd --system --create-home --uid 10001 kneebrace \
 WORKDIR /srv/kneebrace
 COPY . .
 # Editable, as `make venv` installs it: assets/meshes and patient_profiles/examples (the demo
-# patient) resolve from the source tree exactly as in a checkout.
-RUN pip install --no-cache-dir -c constraints.txt -e .
+# patient) resolve from the source tree exactly as in a checkout. The science library plus the
+# product (the app extra); the tests and docs tools stay out of the image.
+RUN pip install --no-cache-dir -c constraints.txt -e '.[app]'
 # Database and first-start state outside the image. Without a terminal the one-time admin
 # password is written to /data/initial-admin-password (0600), never to the container log.
 ENV KNEEBRACE_DATA_DIR=/data

@@ -1,20 +1,23 @@
-# kneebrace: make run | make test | make lint
+# kneebrace: make run | make test | make lint | make docs
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint venv clean bench experiments lock
+.PHONY: run test lint docs venv clean bench experiments lock
 
 # Every install takes its versions from the lock file (constraints.txt); `make lock` refreshes it
-# from what PyPI offers today (then run `make test` and commit both).
+# from what PyPI offers today (then run `make test` and commit both). The development venv has
+# every extra: the product (app), the tests and the docs tools; `pip install kneebrace` alone is
+# the science library (pyproject.toml).
 LOCK := constraints.txt
+EXTRAS := app,test,docs
 PIP_VERSION := 26.3.1
 
 $(STAMP): pyproject.toml $(LOCK)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip==$(PIP_VERSION)
-	$(BIN)/pip install --quiet -c $(LOCK) -e '.[test]'
+	$(BIN)/pip install --quiet -c $(LOCK) -e '.[$(EXTRAS)]'
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -30,6 +33,11 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
+# The docs site (mkdocs.yml: docs/*.md and the API reference from the docstrings) into site/,
+# offline; warnings are errors.
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict --quiet --site-dir site
+
 bench: $(STAMP)
 	$(BIN)/kneebrace bench --json
 
@@ -37,13 +45,13 @@ experiments: $(STAMP)
 	$(BIN)/kneebrace experiments --out results/
 
 clean:
-	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache site dist
 
 lock:
 	rm -rf .lock-venv
 	$(PYTHON) -m venv .lock-venv
 	.lock-venv/bin/pip install --quiet --upgrade pip==$(PIP_VERSION)
-	.lock-venv/bin/pip install --quiet -e '.[test]'
+	.lock-venv/bin/pip install --quiet -e '.[$(EXTRAS)]'
 	( echo "# kneebrace lock file: exact versions for every install (make venv, CI, Dockerfile)."; \
 	  echo "# Refresh with 'make lock' (resolves pyproject.toml against PyPI today)."; \
 	  .lock-venv/bin/pip freeze --exclude-editable | grep -v '^-e ' ) > $(LOCK)

@@ -1,13 +1,18 @@
-"""The installed ``kneebrace`` command: the science commands plus the product's own."""
+"""The product's commands, contributed to the ``kneebrace`` command line.
+
+``pyproject.toml`` registers each in the ``kneebrace.commands`` entry-point group with the extra
+it needs (``serve = "app.cli:SERVE [app]"``); :func:`kneebrace.cli.available_commands` loads
+them only when that extra is installed. The modules behind them import the product's
+dependencies only when their command runs.
+"""
 
 from __future__ import annotations
 
-import sys
-from collections.abc import Sequence
 from types import ModuleType
 
-from kneebrace.cli import SCIENCE_COMMANDS, Command
-from kneebrace.cli import main as science_main
+from kneebrace.cli import Command
+
+__all__ = ["APIKEYS", "APP_COMMANDS", "AUDIT", "SERVE", "USERS"]
 
 
 def _serve() -> ModuleType:
@@ -34,22 +39,16 @@ def _audit() -> ModuleType:
     return audit
 
 
+SERVE: Command = (_serve, "start the clinician dashboard and REST API")
+USERS: Command = (_users, "manage clinician accounts")
+APIKEYS: Command = (_apikeys, "manage API keys for clinic software")
+AUDIT: Command = (_audit, "verify the audit chain; list failed logins")
+
+#: The product's commands by name (the entry points in ``pyproject.toml`` name the same objects;
+#: ``tests/test_packaging.py`` checks that the two agree).
 APP_COMMANDS: dict[str, Command] = {
-    "serve": (_serve, "start the clinician dashboard and REST API"),
-    "users": (_users, "manage clinician accounts"),
-    "apikeys": (_apikeys, "manage API keys for clinic software"),
-    "audit": (_audit, "verify the audit chain; list failed logins"),
+    "serve": SERVE,
+    "users": USERS,
+    "apikeys": APIKEYS,
+    "audit": AUDIT,
 }
-
-
-def available_commands() -> dict[str, Command]:
-    """Science commands plus the product commands."""
-    return {**SCIENCE_COMMANDS, **APP_COMMANDS}
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    return science_main(argv, available_commands())
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -22,8 +22,10 @@ parameters, the :class:`~kneebrace.laxity.ExtraLaxityShape` of the deficient int
 at 30/60/90 deg (through every FE point exactly), and offsets of the intact data points the
 sweeps cross (:data:`ADJUSTED_LOADS`), penalised so the refitted intact curves stay within the
 data error (:func:`data_error_violations`). The result is committed as
-:func:`default_brace_geometry`, :data:`kneebrace.laxity.CALIBRATED_EXTRA_LAXITY_SHAPES` and
-:data:`kneebrace.laxity.CALIBRATED_DATA_OFFSETS` (``default_knee_models()``). See
+data, ``kneebrace/data/calibration/C926B_R.json`` (:func:`write_calibration`, ``kneebrace
+calibrate --write``), read back by :func:`default_brace_geometry`,
+:func:`kneebrace.laxity.calibrated_extra_laxity_shapes` and
+:func:`kneebrace.laxity.calibrated_data_offsets` (``default_knee_models()``). See
 ``docs/calibration.md`` for the method, bounds and results.
 """
 
@@ -33,20 +35,29 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
+from pathlib import Path
 from typing import Final
 
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
+import scipy
 from scipy.optimize import least_squares
 
 from kneebrace.actuators import pam_output
-from kneebrace.conventions import PAM_MAX_FORCE_N
+from kneebrace.calibration_data import (
+    DEFAULT_CALIBRATION,
+    CalibrationRecord,
+    CalibrationStart,
+    calibration_path,
+    input_hashes,
+    read_calibration,
+    record_to_json,
+)
+from kneebrace.conventions import PAM_MAX_FORCE_N, Dof
 from kneebrace.datasets import load_default_laxity
 from kneebrace.geometry import BraceGeometry, as_brace_model, pam_lengths_mm
 from kneebrace.laxity import (
-    CALIBRATED_DATA_OFFSETS,
-    CALIBRATED_EXTRA_LAXITY_SHAPES,
     EXTRA_LAXITY_MIN_COMPLIANCE_RATIO,
     DataOffsets,
     ExtraLaxityShape,
@@ -55,6 +66,7 @@ from kneebrace.laxity import (
     extra_laxity_compliance,
 )
 from kneebrace.plant import KneeBracePlant, LaxityModel
+from kneebrace.version import __version__
 
 Array = npt.NDArray[np.float64]
 
@@ -67,39 +79,18 @@ UNITS: Final = {"ap": "mm", "ie": "deg"}
 #: IE and already within 0.1 deg, so it keeps the ratio g).
 SHAPED_IE_FLEXION_DEG: Final = (30.0, 60.0, 90.0)
 
-#: The calibrated attachment points (mm, :meth:`BraceGeometry.parameters` order), the result of
-#: :func:`calibrate` with its default starts; ``tests/kneebrace/test_calibration.py`` checks that
-#: they are a local optimum of :func:`calibration_residuals`.
-CALIBRATED_GEOMETRY_MM: Final = (
-    21.8164086980838,
-    20.89797656854759,
-    37.42801782439937,
-    61.52777992610682,
-    40.13691305327914,
-    60.53059551268186,
-)
 
-
-#: Round 1 (geometry and IE shapes calibrated with the measured-data intact knee; AP
-#: 0.157/0.414/0.365/0.279 mm, IE 0.087/0.564/1.712/0.773 deg), a start of :func:`calibrate`.
-ROUND1_GEOMETRY_MM: Final = (
-    15.237566265650086,
-    30.23225751482291,
-    34.21318491118467,
-    45.32293301892425,
-    40.00000000000001,
-    52.017877989855826,
-)
-ROUND1_EXTRA_LAXITY_SHAPES: Final = {
-    30.0: ExtraLaxityShape(peak_load_fraction=0.10946091065495893),
-    60.0: ExtraLaxityShape(peak_load_fraction=0.09946483179519564),
-    90.0: ExtraLaxityShape(peak_load_fraction=0.9999998398813537),
-}
+def _geometry_from(geometry_mm: Mapping[str, float]) -> BraceGeometry:
+    names = BraceGeometry.parameter_names()
+    if set(geometry_mm) != set(names):
+        raise ValueError(f"calibration geometry needs the parameters {names}")
+    return BraceGeometry.from_parameters([geometry_mm[name] for name in names])
 
 
 def default_brace_geometry() -> BraceGeometry:
-    """The calibrated default brace placement (mirror-symmetric, one geometry for 0-90 deg)."""
-    return BraceGeometry.from_parameters(CALIBRATED_GEOMETRY_MM)
+    """The calibrated default brace placement (mirror-symmetric, one geometry for 0-90 deg),
+    read from ``kneebrace/data/calibration/C926B_R.json`` (:func:`calibrate`'s result)."""
+    return _geometry_from(read_calibration().geometry_mm)
 
 
 @dataclass(frozen=True)
@@ -231,10 +222,6 @@ def calibrate_brace(
     return BraceGeometry.from_parameters(fit.x, knee_side=start.knee_side)
 
 
-def _unit_of(dof: str) -> str:
-    return UNITS[dof]
-
-
 def default_calibrated_plant() -> KneeBracePlant:
     """The cadaver knees (jointly calibrated deficient fit) with :func:`default_brace_geometry`."""
     models = default_knee_models()
@@ -261,7 +248,7 @@ def brace_calibration_report(
     """
     rmse = inverse_plant_rmse(default_calibrated_plant() if plant is None else plant)
     return {
-        dof: {angle: {"rmse": value, "unit": _unit_of(dof)} for angle, value in per_angle.items()}
+        dof: {angle: {"rmse": value, "unit": UNITS[dof]} for angle, value in per_angle.items()}
         for dof, per_angle in rmse.items()
     }
 
@@ -282,7 +269,7 @@ _PENALTY_MARGIN: Final = 0.005
 #: and angle (deg): the loads (N or N*mm) the App. J sweeps cross (posterior AP up to about
 #: -150 N, IE torques of about +-3000 N*mm). IE at 0 deg (a straight-line fit, already within
 #: 0.1 deg) is not adjusted.
-ADJUSTED_LOADS: Final[Mapping[str, Mapping[float, tuple[float, ...]]]] = {
+ADJUSTED_LOADS: Final[Mapping[Dof, Mapping[float, tuple[float, ...]]]] = {
     "ap": {a: (0.0, -20.041, -51.597, -99.764) for a in CALIBRATION_FLEXION_DEG},
     "ie": {a: (0.0, 931.0, -931.0, 2004.1, -2004.1, 3072.3, -3072.3) for a in (30.0, 60.0, 90.0)},
 }
@@ -306,7 +293,7 @@ _REACH_GRID: Final = np.meshgrid(
 )
 
 
-def _offset_points() -> tuple[tuple[str, float, float], ...]:
+def _offset_points() -> tuple[tuple[Dof, float, float], ...]:
     return tuple(
         (dof, angle, load)
         for dof, per_angle in ADJUSTED_LOADS.items()
@@ -582,20 +569,28 @@ def calibrated_knee_models(
     return {"intact": intact, "deficient": deficient}
 
 
+def _start_vector(start: CalibrationStart, offsets: DataOffsets | None = None) -> Array:
+    shapes = {
+        angle: ExtraLaxityShape(**fields)
+        for angle, fields in start.extra_laxity_shapes["ie"].items()
+    }
+    return calibration_vector(_geometry_from(start.geometry_mm), shapes, offsets)
+
+
 def default_starts() -> tuple[Array, ...]:
-    """Deterministic starting vectors of :func:`calibrate`: the committed defaults, the round-1
-    calibration (geometry and shapes fitted with the measured-data knee) and the uncalibrated
-    :class:`BraceGeometry`."""
+    """Deterministic starting vectors of :func:`calibrate`: the shipped calibration's result,
+    its further starts (the round-1 calibration: geometry and shapes fitted with the
+    measured-data knee) and the uncalibrated :class:`BraceGeometry`.
+
+    Read without checking the data hashes, so that a calibration after a change of the data
+    starts from the previous one.
+    """
+    record = read_calibration(check_inputs=False)
+    result = CalibrationStart(record.geometry_mm, record.extra_laxity_shapes)
     start_shapes = {a: ExtraLaxityShape(peak_load_fraction=0.3) for a in SHAPED_IE_FLEXION_DEG}
     return (
-        calibration_vector(
-            default_brace_geometry(),
-            CALIBRATED_EXTRA_LAXITY_SHAPES["ie"],
-            CALIBRATED_DATA_OFFSETS,
-        ),
-        calibration_vector(
-            BraceGeometry.from_parameters(ROUND1_GEOMETRY_MM), ROUND1_EXTRA_LAXITY_SHAPES
-        ),
+        _start_vector(result, record.data_offsets),
+        *(_start_vector(start) for start in record.starts.values()),
         calibration_vector(BraceGeometry(), start_shapes),
     )
 
@@ -652,3 +647,45 @@ def calibrate(
         rmse=inverse_plant_rmse(_plant(models["intact"], models["deficient"], geometry), data),
         nfev=nfev,
     )
+
+
+#: The command that re-runs the calibration and writes its file.
+CALIBRATE_COMMAND: Final = "kneebrace calibrate --write"
+
+
+def calibration_record(
+    result: CalibrationResult, *, command: str = CALIBRATE_COMMAND
+) -> CalibrationRecord:
+    """The file contents for ``result``: the shipped data's hashes, the software versions, the
+    result, and the further starts of the shipped calibration carried over."""
+    previous = read_calibration(check_inputs=False)
+    names = BraceGeometry.parameter_names()
+    return CalibrationRecord(
+        dataset=load_default_laxity("intact").name,
+        command=command,
+        software={"kneebrace": __version__, "numpy": np.__version__, "scipy": scipy.__version__},
+        inputs=input_hashes(),
+        geometry_mm=dict(zip(names, map(float, result.geometry.parameters()), strict=True)),
+        extra_laxity_shapes={
+            "ie": {
+                angle: {"peak_load_fraction": s.peak_load_fraction, "peak_ratio": s.peak_ratio}
+                for angle, s in result.shapes.items()
+            }
+        },
+        data_offsets=result.data_offsets,
+        cost=result.cost,
+        nfev=result.nfev,
+        rmse=result.rmse,
+        starts=previous.starts,
+    )
+
+
+def write_calibration(
+    result: CalibrationResult, *, path: Path | None = None, command: str = CALIBRATE_COMMAND
+) -> Path:
+    """Write ``result`` as the calibration file (default: the shipped
+    ``kneebrace/data/calibration/C926B_R.json`` of this checkout); returns the path. The next
+    process that imports :mod:`kneebrace` runs on it."""
+    path = calibration_path(DEFAULT_CALIBRATION) if path is None else path
+    path.write_text(record_to_json(calibration_record(result, command=command)), "utf-8")
+    return path

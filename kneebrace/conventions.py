@@ -18,8 +18,34 @@ from __future__ import annotations
 
 from typing import Final, Literal
 
+__all__ = [
+    "AP_LOAD_LIMIT_N",
+    "DEFAULT_BODY_WEIGHT_KG",
+    "DISPLACEMENT_UNIT",
+    "DOFS",
+    "FLEXION_MAX_DEG",
+    "FLEXION_MIN_DEG",
+    "GRAVITY_M_PER_S2",
+    "IE_TORQUE_LIMIT_NMM",
+    "KNEES",
+    "LOAD_LIMIT",
+    "LOAD_UNIT",
+    "PAM_MAX_FORCE_N",
+    "Dof",
+    "Knee",
+    "KneeSide",
+    "as_dof",
+]
+
 #: Side of the patient's knee (mirrors the brace drawing; picks a motion file's knee column).
 KneeSide = Literal["left", "right"]
+
+#: Degree of freedom of the knee model: anterior-posterior translation or internal-external
+#: rotation of the tibia.
+Dof = Literal["ap", "ie"]
+
+#: Which knee of the model: the healthy (ACL intact) or the injured (ACL deficient) one.
+Knee = Literal["intact", "deficient"]
 
 FLEXION_MIN_DEG: Final = 0.0
 FLEXION_MAX_DEG: Final = 90.0
@@ -37,7 +63,21 @@ DEFAULT_BODY_WEIGHT_KG: Final = 87.5
 
 GRAVITY_M_PER_S2: Final = 9.81
 
-DOFS: Final = ("ap", "ie")
-DISPLACEMENT_UNIT: Final = {"ap": "mm", "ie": "deg"}
-LOAD_UNIT: Final = {"ap": "N", "ie": "N*mm"}
-LOAD_LIMIT: Final = {"ap": AP_LOAD_LIMIT_N, "ie": IE_TORQUE_LIMIT_NMM}
+DOFS: Final[tuple[Dof, ...]] = ("ap", "ie")
+KNEES: Final[tuple[Knee, ...]] = ("intact", "deficient")
+DISPLACEMENT_UNIT: Final[dict[str, str]] = {"ap": "mm", "ie": "deg"}
+LOAD_UNIT: Final[dict[str, str]] = {"ap": "N", "ie": "N*mm"}
+LOAD_LIMIT: Final[dict[str, float]] = {"ap": AP_LOAD_LIMIT_N, "ie": IE_TORQUE_LIMIT_NMM}
+
+
+def as_dof(value: str) -> Dof:
+    """``value`` as a :data:`Dof`, or ValueError naming the two choices.
+
+    >>> as_dof("ap")
+    'ap'
+    """
+    if value == "ap":
+        return "ap"
+    if value == "ie":
+        return "ie"
+    raise ValueError(f"dof must be 'ap' or 'ie', got {value!r}")

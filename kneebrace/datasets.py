@@ -25,16 +25,13 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import IO, Final, Literal
+from typing import IO, Final
 
 import numpy as np
 import pandas as pd
 
-from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG, LOAD_LIMIT
+from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG, LOAD_LIMIT, Dof, Knee
 from kneebrace.errors import DataProblem, KneebraceDataError
-
-Dof = Literal["ap", "ie"]
-Knee = Literal["intact", "deficient"]
 
 #: Column names per degree of freedom: (flexion, load, displacement).
 COLUMNS: Final[dict[str, tuple[str, str, str]]] = {
@@ -107,19 +104,19 @@ class LaxityData:
         if problems:
             raise KneebraceDataError(problems)
 
-    def table(self, dof: str) -> pd.DataFrame:
+    def table(self, dof: Dof) -> pd.DataFrame:
         """The AP (``"ap"``) or IE (``"ie"``) table."""
         return self.ap if dof == "ap" else self.ie
 
-    def file_name(self, dof: str) -> str:
+    def file_name(self, dof: Dof) -> str:
         """File name of the AP or IE table, for error messages."""
         return self.ap_file if dof == "ap" else self.ie_file
 
-    def flexion_angles_deg(self, dof: str) -> tuple[float, ...]:
+    def flexion_angles_deg(self, dof: Dof) -> tuple[float, ...]:
         """Sorted distinct flexion angles (deg) of the AP or IE table."""
         return tuple(float(a) for a in np.unique(self.table(dof)["flexion_deg"].to_numpy()))
 
-    def block(self, dof: str, flexion_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def block(self, dof: Dof, flexion_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Rows at one flexion angle: ``(load, displacement, row)``, in file order.
 
         Load is N (AP) or N*mm (IE); displacement mm (AP) or deg (IE); row is the 1-based data
@@ -360,7 +357,7 @@ def _check_values(
     values: np.ndarray,
     rows: Iterable[int],
     *,
-    dof: str,
+    dof: Dof,
     file_name: str,
     check_counts: bool = True,
 ) -> list[DataProblem]:

@@ -40,7 +40,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import lsq_linear, minimize_scalar
 
-from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG, LOAD_LIMIT
+from kneebrace.calibration_data import read_calibration
+from kneebrace.conventions import DOFS, FLEXION_MAX_DEG, FLEXION_MIN_DEG, LOAD_LIMIT, as_dof
 from kneebrace.datasets import COLUMNS, Dof, LaxityData, load_default_laxity
 from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
 
@@ -89,7 +90,7 @@ class MinStiffness:
             if not (np.isfinite(value) and 0.0 < value < limit):
                 raise ValueError(f"{name} must be in (0, {limit:g}), got {value!r}")
 
-    def for_dof(self, dof: str) -> float:
+    def for_dof(self, dof: Dof) -> float:
         """Minimum stiffness of ``"ap"`` (N/mm) or ``"ie"`` (N*mm/deg)."""
         return self.ap_n_per_mm if dof == "ap" else self.ie_nmm_per_deg
 
@@ -731,7 +732,7 @@ class KneeLaxityModel:
                 ratios[dof] = tuple(1.0 for _ in angles[dof])
         else:
             _check_angles_against_reference(data, reference)
-            for dof in ("ap", "ie"):
+            for dof in DOFS:
                 angles[dof] = reference.flexion_deg_by_dof[dof]
                 ratios[dof], curves[dof] = _fit_extra_laxity(
                     data, reference, dof, min_stiffness.for_dof(dof)
@@ -782,9 +783,8 @@ class KneeLaxityModel:
         if reference is None:
             raise ValueError("extra-laxity shapes apply to an injured knee (fitted with reference)")
         curves, ratios = dict(self.curves), dict(self.extra_laxity_ratio)
-        for dof, per_angle in shapes.items():
-            if dof not in ("ap", "ie"):
-                raise ValueError(f"dof must be 'ap' or 'ie', got {dof!r}")
+        for key, per_angle in shapes.items():
+            dof = as_dof(key)
             angles = reference.flexion_deg_by_dof[dof]
             dof_curves, dof_ratios = list(curves[dof]), list(ratios[dof])
             for angle, shape in per_angle.items():
@@ -967,7 +967,7 @@ class KneeLaxityModel:
 
     # -- internals ----------------------------------------------------------------------------
     def _forward(
-        self, dof: str, load: npt.ArrayLike, flexion_deg: npt.ArrayLike
+        self, dof: Dof, load: npt.ArrayLike, flexion_deg: npt.ArrayLike
     ) -> tuple[np.ndarray, np.ndarray]:
         limit = LOAD_LIMIT[dof]
         load_arr, flex = np.broadcast_arrays(
@@ -979,7 +979,7 @@ class KneeLaxityModel:
         return x.reshape(shape), c.reshape(shape)
 
     def _forward_flat(
-        self, dof: str, load: np.ndarray, flex: np.ndarray
+        self, dof: Dof, load: np.ndarray, flex: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         own = self._own[dof]
         a, b, w = own.weights(flex)
@@ -991,7 +991,7 @@ class KneeLaxityModel:
         ex, ec = self._extra[dof].disp_forward(load, a, b, w)
         return x + ex, c + ec
 
-    def _inverse(self, dof: str, disp: npt.ArrayLike, flexion_deg: npt.ArrayLike) -> np.ndarray:
+    def _inverse(self, dof: Dof, disp: npt.ArrayLike, flexion_deg: npt.ArrayLike) -> np.ndarray:
         limit = LOAD_LIMIT[dof]
         disp_arr, flex = np.broadcast_arrays(
             np.asarray(disp, dtype=float), _check_flexion(flexion_deg)
@@ -1025,7 +1025,7 @@ class KneeLaxityModel:
 
     def _deficient_load_mode_inverse(
         self,
-        dof: str,
+        dof: Dof,
         x: np.ndarray,
         flex: np.ndarray,
         a: np.ndarray,
@@ -1057,9 +1057,8 @@ class KneeLaxityModel:
 def _frozen_offsets(data: LaxityData, offsets: DataOffsets) -> DataOffsets:
     """Validated read-only copy of ``offsets`` (see :meth:`KneeLaxityModel.fit`)."""
     out: dict[str, Mapping[float, Mapping[float, float]]] = {}
-    for dof, per_angle in offsets.items():
-        if dof not in ("ap", "ie"):
-            raise ValueError(f"dof must be 'ap' or 'ie', got {dof!r}")
+    for key, per_angle in offsets.items():
+        dof = as_dof(key)
         angles = data.flexion_angles_deg(dof)
         dof_out: dict[float, Mapping[float, float]] = {}
         for angle, per_load in per_angle.items():
@@ -1117,7 +1116,7 @@ def _check_angles_against_reference(data: LaxityData, reference: KneeLaxityModel
 
 
 def _fit_extra_laxity(
-    data: LaxityData, reference: KneeLaxityModel, dof: str, min_stiffness: float
+    data: LaxityData, reference: KneeLaxityModel, dof: Dof, min_stiffness: float
 ) -> tuple[tuple[float, ...], tuple[MonotoneCurve, ...]]:
     """Compliance ratio g per reference angle and the injured curves (see module docstring)."""
     ref_angles = reference.flexion_deg_by_dof[dof]
@@ -1270,103 +1269,29 @@ def _shaped_extra_laxity_curve(
     return MonotoneCurve(knots.copy(), comp, disp)
 
 
-#: Calibrated extra-laxity profiles of the cadaver C926B_R deficient knee (IE at 30/60/90 deg),
-#: the result of :func:`kneebrace.calibration.calibrate` (joint with the brace geometry, against
-#: the thesis's App. J sweeps; see ``docs/calibration.md``). Other DoFs/angles keep the ratio g.
-CALIBRATED_EXTRA_LAXITY_SHAPES: Final[Mapping[str, Mapping[float, ExtraLaxityShape]]] = (
-    MappingProxyType(
+def calibrated_extra_laxity_shapes() -> Mapping[str, Mapping[float, ExtraLaxityShape]]:
+    """Calibrated extra-laxity profiles of the cadaver C926B_R deficient knee (IE at 30/60/90
+    deg), read from ``kneebrace/data/calibration/C926B_R.json``: the result of
+    :func:`kneebrace.calibration.calibrate` (joint with the brace geometry, against the thesis's
+    App. J sweeps; see ``docs/calibration.md``). Other DoFs/angles keep the ratio g."""
+    shapes = read_calibration().extra_laxity_shapes
+    return MappingProxyType(
         {
-            "ie": MappingProxyType(
-                {
-                    30.0: ExtraLaxityShape(peak_load_fraction=0.10946091066932732),
-                    60.0: ExtraLaxityShape(peak_load_fraction=0.09946483195194872),
-                    90.0: ExtraLaxityShape(peak_load_fraction=0.9996513920975216),
-                }
+            dof: MappingProxyType(
+                {angle: ExtraLaxityShape(**fields) for angle, fields in per_angle.items()}
             )
+            for dof, per_angle in shapes.items()
         }
     )
-)
 
-#: Calibrated offsets (mm, deg) of the intact C926B_R data, within the data error (zero loads:
-#: inside the band of the two zero-load readings), the result of
-#: :func:`kneebrace.calibration.calibrate` jointly with the brace; see ``docs/calibration.md``.
-CALIBRATED_DATA_OFFSETS: Final[DataOffsets] = MappingProxyType(
-    {
-        "ap": MappingProxyType(
-            {
-                0.0: MappingProxyType(
-                    {
-                        0.0: -0.16863058319893792,
-                        -20.041: 0.12695939792258001,
-                        -51.597: 0.190586981724716,
-                        -99.764: 0.003043506667307582,
-                    }
-                ),
-                30.0: MappingProxyType(
-                    {
-                        0.0: -0.24207811323923953,
-                        -20.041: 0.25303311885617386,
-                        -51.597: 0.2913448132771217,
-                        -99.764: -0.061654703079108454,
-                    }
-                ),
-                60.0: MappingProxyType(
-                    {
-                        0.0: 0.10456670683717448,
-                        -20.041: 0.062195285808243315,
-                        -51.597: -0.10307615191970515,
-                        -99.764: -0.1050956655205916,
-                    }
-                ),
-                90.0: MappingProxyType(
-                    {
-                        0.0: 0.16811183220030024,
-                        -20.041: 0.1664841690204786,
-                        -51.597: -0.035250595826758845,
-                        -99.764: -0.22728434114461069,
-                    }
-                ),
-            }
-        ),
-        "ie": MappingProxyType(
-            {
-                30.0: MappingProxyType(
-                    {
-                        0.0: -0.2406103883474145,
-                        931.0: 0.17261674250255393,
-                        -931.0: -0.017410320223205072,
-                        2004.1: 0.0021149762682115855,
-                        -2004.1: 0.16121352795218238,
-                        3072.3: -0.002462636686503888,
-                        -3072.3: -0.034368657333996244,
-                    }
-                ),
-                60.0: MappingProxyType(
-                    {
-                        0.0: -0.7414559888660618,
-                        931.0: 0.6270948004724887,
-                        -931.0: 0.2304076945747571,
-                        2004.1: 0.06506182937793661,
-                        -2004.1: 0.6155399847078714,
-                        3072.3: -0.0018294240674496282,
-                        -3072.3: -0.06789012745298625,
-                    }
-                ),
-                90.0: MappingProxyType(
-                    {
-                        0.0: 0.33876392768296354,
-                        931.0: 0.6122997026064999,
-                        -931.0: -0.6540283994800313,
-                        2004.1: -0.5366843730168723,
-                        -2004.1: -0.005047596252511834,
-                        3072.3: -0.11651490543847984,
-                        -3072.3: -0.14624104836978405,
-                    }
-                ),
-            }
-        ),
-    }
-)
+
+def calibrated_data_offsets() -> DataOffsets:
+    """Calibrated offsets (mm, deg) of the intact C926B_R data, within the data error (zero
+    loads: inside the band of the two zero-load readings), read from
+    ``kneebrace/data/calibration/C926B_R.json``: the result of
+    :func:`kneebrace.calibration.calibrate` jointly with the brace (``docs/calibration.md``)."""
+    return _frozen_offsets(load_default_laxity("intact"), read_calibration().data_offsets)
+
 
 DeficientFit = Literal["calibrated", "ratio"]
 
@@ -1375,9 +1300,10 @@ DeficientFit = Literal["calibrated", "ratio"]
 def _default_models(deficient_fit: DeficientFit) -> tuple[KneeLaxityModel, KneeLaxityModel]:
     calibrated = deficient_fit == "calibrated"
     intact = KneeLaxityModel.fit(
-        load_default_laxity("intact"), data_offsets=CALIBRATED_DATA_OFFSETS if calibrated else None
+        load_default_laxity("intact"),
+        data_offsets=calibrated_data_offsets() if calibrated else None,
     )
-    shapes = CALIBRATED_EXTRA_LAXITY_SHAPES if calibrated else None
+    shapes = calibrated_extra_laxity_shapes() if calibrated else None
     deficient = KneeLaxityModel.fit(
         load_default_laxity("deficient"), reference=intact, extra_laxity_shapes=shapes
     )
@@ -1395,9 +1321,9 @@ def default_knee_models(
         Across flexion, see :class:`KneeLaxityModel`.
     deficient_fit:
         ``"calibrated"`` (default): the intact knee is fitted with the data offsets
-        :data:`CALIBRATED_DATA_OFFSETS` (every curve within its data error: zero load between
+        :func:`calibrated_data_offsets` (every curve within its data error: zero load between
         the two zero-load readings) and the deficient internal branch at 30/60/90 deg has the
-        extra-laxity profile :data:`CALIBRATED_EXTRA_LAXITY_SHAPES`, both calibrated jointly
+        extra-laxity profile :func:`calibrated_extra_laxity_shapes`, both calibrated jointly
         with the brace against App. J (``docs/calibration.md``); ``"ratio"``: the intact knee
         fitted to the measured data and the ratio-g fit at every angle (``docs/laxity.md``,
         closest to the thesis). Both pass through every FE point and have deficient == intact

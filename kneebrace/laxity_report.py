@@ -15,20 +15,29 @@ from typing import Final
 
 import numpy as np
 
-from kneebrace.conventions import DISPLACEMENT_UNIT, LOAD_LIMIT, LOAD_UNIT
+from kneebrace.conventions import DISPLACEMENT_UNIT, LOAD_LIMIT, LOAD_UNIT, Dof
 from kneebrace.laxity import KneeLaxityModel, default_knee_models
+from kneebrace.reference import thesis_by_angle
 
-#: Thesis Table 3.3: RMSE of the ACL intact model vs the laxity data (AP mm, IE deg).
-THESIS_INTACT_RMSE: Final[dict[str, dict[str, float]]] = {
-    "ap": {"0": 0.34, "30": 0.69, "60": 0.64, "90": 0.39},
-    "ie": {"0": 0.06, "30": 1.35, "60": 1.06, "90": 1.16},
-}
+__all__ = [
+    "INTERPOLATED_ANGLES_DEG",
+    "THESIS_DEFICIENT_FIT_RMSE_LOAD",
+    "THESIS_INTACT_RMSE",
+    "between_neighbours",
+    "format_laxity_table",
+    "knee_fit_errors",
+    "laxity_validation",
+]
 
-#: Thesis Table 3.2: RMSE of the augmented ACL deficient curve fits in load units (AP N, IE N*mm).
-THESIS_DEFICIENT_FIT_RMSE_LOAD: Final[dict[str, dict[str, float]]] = {
-    "ap": {"0": 0.86, "30": 2.31, "60": 1.88, "90": 1.31},
-    "ie": {"0": 1583.0, "30": 461.0, "60": 410.0, "90": 28.0},
-}
+#: Thesis Table 3.3: RMSE of the ACL intact model vs the laxity data (AP mm, IE deg), from
+#: ``kneebrace/data/thesis_reference.csv``.
+THESIS_INTACT_RMSE: Final[dict[str, dict[str, float]]] = thesis_by_angle("fit_rmse", "intact")
+
+#: Thesis Table 3.2: RMSE of the augmented ACL deficient curve fits in load units (AP N, IE N*mm),
+#: from ``kneebrace/data/thesis_reference.csv``.
+THESIS_DEFICIENT_FIT_RMSE_LOAD: Final[dict[str, dict[str, float]]] = thesis_by_angle(
+    "fit_rmse_load", "deficient"
+)
 
 #: Interpolated angles checked in Sec. 3.6.2 (deg).
 INTERPOLATED_ANGLES_DEG: Final = (15.0, 45.0, 75.0)
@@ -63,7 +72,7 @@ def knee_fit_errors(model: KneeLaxityModel) -> dict[str, dict[str, dict[str, obj
     return out
 
 
-def between_neighbours(models: Mapping[str, KneeLaxityModel], dof: str, flexion_deg: float) -> bool:
+def between_neighbours(models: Mapping[str, KneeLaxityModel], dof: Dof, flexion_deg: float) -> bool:
     """True if, for every knee in ``models`` and every load of a dense operating-range grid, the
     displacement at ``flexion_deg`` lies between those at the neighbouring fitted angles."""
     loads = np.linspace(-LOAD_LIMIT[dof], LOAD_LIMIT[dof], _GRID_POINTS)
@@ -136,7 +145,7 @@ def format_laxity_table(report: Mapping[str, object]) -> str:
     return "\n".join(lines)
 
 
-def _displacement(model: KneeLaxityModel, dof: str, loads: np.ndarray, angle: float) -> np.ndarray:
+def _displacement(model: KneeLaxityModel, dof: Dof, loads: np.ndarray, angle: float) -> np.ndarray:
     if dof == "ap":
         return model.ap_displacement_mm(loads, angle)
     return model.ie_rotation_deg(loads, angle)

@@ -50,6 +50,7 @@ from kneebrace.conventions import (
     FLEXION_MIN_DEG,
     IE_TORQUE_LIMIT_NMM,
     LOAD_LIMIT,
+    Dof,
 )
 from kneebrace.errors import OperatingRangeError
 
@@ -167,7 +168,7 @@ class LinearKnee:
         stiffness, offset = self._constants(dof)
         return offset + load / stiffness, 1.0 / stiffness
 
-    def _constants(self, dof: str) -> tuple[float, float]:
+    def _constants(self, dof: Dof) -> tuple[float, float]:
         if dof == "ap":
             return self.ap_stiffness_n_per_mm, self.ap_offset_mm
         return self.ie_stiffness_nmm_per_deg, self.ie_offset_deg

@@ -38,7 +38,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Final
 
-from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG, PAM_MAX_FORCE_N
+from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG, PAM_MAX_FORCE_N, Dof
 
 #: Hardware ceiling of the supervisor's slew limit: 64 N_max/s = 5120 N/s, i.e. 0 -> 80 N in
 #: 15.6 ms. The thesis (Sec. 5.5, Fig. 5.9) gives no hardware rate; settings can never exceed this.
@@ -760,7 +760,7 @@ class SafetySupervisor:
         lat = max(lat, 0.0) + r_ap + 0.5 * r_ie
         return min(max(m, 0.0), cap), min(max(lat, 0.0), cap)
 
-    def _restraint(self, dof: str, cap_n: float) -> float:
+    def _restraint(self, dof: Dof, cap_n: float) -> float:
         """Lagged soft-limit restraint for ``dof`` ("ap" or "ie") from the last fresh reading."""
         soft, held = self._limits.soft_limits, self._held
         limit = None

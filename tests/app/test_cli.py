@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from app.cli import main
+from kneebrace.cli import main
 
 
 def test_users_and_apikeys_commands(

@@ -256,7 +256,7 @@ def test_data_files_are_owner_only(tmp_path: Path) -> None:
 
 def _cli(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "app.cli", *args],
+        [sys.executable, "-m", "kneebrace", *args],
         capture_output=True, text=True, env=env, timeout=120,
     )  # fmt: skip
 

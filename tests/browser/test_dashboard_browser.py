@@ -57,7 +57,7 @@ def _free_port() -> int:
 def _kneebrace_command() -> list[str]:
     """The installed ``kneebrace`` entry point of this interpreter (what ``make run`` calls)."""
     script = Path(sys.executable).with_name("kneebrace")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "app.cli"]
+    return [str(script)] if script.exists() else [sys.executable, "-m", "kneebrace"]
 
 
 @dataclass(frozen=True)

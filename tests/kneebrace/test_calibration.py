@@ -11,6 +11,7 @@ from kneebrace.calibration import (
     ADJUSTED_LOADS,
     CALIBRATION_FLEXION_DEG,
     RMSE_ALLOWANCE,
+    CalibrationResult,
     _plant,
     _vector_bounds,
     brace_calibration_report,
@@ -24,14 +25,23 @@ from kneebrace.calibration import (
     load_inverse_plant_data,
     pam_reach_violation,
     sweep_changes,
+    write_calibration,
+)
+from kneebrace.calibration_data import (
+    calibration_path,
+    input_hashes,
+    read_calibration,
+    record_from_json,
+    record_to_json,
 )
 from kneebrace.conventions import LOAD_LIMIT
 from kneebrace.datasets import Dof, load_default_laxity
+from kneebrace.geometry import BraceGeometry
 from kneebrace.laxity import (
-    CALIBRATED_DATA_OFFSETS,
-    CALIBRATED_EXTRA_LAXITY_SHAPES,
     ExtraLaxityShape,
     KneeLaxityModel,
+    calibrated_data_offsets,
+    calibrated_extra_laxity_shapes,
     default_knee_models,
 )
 from kneebrace.laxity_report import THESIS_INTACT_RMSE, knee_fit_errors
@@ -52,7 +62,7 @@ MEASURED_FIT_RMSE = {
 
 def _default_vector() -> np.ndarray:
     return calibration_vector(
-        default_brace_geometry(), CALIBRATED_EXTRA_LAXITY_SHAPES["ie"], CALIBRATED_DATA_OFFSETS
+        default_brace_geometry(), calibrated_extra_laxity_shapes()["ie"], calibrated_data_offsets()
     )
 
 
@@ -86,7 +96,7 @@ def test_calibration_meets_the_app_j_target():
 
 def test_the_knee_adjustments_are_needed_for_the_target():
     # Same geometry and shapes on the measured-data knee: the target is missed.
-    models = calibrated_knee_models(CALIBRATED_EXTRA_LAXITY_SHAPES["ie"], {})
+    models = calibrated_knee_models(calibrated_extra_laxity_shapes()["ie"], {})
     plain = _rmse(
         brace_calibration_report(
             _plant(models["intact"], models["deficient"], default_brace_geometry())
@@ -115,6 +125,10 @@ def test_residuals_at_the_defaults_reproduce_the_report():
 
 
 def test_committed_defaults_are_a_local_optimum():
+    # The round trip of the shipped file: re-running calibrate() from it does not find a lower
+    # cost by more than 1 %. Not a bit-for-bit reproduction: calibrate() from its default starts
+    # takes minutes and, in the flat valley around this optimum, moves the vector by up to
+    # 0.17 (mm, deg) for a 0.46 % lower cost (27.852 -> 27.723; docs/calibration.md).
     start = _default_vector()
     result = calibrate(starts=[start], max_nfev=2)
     assert result.cost >= 0.99 * _cost(start)
@@ -185,7 +199,7 @@ def test_calibrated_intact_has_no_data_error_violation():
 
 
 def test_committed_offsets_are_only_at_adjusted_loads():
-    for dof, per_angle in CALIBRATED_DATA_OFFSETS.items():
+    for dof, per_angle in calibrated_data_offsets().items():
         for angle, per_load in per_angle.items():
             assert set(per_load) <= set(ADJUSTED_LOADS[dof][angle])
 
@@ -225,7 +239,7 @@ def test_calibrated_deficient_equals_intact_posterior_is_never_less_lax_and_mono
 def test_shaped_compliance_is_continuous_and_keeps_min_stiffness():
     model = default_knee_models()["deficient"]
     cap = 1.0 / model.min_stiffness.for_dof("ie")
-    for angle in CALIBRATED_EXTRA_LAXITY_SHAPES["ie"]:
+    for angle in calibrated_extra_laxity_shapes()["ie"]:
         loads = np.linspace(-LOAD_LIMIT["ie"], LOAD_LIMIT["ie"], 4001)
         comp = model.ie_compliance_deg_per_nmm(loads, angle)
         assert np.all(comp <= cap * (1 + 1e-12))
@@ -331,3 +345,69 @@ def test_any_feasible_shape_passes_through_the_fe_point(fraction, angle):
     loads, disps, _ = deficient.data.block("ie", angle)
     assert_close(shaped.ie_rotation_deg(loads.max(), angle), disps[loads == loads.max()][0])
     assert_close(shaped.ie_rotation_deg(-3000.0, angle), deficient.ie_rotation_deg(-3000.0, angle))
+
+
+# -- the calibration as data (kneebrace/data/calibration/C926B_R.json) -------------------------
+
+
+def test_the_shipped_file_is_what_runs() -> None:
+    record = read_calibration()
+    names = BraceGeometry.parameter_names()
+    assert tuple(record.geometry_mm) == names
+    assert np.array_equal(
+        default_brace_geometry().parameters(), [record.geometry_mm[n] for n in names]
+    )
+    shapes = calibrated_extra_laxity_shapes()
+    assert {a: s.peak_load_fraction for a, s in shapes["ie"].items()} == {
+        a: f["peak_load_fraction"] for a, f in record.extra_laxity_shapes["ie"].items()
+    }
+    assert calibrated_data_offsets() == record.data_offsets
+    assert record.inputs == input_hashes() and record.dataset == load_default_laxity("intact").name
+
+
+def test_the_shipped_file_is_exactly_what_the_writer_writes(tmp_path) -> None:
+    shipped = calibration_path().read_text("utf-8")
+    record = read_calibration()
+    assert record_to_json(record) == shipped
+    # write_calibration of the same result (the path `kneebrace calibrate --write` takes) gives
+    # the same numbers, bit for bit, with this software's versions and the given command.
+    result = CalibrationResult(
+        geometry=default_brace_geometry(),
+        shapes=calibrated_extra_laxity_shapes()["ie"],
+        data_offsets=calibrated_data_offsets(),
+        cost=record.cost,
+        rmse={dof: dict(per) for dof, per in record.rmse.items()},
+        nfev=7,
+    )
+    path = write_calibration(result, path=tmp_path / "c.json", command="test")
+    again = record_from_json(path.read_text("utf-8"))
+    assert again.command == "test" and again.nfev == 7
+    for field in ("geometry_mm", "extra_laxity_shapes", "data_offsets", "cost", "rmse", "starts"):
+        assert getattr(again, field) == getattr(record, field), field
+
+
+def test_the_recorded_cost_and_rmse_are_those_of_the_recorded_parameters() -> None:
+    record = read_calibration()
+    assert_close(_cost(_default_vector()), record.cost, rtol=1e-9)
+    report = _rmse(brace_calibration_report())
+    assert set(report) == set(record.rmse)
+    for dof, per_angle in report.items():
+        assert per_angle == pytest.approx(record.rmse[dof], rel=1e-9)
+
+
+def test_a_tampered_or_stale_file_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    text = calibration_path().read_text("utf-8")
+    with pytest.raises(ValueError, match="inputs_sha256"):
+        record_from_json(text.replace('"inputs_sha256": "', '"inputs_sha256": "0'))
+    with pytest.raises(ValueError, match="format"):
+        record_from_json(text.replace('"format": 1', '"format": 2'))
+    changed = dict(input_hashes(), **{"laxity/acl_intact_ap.csv": "0" * 64})
+    monkeypatch.setattr("kneebrace.calibration_data.input_hashes", lambda: changed)
+    read_calibration.cache_clear()
+    try:
+        with pytest.raises(RuntimeError, match="acl_intact_ap.csv.*kneebrace calibrate --write"):
+            read_calibration()
+        # a new calibration still starts from the stale one
+        assert read_calibration(check_inputs=False).geometry_mm
+    finally:
+        read_calibration.cache_clear()

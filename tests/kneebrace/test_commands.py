@@ -7,6 +7,7 @@ import json
 from kneebrace.benchmark import run_benchmark
 from kneebrace.cli import main
 from kneebrace.model import default_plant
+from kneebrace.reference import thesis_by_angle
 
 
 def test_validate_json_has_the_documented_shape(capsys) -> None:
@@ -24,10 +25,13 @@ def test_validate_json_has_the_documented_shape(capsys) -> None:
         assert set(report["interpolated"][dof]) == {"15", "45", "75"}
         assert all(v["between_neighbours"] for v in report["interpolated"][dof].values())
         assert set(report["brace_calibration"][dof]) == angles
-    # Thesis Table 3.3: intact RMSE no worse than the thesis at every angle.
-    thesis = {"ap": [0.34, 0.69, 0.64, 0.39], "ie": [0.06, 1.35, 1.06, 1.16]}
+    # Thesis Table 3.3 (kneebrace/data/thesis_reference.csv): intact RMSE no worse than the
+    # thesis at every angle.
+    thesis = thesis_by_angle("fit_rmse", "intact")
+    assert set(thesis) == {"ap", "ie"}
     for dof, limits in thesis.items():
-        for angle, limit in zip(("0", "30", "60", "90"), limits, strict=True):
+        assert set(limits) == angles
+        for angle, limit in limits.items():
             assert report["laxity"]["intact"][dof][angle]["rmse"] <= limit
 
 
