@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 
 from kneebrace.conventions import DEFAULT_BODY_WEIGHT_KG, FLEXION_MAX_DEG, FLEXION_MIN_DEG
+from kneebrace.gait_import import GaitFormat
 from kneebrace.profile import PROFILE_FORMAT_VERSION, upgrade_profile
 from kneebrace.settings import (
     BODY_WEIGHT,
@@ -75,10 +76,10 @@ class UploadedGait(_Strict):
     source: Literal["upload"] = "upload"
     sha256: Sha256
     file_name: SafeFileName
-    format: Literal["csv", "mot"]
+    format: GaitFormat = Field(description="csv, mot (OpenSim .mot/.sto) or c3d")
     side: Literal["left", "right"] | None = Field(
         default=None,
-        description="knee column of a motion file with both knees; null = the patient's knee",
+        description="knee of a motion or C3D file with both knees; null = the patient's knee",
     )
     flexion_sign: Literal["auto", "positive", "negative"] = Field(
         default="auto",

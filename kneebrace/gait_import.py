@@ -1,6 +1,6 @@
-"""Import measured gait: CSV tables and OpenSim ``.mot`` / ``.sto`` motion files.
+"""Import measured gait: CSV tables, OpenSim ``.mot`` / ``.sto`` motion files and C3D files.
 
-Both readers check the whole file, collect every problem (file, row, column, reason) and raise one
+The readers check the whole file, collect every problem (file, row, column, reason) and raise one
 :class:`~kneebrace.errors.KneebraceDataError`, then resample to a uniform grid at the simulation
 rate and return a :class:`~kneebrace.gait.GaitProfile`.
 
@@ -50,14 +50,23 @@ from kneebrace.gait import (
     pct_bw_m_to_nmm,
     pct_bw_to_n,
 )
+from kneebrace.gait_c3d import ANGLE_LABELS, c3d_knee_sides, read_c3d_knee
 
 Source = str | os.PathLike[str] | IO[str] | IO[bytes]
 FillMissing = Literal["error", "normative"]
 Interpolation = Literal["linear", "cubic"]
 #: How a motion file's knee angle relates to flexion (see :func:`read_opensim_mot`).
 FlexionSign = Literal["auto", "positive", "negative"]
-#: Gait file formats: CSV tables and OpenSim motion files (.mot, .sto).
-GaitFormat = Literal["csv", "mot"]
+#: Gait file formats: CSV tables, OpenSim motion files (.mot, .sto), C3D motion capture (.c3d).
+GaitFormat = Literal["csv", "mot", "c3d"]
+#: Every gait format, and the file endings that say it (:func:`gait_format`).
+GAIT_FORMATS: Final[dict[GaitFormat, tuple[str, ...]]] = {
+    "csv": (".csv",),
+    "mot": (".mot", ".sto"),
+    "c3d": (".c3d",),
+}
+#: Gait formats that are binary (not UTF-8 text).
+BINARY_GAIT_FORMATS: Final[frozenset[GaitFormat]] = frozenset({"c3d"})
 
 #: Fewest data rows a gait file must have.
 MIN_ROWS: Final = 4
@@ -536,12 +545,37 @@ def read_opensim_mot(
     knee_angle = _numeric_column(table, knee, file, problems)
     _check_time(time_s, file, problems, column="time")
     angle = knee_angle if in_degrees == "yes" else np.degrees(knee_angle)
+    flexion = _signed_flexion(angle, flexion_sign, column=knee, file=file, problems=problems)
+    if problems:
+        raise KneebraceDataError(problems)
+    return _build_profile(
+        time_s,
+        {"flexion_deg": flexion},
+        file=file,
+        rate_hz=rate_hz,
+        body_weight_kg=body_weight_kg,
+        stride_time_s=stride_time_s,
+        fill_missing=fill_missing,
+        interpolation=interpolation,
+    )
+
+
+def _signed_flexion(
+    angle: FloatArray,
+    flexion_sign: FlexionSign,
+    *,
+    column: str,
+    file: str | None,
+    problems: list[DataProblem],
+) -> FloatArray:
+    """Knee angle (deg) as flexion: flipped if negative in flexion (given or detected), range
+    checked; a range problem says how to choose the other sign."""
     if flexion_sign not in ("auto", "positive", "negative"):
         raise ValueError(f"flexion_sign must be auto, positive or negative, got {flexion_sign!r}")
     sign = detect_flexion_sign(angle) if flexion_sign == "auto" else flexion_sign
     flexion = -angle if sign == "negative" else angle
     before = len(problems)
-    _check_signals({"flexion_deg": flexion}, {"flexion_deg": knee}, file, problems)
+    _check_signals({"flexion_deg": flexion}, {"flexion_deg": column}, file, problems)
     if len(problems) > before:
         other = "positive" if sign == "negative" else "negative"
         problems.append(
@@ -550,15 +584,72 @@ def read_opensim_mot(
                 f"{' (detected)' if flexion_sign == 'auto' else ''}; if this model has flexion "
                 f"{other}, choose flexion sign '{other}'",
                 file=file,
-                column=knee,
+                column=column,
             )
         )
+    return flexion
+
+
+def read_c3d(
+    source: str | os.PathLike[str] | bytes | IO[bytes],
+    *,
+    file_name: str | None = None,
+    side: Literal["r", "l"] | None = None,
+    flexion_sign: FlexionSign = "auto",
+    rate_hz: float = 1000.0,
+    body_weight_kg: float | None = None,
+    stride_time_s: float | None = None,
+    fill_missing: FillMissing = "error",
+    interpolation: Interpolation = "linear",
+) -> GaitProfile:
+    """Read knee flexion from a C3D file (Plug-in Gait ``LKneeAngles`` / ``RKneeAngles``, first
+    component; :func:`kneebrace.gait_c3d.read_c3d_knee`) and resample it to ``rate_hz``.
+
+    The knee moments are not used as loads (:mod:`kneebrace.gait_c3d` says why): pass
+    ``fill_missing="normative"`` and ``body_weight_kg`` to take AP force and IE torque from the
+    normative profile at the same gait phase, as for OpenSim motion files.
+
+    Parameters
+    ----------
+    source:
+        Path, bytes, or binary file object.
+    side:
+        ``"r"`` or ``"l"``; None picks the only knee present.
+    file_name, flexion_sign, rate_hz, body_weight_kg, stride_time_s, fill_missing, interpolation:
+        As in :func:`read_opensim_mot`.
+
+    Raises
+    ------
+    KneebraceDataError
+        Naming file, frame (row, 1-based) and channel of every problem.
+    """
+    knee = read_c3d_knee(source, file_name=file_name, side=side, with_moments=False)
+    if file_name is None and isinstance(source, str | os.PathLike):
+        file_name = Path(source).name
+    problems: list[DataProblem] = []
+    if fill_missing == "error":
+        problems.append(
+            DataProblem(
+                "AP force and IE torque are not read from a C3D file: pass "
+                "fill_missing='normative' and body_weight_kg to use the normative loads",
+                file=file_name,
+                column="ap_force_n, ie_torque_nmm",
+            )
+        )
+    if knee.time_s.size < MIN_ROWS:
+        problems.append(
+            DataProblem(f"needs at least {MIN_ROWS} frames, has {knee.time_s.size}", file=file_name)
+        )
+    column = ANGLE_LABELS[knee.side]
+    flexion = _signed_flexion(
+        knee.flexion_deg, flexion_sign, column=column, file=file_name, problems=problems
+    )
     if problems:
         raise KneebraceDataError(problems)
     return _build_profile(
-        time_s,
+        knee.time_s,
         {"flexion_deg": flexion},
-        file=file,
+        file=file_name,
         rate_hz=rate_hz,
         body_weight_kg=body_weight_kg,
         stride_time_s=stride_time_s,
@@ -586,7 +677,8 @@ def detect_flexion_sign(knee_angle_deg: npt.ArrayLike) -> Literal["positive", "n
 
 
 def gait_format(file_name: str) -> GaitFormat:
-    """The format a gait file's name says: ``.csv`` -> csv, ``.mot`` / ``.sto`` -> mot.
+    """The format a gait file's name says: ``.csv`` -> csv, ``.mot`` / ``.sto`` -> mot,
+    ``.c3d`` -> c3d (:data:`GAIT_FORMATS`).
 
     Raises
     ------
@@ -594,13 +686,13 @@ def gait_format(file_name: str) -> GaitFormat:
         For any other ending (naming the file).
     """
     suffix = Path(file_name).suffix.lower()
-    if suffix == ".csv":
-        return "csv"
-    if suffix in (".mot", ".sto"):
-        return "mot"
+    for fmt, suffixes in GAIT_FORMATS.items():
+        if suffix in suffixes:
+            return fmt
     raise KneebraceDataError(
         DataProblem(
-            "unknown gait file type: expected .csv, or an OpenSim .mot / .sto", file=file_name
+            "unknown gait file type: expected .csv, an OpenSim .mot / .sto, or a .c3d",
+            file=file_name,
         )
     )
 
@@ -617,9 +709,10 @@ def read_gait_file(
 ) -> GaitCycle:
     """The one reader of gait files for every interface (CLI, REST, dashboard).
 
-    A CSV (:func:`read_gait_csv`) or an OpenSim motion file (:func:`read_opensim_mot`; its
-    loads come from the normative profile at the same gait phase, scaled to ``body_weight_kg``,
-    thesis Sec. 4.3) becomes the :class:`~kneebrace.gait.GaitCycle` a closed loop repeats:
+    A CSV (:func:`read_gait_csv`), an OpenSim motion file (:func:`read_opensim_mot`) or a C3D
+    file (:func:`read_c3d`; the motion files' loads come from the normative profile at the same
+    gait phase, scaled to ``body_weight_kg``, thesis Sec. 4.3) becomes the
+    :class:`~kneebrace.gait.GaitCycle` a closed loop repeats:
 
     * a file shorter than two strides is one stride, from its first to its last row (the last
       row is the start of the next stride);
@@ -636,12 +729,12 @@ def read_gait_file(
         Name shown in messages (default: the base name of ``source``); its ending gives the
         format when ``format`` is None.
     format:
-        ``"csv"`` or ``"mot"`` (.mot and .sto).
+        ``"csv"``, ``"mot"`` (.mot and .sto) or ``"c3d"``.
     body_weight_kg:
         Patient body weight, kg (for %BW load columns and the normative loads of motion files).
     knee_side:
-        The patient's knee: which knee column of a motion file with both knees is used (a
-        file with one knee column uses that one).
+        The patient's knee: which knee of a motion or C3D file with both knees is used (a
+        file with one knee uses that one).
     flexion_sign:
         Sign convention of a motion file's knee angle (see :func:`read_opensim_mot`).
     rate_hz:
@@ -673,8 +766,22 @@ def read_gait_file(
             fill_missing="normative",
         )
         details = f"OpenSim motion, {'right' if side == 'r' else 'left'} knee, normative loads"
+    elif fmt == "c3d":
+        raw = _read_bytes(source)
+        sides = c3d_knee_sides(raw, file_name=file_name)
+        side = sides[0] if len(sides) == 1 else _side_letter(knee_side)
+        profile = read_c3d(
+            raw,
+            file_name=file_name,
+            side=side,
+            flexion_sign=flexion_sign,
+            rate_hz=rate_hz,
+            body_weight_kg=body_weight_kg,
+            fill_missing="normative",
+        )
+        details = f"C3D, {'right' if side == 'r' else 'left'} knee angles, normative loads"
     else:
-        raise ValueError(f"format must be 'csv' or 'mot', got {fmt!r}")
+        raise ValueError(f"format must be one of {', '.join(GAIT_FORMATS)}, got {fmt!r}")
     return gait_cycle_from_profile(profile, name=file_name, details=details)
 
 
@@ -690,9 +797,25 @@ def _motion_side(text: str, knee_side: KneeSide | None) -> Literal["r", "l"] | N
     present = [s for s in ("r", "l") if f"knee_angle_{s}" in columns]
     if len(present) == 1:
         return present[0]  # type: ignore[return-value]
+    return _side_letter(knee_side)
+
+
+def _side_letter(knee_side: KneeSide | None) -> Literal["r", "l"] | None:
     if knee_side is None:
         return None
     return "r" if knee_side == "right" else "l"
+
+
+def _read_bytes(source: Source | bytes) -> bytes:
+    """The bytes of a binary gait file (path, bytes or binary file object)."""
+    if isinstance(source, bytes):
+        return source
+    if isinstance(source, str | os.PathLike):
+        return Path(source).read_bytes()
+    raw = source.read()
+    if not isinstance(raw, bytes):
+        raise TypeError("a C3D file is binary: pass bytes or a file opened in binary mode")
+    return raw
 
 
 def gait_cycle_from_profile(profile: GaitProfile, *, name: str, details: str = "") -> GaitCycle:

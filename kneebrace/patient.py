@@ -34,7 +34,7 @@ from kneebrace.datasets import (
     read_laxity_csv,
 )
 from kneebrace.gait import CONTROL_RATE_HZ, GaitCycle, normative_cycle
-from kneebrace.gait_import import FlexionSign, GaitFormat, read_gait_file
+from kneebrace.gait_import import GAIT_FORMATS, FlexionSign, GaitFormat, read_gait_file
 from kneebrace.laxity import KneeLaxityModel, default_knee_models
 from kneebrace.settings import BODY_WEIGHT
 
@@ -130,9 +130,9 @@ class Patient:
         Uploaded laxity tables (``kneebrace.datasets.read_laxity_csv`` format) of the healthy
         and the injured knee, or None for the built-in cadaver C926B_R table.
     gait:
-        Uploaded gait file (CSV or OpenSim .mot/.sto), or None for the normative gait.
+        Uploaded gait file (CSV, OpenSim .mot/.sto or C3D), or None for the normative gait.
     gait_format:
-        ``"csv"`` or ``"mot"``; None = from the file name.
+        ``"csv"``, ``"mot"`` or ``"c3d"``; None = from the file name.
     gait_side:
         Knee column of a motion file with both knees; None = ``knee_side``.
     gait_flexion_sign:
@@ -156,8 +156,11 @@ class Patient:
             raise ValueError(f"knee_side must be 'left' or 'right', got {self.knee_side!r}")
         if self.gait_side not in (None, "left", "right"):
             raise ValueError(f"gait_side must be 'left', 'right' or None, got {self.gait_side!r}")
-        if self.gait_format not in (None, "csv", "mot"):
-            raise ValueError(f"gait_format must be 'csv', 'mot' or None, got {self.gait_format!r}")
+        if self.gait_format is not None and self.gait_format not in GAIT_FORMATS:
+            raise ValueError(
+                f"gait_format must be one of {', '.join(GAIT_FORMATS)} or None, "
+                f"got {self.gait_format!r}"
+            )
         if self.gait_flexion_sign not in ("auto", "positive", "negative"):
             raise ValueError(
                 "gait_flexion_sign must be auto, positive or negative, "

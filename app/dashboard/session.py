@@ -399,7 +399,7 @@ class DashboardSession:
         side: Literal["left", "right"] | None = None,
         flexion_sign: FlexionSign = "auto",
     ) -> list[DataProblem]:
-        """Use an uploaded gait file (CSV, or OpenSim .mot/.sto; ``side`` and ``flexion_sign``
+        """Use an uploaded gait file (CSV, OpenSim .mot/.sto or C3D; ``side`` and ``flexion_sign``
         as in :class:`app.schemas.UploadedGait`), checked and stored like a REST upload."""
         problems = _size_problem(file_name, content)
         if problems:
@@ -418,7 +418,7 @@ class DashboardSession:
             )
 
         def check(data: bytes, label: str) -> object:
-            ds.decode_text(data, file_name=label)
+            ds.check_gait_bytes(data, file_name=label, fmt=fmt)
             return ds.checked(candidate(data, label).gait_cycle, file_name=label)
 
         stored = self._store(ds.gait_kind(fmt), content, file_name, check)

@@ -222,7 +222,8 @@ class DashboardView:
                 "motion file flexion sign", ("auto", "negative", "positive"), initial_value="auto"
             )
             gait_upload = gui.add_upload_button(
-                "Upload gait (CSV, OpenSim .mot/.sto)", mime_type=".csv,.mot,.sto,text/csv"
+                "Upload gait (CSV, OpenSim .mot/.sto, C3D)",
+                mime_type=".csv,.mot,.sto,.c3d,text/csv",
             )
             gait_upload.on_upload(lambda _: self._upload(self._gait_upload, gait_upload.value))
             self.upload_status = gui.add_markdown("")

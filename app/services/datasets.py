@@ -24,7 +24,7 @@ from kneebrace.conventions import KneeSide
 from kneebrace.datasets import read_laxity_csv
 from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
 from kneebrace.gait import GaitCycle
-from kneebrace.gait_import import FlexionSign, GaitFormat, read_gait_file
+from kneebrace.gait_import import BINARY_GAIT_FORMATS, FlexionSign, GaitFormat, read_gait_file
 from kneebrace.patient import InputFile, Patient
 from kneebrace.profile import patient_from_profile
 
@@ -61,6 +61,13 @@ def decode_text(content: bytes, *, file_name: str) -> str:
     return text.removeprefix("\ufeff")
 
 
+def check_gait_bytes(content: bytes, *, file_name: str, fmt: GaitFormat) -> None:
+    """A text gait format must be UTF-8 text (:func:`decode_text`); a binary one (C3D) is
+    checked by its reader alone."""
+    if fmt not in BINARY_GAIT_FORMATS:
+        decode_text(content, file_name=file_name)
+
+
 def checked(call: Callable[[], T], *, file_name: str | None = None) -> T:
     """``call()``, with the engine's refusals as :class:`InvalidData` (422, every problem)."""
     try:
@@ -93,10 +100,10 @@ def parse_gait(
     flexion_sign: FlexionSign = "auto",
 ) -> GaitCycle:
     """A gait file as every interface reads it (:func:`kneebrace.gait_import.read_gait_file`)."""
-    text = decode_text(content, file_name=file_name)
+    check_gait_bytes(content, file_name=file_name, fmt=fmt)
     return checked(
         lambda: read_gait_file(
-            io.StringIO(text),
+            io.BytesIO(content),
             file_name=file_name,
             format=fmt,
             body_weight_kg=body_weight_kg,
@@ -111,13 +118,21 @@ def patient_for(code: str, profile: ProfileData, files: StoredFiles) -> Patient:
     """The :class:`kneebrace.patient.Patient` a stored profile describes (InvalidData if a
     referenced file is missing or out of range)."""
 
+    gait = profile.gait
+    binary = (
+        gait.sha256
+        if isinstance(gait, UploadedGait) and gait.format in BINARY_GAIT_FORMATS
+        else None
+    )
+
     def lookup(sha256: str, file_name: str) -> InputFile:
         if sha256 not in files:
             raise KneebraceDataError(
                 DataProblem(f"no uploaded file with sha256 {sha256}", file=file_name)
             )
         content, uploaded = files[sha256]
-        decode_text(content, file_name=file_name)
+        if sha256 != binary:
+            decode_text(content, file_name=file_name)
         return InputFile(
             file_name, content, uploaded_at=None if uploaded is None else uploaded.isoformat()
         )

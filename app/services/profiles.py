@@ -46,6 +46,7 @@ from app.services.errors import (
     PreconditionRequired,
 )
 from kneebrace.errors import DataProblem
+from kneebrace.gait_import import GAIT_FORMATS
 from kneebrace.patient import Patient as PatientModel
 from kneebrace.profile import upgrade_profile
 
@@ -708,9 +709,9 @@ class ProfileService:
         side: str | None = None,
         flexion_sign: str = "auto",
     ) -> dict[str, Any]:
-        """Check a gait CSV or OpenSim .mot file and make it the profile's gait (``side`` and
+        """Check a gait CSV, OpenSim .mot or C3D file and make it the profile's gait (``side`` and
         ``flexion_sign`` say how to read a motion file, :class:`app.schemas.UploadedGait`)."""
-        if fmt not in ("csv", "mot"):
+        if fmt not in GAIT_FORMATS:
             raise NotFound("no such gait format")
         label = safe_file_name(file_name)
 
@@ -718,7 +719,7 @@ class ProfileService:
             gait = UploadedGait(
                 sha256=digest,
                 file_name=label,
-                format=fmt,  # type: ignore[arg-type]
+                format=fmt,
                 side=side,  # type: ignore[arg-type]
                 flexion_sign=flexion_sign,  # type: ignore[arg-type]
             )

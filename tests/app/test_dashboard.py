@@ -406,9 +406,10 @@ def test_gait_upload_validates_and_switches() -> None:
 
 
 def test_a_12_s_gait_csv_and_a_one_stride_motion_file_run_in_the_dashboard() -> None:
-    """What REST accepts the dashboard accepts: the 12 s CSV that `kneebrace gait` writes and
-    an OpenSim one-stride .mot with both knees (the patient's side chosen)."""
+    """What REST accepts the dashboard accepts: the 12 s CSV that `kneebrace gait` writes, an
+    OpenSim one-stride .mot and a one-stride C3D with both knees (the patient's side chosen)."""
     from kneebrace.gait import normative_gait
+    from tests.c3d_files import one_stride_c3d
     from tests.kneebrace.test_one_loop import _one_stride_mot
 
     session = _session()
@@ -419,6 +420,9 @@ def test_a_12_s_gait_csv_and_a_one_stride_motion_file_run_in_the_dashboard() -> 
     assert session.upload_gait("normal_gait.mot", _one_stride_mot(-1.0), side="left") == []
     assert "left knee" in session.run.cycle_data.details
     assert session.run.cycle_data.stride_samples == 1000
+    assert session.upload_gait("lab.c3d", one_stride_c3d(), side="left") == []
+    assert session.run.cycle_data.details == "C3D, left knee angles, normative loads"
+    assert session.upload_gait("bad.c3d", b"x")[0].reason.startswith("not a readable C3D")
     assert session.upload_gait("gait.txt", b"x")[0].reason.startswith("unknown gait file type")
 
 

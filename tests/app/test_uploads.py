@@ -370,3 +370,47 @@ def test_odd_codes_on_upload_routes_store_nothing(
     assert set(response.json()) == {"error"}
     assert world.app.state.profiles.count_rows() == before
     assert not list(world.app.state.settings.data_dir.glob("**/*.csv"))
+
+
+def test_c3d_gait_upload_runs_as_the_cli_runs_it(
+    sqlite_patient: tuple[World, str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A binary C3D upload (PUT .../gait?format=c3d) is stored byte for byte, runs through the
+    same reader in a REST simulation as `kneebrace simulate --gait` does, and the dashboard
+    session accepts the same bytes."""
+    import json
+
+    from kneebrace.cli import main
+    from tests.c3d_files import one_stride_c3d
+
+    world, etag = sqlite_patient
+    content = one_stride_c3d()
+    assert not content.isascii()  # binary: not UTF-8 text
+    up = _upload(world, etag, content, path="gait?format=c3d&side=left", file_name="lab.c3d")
+    assert up.status_code == 200, up.text
+    gait = up.json()["patient"]["profile"]["gait"]
+    assert (gait["format"], gait["side"], gait["file_name"]) == ("c3d", "left", "lab.c3d")
+    headers = world.key_headers(WRITE)
+    stored = world.client.get(f"/api/patients/P-0001/files/{up.json()['sha256']}", headers=headers)
+    assert stored.status_code == 200 and stored.content == content
+    rest = world.client.post(
+        "/api/patients/P-0001/simulations", json={"duration_s": 2.0}, headers=headers
+    )
+    assert rest.status_code == 200, rest.text
+    rest_summary = rest.json()["summary"]
+    assert rest_summary["sources"]["gait"]["sha256"] == up.json()["sha256"]
+
+    path = tmp_path / "lab.c3d"
+    path.write_bytes(content)
+    args = ["simulate", "--gait", str(path), "--knee-side", "left", "--duration", "2", "--json"]
+    assert main(args) == 0
+    cli_summary = json.loads(capsys.readouterr().out)
+    for window in ("first_window", "last_window"):
+        for key in ("recovery_ap_pct", "recovery_ie_pct"):
+            assert rest_summary[window][key] == cli_summary[window][key], (window, key)
+
+    # the text formats still refuse binary bytes; a C3D that is not one names the file
+    as_csv = _upload(world, up.json()["patient"]["etag"], content, path="gait?format=csv")
+    assert as_csv.status_code == 422 and "UTF-8" in as_csv.text
+    fake = _upload(world, up.json()["patient"]["etag"], b"a,b\n1,2\n", path="gait?format=c3d")
+    assert fake.status_code == 422 and "not a readable C3D" in fake.text

@@ -46,7 +46,9 @@ def test_every_number_is_printed_in_its_table_or_section() -> None:
     for r in thesis_reference():
         label = r.source.removeprefix("Sec. ")
         anchor = (
-            f"{label}:" if r.source.startswith("Table") else re.compile(rf"^{re.escape(label)} ", re.M)
+            f"{label}:"
+            if r.source.startswith("Table")
+            else re.compile(rf"^{re.escape(label)} ", re.M)
         )
         if isinstance(anchor, str):
             # a table's numbers stand just before its caption

@@ -9,6 +9,7 @@ from app.api.deps import CurrentPrincipal, IfMatch, ProfilesDep, SettingsDep, Wr
 from app.api.routes.patients import CodePath
 from app.schemas import UploadOut
 from app.services.profiles import raise_too_large
+from kneebrace.gait_import import GaitFormat
 
 router = APIRouter(prefix="/patients", tags=["uploads"])
 FileName = Annotated[
@@ -80,7 +81,7 @@ async def upload_laxity(
 @router.put(
     "/{code}/gait",
     response_model=UploadOut,
-    openapi_extra=_body_spec(("text/csv", "text/plain")),
+    openapi_extra=_body_spec(("text/csv", "text/plain", "application/octet-stream")),
 )
 async def upload_gait(
     code: CodePath,
@@ -89,7 +90,9 @@ async def upload_gait(
     profiles: ProfilesDep,
     settings: SettingsDep,
     response: Response,
-    format: Annotated[Literal["csv", "mot"], Query(description="CSV or OpenSim .mot")] = "csv",
+    format: Annotated[
+        GaitFormat, Query(description="csv, mot (OpenSim .mot/.sto) or c3d (binary)")
+    ] = "csv",
     file_name: FileName = "gait.csv",
     side: Annotated[
         Literal["left", "right"] | None,
@@ -101,7 +104,7 @@ async def upload_gait(
     ] = "auto",
     if_match: IfMatch = None,
 ) -> dict[str, Any]:
-    """Upload a gait file (CSV, or OpenSim .mot/.sto) and make it the patient's gait.
+    """Upload a gait file (CSV, OpenSim .mot/.sto, or C3D) and make it the patient's gait.
 
     One stride repeats with its duration as the stride; a longer file keeps its complete
     strides (``docs/gait.md``). 422 lists every problem (row, column, reason); nothing is stored.
