@@ -3,8 +3,102 @@
 A Python rebuild of J. Jansen (2021), *Control of Soft Robotic Knee Brace Treating ACL Lesion
 Using Iterative Learning* (MSc thesis, University of Twente). Conventions: see
 :mod:`kneebrace.conventions`.
+
+What a notebook needs is importable from here::
+
+    import kneebrace as kb
+
+    patient = kb.Patient(code="P-1", body_weight_kg=70.0)
+    result = kb.simulate_patient(patient, kb.BraceSettings(priority_r=0.5), duration_s=12.0)
+
+The names are loaded on first use (``import kneebrace`` and the command line stay quick); each is
+the object of the module named in :data:`PUBLIC_API`.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any, Final
 
 from kneebrace.version import __version__
 
-__all__ = ["__version__"]
+if TYPE_CHECKING:
+    from kneebrace.conventions import Dof, Knee, KneeSide
+    from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
+    from kneebrace.gait import GaitCycle, GaitProfile, normative_cycle, normative_gait
+    from kneebrace.gait_import import read_gait_file
+    from kneebrace.live import LiveRun
+    from kneebrace.metrics import recovery_pct
+    from kneebrace.model import default_geometry, default_plant
+    from kneebrace.oracle import oracle_forces
+    from kneebrace.patient import InputFile, Patient
+    from kneebrace.settings import BraceSettings
+    from kneebrace.simulation import RunSummary, SimulationResult, simulate, simulate_patient
+
+#: Public name -> the module that defines it.
+PUBLIC_API: Final[dict[str, str]] = {
+    "BraceSettings": "kneebrace.settings",
+    "DataProblem": "kneebrace.errors",
+    "Dof": "kneebrace.conventions",
+    "GaitCycle": "kneebrace.gait",
+    "GaitProfile": "kneebrace.gait",
+    "InputFile": "kneebrace.patient",
+    "Knee": "kneebrace.conventions",
+    "KneeSide": "kneebrace.conventions",
+    "KneebraceDataError": "kneebrace.errors",
+    "LiveRun": "kneebrace.live",
+    "OperatingRangeError": "kneebrace.errors",
+    "Patient": "kneebrace.patient",
+    "RunSummary": "kneebrace.simulation",
+    "SimulationResult": "kneebrace.simulation",
+    "default_geometry": "kneebrace.model",
+    "default_plant": "kneebrace.model",
+    "normative_cycle": "kneebrace.gait",
+    "normative_gait": "kneebrace.gait",
+    "oracle_forces": "kneebrace.oracle",
+    "read_gait_file": "kneebrace.gait_import",
+    "recovery_pct": "kneebrace.metrics",
+    "simulate": "kneebrace.simulation",
+    "simulate_patient": "kneebrace.simulation",
+}
+
+__all__ = [
+    "PUBLIC_API",
+    "__version__",
+    "BraceSettings",
+    "DataProblem",
+    "Dof",
+    "GaitCycle",
+    "GaitProfile",
+    "InputFile",
+    "Knee",
+    "KneeSide",
+    "KneebraceDataError",
+    "LiveRun",
+    "OperatingRangeError",
+    "Patient",
+    "RunSummary",
+    "SimulationResult",
+    "default_geometry",
+    "default_plant",
+    "normative_cycle",
+    "normative_gait",
+    "oracle_forces",
+    "read_gait_file",
+    "recovery_pct",
+    "simulate",
+    "simulate_patient",
+]
+
+
+def __getattr__(name: str) -> Any:
+    module = PUBLIC_API.get(name)
+    if module is None:
+        raise AttributeError(f"module 'kneebrace' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

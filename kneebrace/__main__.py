@@ -1,5 +1,9 @@
+"""``python -m kneebrace``: the same command line as the installed ``kneebrace``."""
+
 import sys
 
 from kneebrace.cli import main
+
+__all__: list[str] = []
 
 sys.exit(main())

@@ -68,6 +68,36 @@ from kneebrace.laxity import (
 from kneebrace.plant import KneeBracePlant, LaxityModel
 from kneebrace.version import __version__
 
+__all__ = [
+    "ADJUSTED_LOADS",
+    "CALIBRATE_COMMAND",
+    "CALIBRATION_FLEXION_DEG",
+    "POINT_ERROR_FACTOR",
+    "POINT_ERROR_LIMIT",
+    "RMSE_ALLOWANCE",
+    "SHAPED_IE_FLEXION_DEG",
+    "TARGET_RMSE",
+    "UNITS",
+    "CalibrationResult",
+    "InversePlantData",
+    "brace_calibration_report",
+    "calibrate",
+    "calibrate_brace",
+    "calibrated_knee_models",
+    "calibration_record",
+    "calibration_residuals",
+    "calibration_vector",
+    "data_error_violations",
+    "default_brace_geometry",
+    "default_calibrated_plant",
+    "default_starts",
+    "inverse_plant_rmse",
+    "load_inverse_plant_data",
+    "pam_reach_violation",
+    "sweep_changes",
+    "write_calibration",
+]
+
 Array = npt.NDArray[np.float64]
 
 #: Calibration targets per angle (issue acceptance): AP RMSE <= 0.3 mm, IE RMSE <= 1 deg.

@@ -33,6 +33,18 @@ import pandas as pd
 from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG, LOAD_LIMIT, Dof, Knee
 from kneebrace.errors import DataProblem, KneebraceDataError
 
+__all__ = [
+    "COLUMNS",
+    "DEFAULT_DATASET_NAME",
+    "DISPLACEMENT_PLAUSIBLE_LIMIT",
+    "MONOTONE_TOLERANCE",
+    "LaxityData",
+    "default_laxity_file",
+    "load_default_laxity",
+    "read_laxity_csv",
+    "read_laxity_data",
+]
+
 #: Column names per degree of freedom: (flexion, load, displacement).
 COLUMNS: Final[dict[str, tuple[str, str, str]]] = {
     "ap": ("flexion_deg", "ap_force_n", "ap_displacement_mm"),

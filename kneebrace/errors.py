@@ -8,6 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+__all__ = [
+    "DataProblem",
+    "KneebraceDataError",
+    "OperatingRangeError",
+]
+
 
 @dataclass(frozen=True)
 class DataProblem:

@@ -52,6 +52,24 @@ from kneebrace.gait import (
 )
 from kneebrace.gait_c3d import ANGLE_LABELS, c3d_knee_sides, read_c3d_knee
 
+__all__ = [
+    "BINARY_GAIT_FORMATS",
+    "GAIT_FORMATS",
+    "MIN_ROWS",
+    "FillMissing",
+    "FlexionSign",
+    "GaitFormat",
+    "Interpolation",
+    "Source",
+    "detect_flexion_sign",
+    "gait_cycle_from_profile",
+    "gait_format",
+    "read_c3d",
+    "read_gait_csv",
+    "read_gait_file",
+    "read_opensim_mot",
+]
+
 Source = str | os.PathLike[str] | IO[str] | IO[bytes]
 FillMissing = Literal["error", "normative"]
 Interpolation = Literal["linear", "cubic"]

@@ -17,6 +17,15 @@ from kneebrace.geometry import BraceGeometry, as_brace_model
 from kneebrace.laxity import Interpolation, KneeLaxityModel, default_knee_models
 from kneebrace.plant import KneeBracePlant
 
+__all__ = [
+    "LAXITY_FILES",
+    "build_plant",
+    "default_geometry",
+    "default_plant",
+    "fit_knee_pair",
+    "read_laxity_folder",
+]
+
 
 def default_geometry() -> BraceGeometry:
     """The default brace placement, calibrated against thesis App. J (``docs/calibration.md``)."""

@@ -54,6 +54,17 @@ from kneebrace.conventions import (
 )
 from kneebrace.errors import OperatingRangeError
 
+__all__ = [
+    "BraceModel",
+    "KneeBracePlant",
+    "LaxityModel",
+    "LinearBrace",
+    "LinearKnee",
+    "LoadDerivatives",
+    "PlantState",
+    "check_operating_range",
+]
+
 ArrayLike = npt.ArrayLike
 Array = npt.NDArray[np.float64]
 

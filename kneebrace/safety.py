@@ -40,6 +40,27 @@ from typing import Final
 
 from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG, PAM_MAX_FORCE_N, Dof
 
+__all__ = [
+    "FAULT_KINDS",
+    "MAX_SLEW_RATE_N_PER_S",
+    "MAX_WATCHDOG_SAMPLES",
+    "MIN_SLEW_RATE_N_PER_S",
+    "SOFT_LIMIT_AP_RANGE_MM",
+    "SOFT_LIMIT_IE_RANGE_DEG",
+    "ActuatorPath",
+    "FaultState",
+    "Measurement",
+    "SafetyEvent",
+    "SafetyLimits",
+    "SafetySupervisor",
+    "SoftLimits",
+    "SupervisedCommand",
+    "UnsupervisedCommandError",
+    "forces_from_supervised",
+    "learned_signal_bounds",
+    "restraint_force_n",
+]
+
 #: Hardware ceiling of the supervisor's slew limit: 64 N_max/s = 5120 N/s, i.e. 0 -> 80 N in
 #: 15.6 ms. The thesis (Sec. 5.5, Fig. 5.9) gives no hardware rate; settings can never exceed this.
 MAX_SLEW_RATE_N_PER_S: Final = 64.0 * PAM_MAX_FORCE_N

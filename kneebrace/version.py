@@ -2,4 +2,8 @@
 
 from importlib.metadata import version
 
+__all__ = [
+    "__version__",
+]
+
 __version__ = version("kneebrace")

@@ -8,6 +8,11 @@ import json
 from kneebrace.benchmark import run_benchmark
 from kneebrace.model import default_plant
 
+__all__ = [
+    "add_arguments",
+    "run",
+]
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")

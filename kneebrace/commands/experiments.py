@@ -7,6 +7,11 @@ from pathlib import Path
 
 from kneebrace.experiments import run_experiments
 
+__all__ = [
+    "add_arguments",
+    "run",
+]
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="folder for report.md and figures")

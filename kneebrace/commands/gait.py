@@ -15,6 +15,11 @@ from kneebrace.conventions import DEFAULT_BODY_WEIGHT_KG
 from kneebrace.errors import OperatingRangeError
 from kneebrace.gait import normative_gait
 
+__all__ = [
+    "add_arguments",
+    "run",
+]
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(

@@ -26,6 +26,12 @@ from kneebrace.profile import read_profile_export
 from kneebrace.settings import BODY_WEIGHT, CONTROLLER_KINDS, BraceSettings, number_specs
 from kneebrace.simulation import DEFAULT_DURATION_S, SimulationResult, simulate_patient
 
+__all__ = [
+    "add_arguments",
+    "run",
+    "write_outputs",
+]
+
 
 def _flexion(text: str) -> float | str:
     if text == "gait":

@@ -10,6 +10,13 @@ from kneebrace.laxity import default_knee_models
 from kneebrace.laxity_report import format_laxity_table, laxity_validation
 from kneebrace.model import default_plant
 
+__all__ = [
+    "add_arguments",
+    "format_report",
+    "run",
+    "validation_report",
+]
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
