@@ -36,7 +36,7 @@ lint: $(STAMP)
 # The docs site (mkdocs.yml: docs/*.md and the API reference from the docstrings) into site/,
 # offline; warnings are errors.
 docs: $(STAMP)
-	$(BIN)/mkdocs build --strict --quiet --site-dir site
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet --site-dir site
 
 bench: $(STAMP)
 	$(BIN)/kneebrace bench --json

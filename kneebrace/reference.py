@@ -13,6 +13,8 @@ validate``, ``kneebrace experiments``, the tests), with the columns
 * ``dof``: ``ap`` or ``ie``;
 * ``value`` and ``unit`` (``mm``, ``deg``, ``N``, ``N*mm``, ``%``).
 
+Examples
+--------
 >>> thesis_by_angle("fit_rmse", "intact")["ap"]["30"]
 0.69
 >>> thesis_value("recovery_last_2s", "gait_r1", "ap")

@@ -1,0 +1,89 @@
+# The docs site: `make docs` (mkdocs build --strict into site/). Offline: no web fonts, no CDN.
+site_name: kneebrace
+site_description: Simulation and iterative learning control of a soft robotic knee brace (ACL)
+docs_dir: docs
+site_dir: site
+strict: true
+theme:
+  name: material
+  font: false
+  features:
+    - navigation.sections
+    - content.code.copy
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: numpy
+            docstring_section_style: table
+            show_source: false
+            show_root_heading: false
+            show_root_toc_entry: false
+            members_order: source
+            filters: ["!^_"]
+            show_signature_annotations: true
+            separate_signature: true
+            merge_init_into_class: true
+            show_if_no_docstring: false
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.highlight
+nav:
+  - Home: index.md
+  - The model:
+      - Model and departures: model.md
+      - Laxity: laxity.md
+      - Brace: brace.md
+      - Calibration: calibration.md
+      - Gait: gait.md
+      - Controller: controller.md
+      - Safety: safety.md
+  - The product:
+      - Dashboard: dashboard.md
+      - REST API: api.md
+      - Security: security.md
+  - Architecture: architecture.md
+  - API reference:
+      - kneebrace: reference/kneebrace.md
+      - actuators: reference/kneebrace.actuators.md
+      - benchmark: reference/kneebrace.benchmark.md
+      - calibration: reference/kneebrace.calibration.md
+      - calibration_data: reference/kneebrace.calibration_data.md
+      - cli: reference/kneebrace.cli.md
+      - control: reference/kneebrace.control.md
+      - control.controller: reference/kneebrace.control.controller.md
+      - control.ilc: reference/kneebrace.control.ilc.md
+      - control.inverse_plant: reference/kneebrace.control.inverse_plant.md
+      - control.saturation: reference/kneebrace.control.saturation.md
+      - conventions: reference/kneebrace.conventions.md
+      - datasets: reference/kneebrace.datasets.md
+      - errors: reference/kneebrace.errors.md
+      - experiments: reference/kneebrace.experiments.md
+      - gait: reference/kneebrace.gait.md
+      - gait_c3d: reference/kneebrace.gait_c3d.md
+      - gait_import: reference/kneebrace.gait_import.md
+      - geometry: reference/kneebrace.geometry.md
+      - laxity: reference/kneebrace.laxity.md
+      - laxity_report: reference/kneebrace.laxity_report.md
+      - live: reference/kneebrace.live.md
+      - loop: reference/kneebrace.loop.md
+      - metrics: reference/kneebrace.metrics.md
+      - model: reference/kneebrace.model.md
+      - oracle: reference/kneebrace.oracle.md
+      - patient: reference/kneebrace.patient.md
+      - plant: reference/kneebrace.plant.md
+      - plots: reference/kneebrace.plots.md
+      - profile: reference/kneebrace.profile.md
+      - reference: reference/kneebrace.reference.md
+      - safety: reference/kneebrace.safety.md
+      - settings: reference/kneebrace.settings.md
+      - simulation: reference/kneebrace.simulation.md
+      - version: reference/kneebrace.version.md
