@@ -36,12 +36,19 @@ import numbers
 import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Final
+from typing import Final, Literal, get_args
 
 from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG, PAM_MAX_FORCE_N, Dof
 
 __all__ = [
     "FAULT_KINDS",
+    "LIMIT_END",
+    "LIMIT_KINDS",
+    "EventKind",
+    "FaultKind",
+    "InfoKind",
+    "LimitKind",
+    "Severity",
     "MAX_SLEW_RATE_N_PER_S",
     "MAX_WATCHDOG_SAMPLES",
     "MIN_SLEW_RATE_N_PER_S",
@@ -75,14 +82,55 @@ SOFT_LIMIT_IE_RANGE_DEG: Final = (-45.0, 60.0)
 MAX_WATCHDOG_SAMPLES: Final = 1000
 
 #: Every fault kind the supervisor can latch (see ``docs/safety.md``).
-FAULT_KINDS: Final = (
+#: A fault: latches until a successful reset (``docs/safety.md``).
+FaultKind = Literal[
     "non_finite_command",
     "invalid_command",
     "non_finite_measurement",
     "non_finite_settings",
     "watchdog_missing",
     "watchdog_frozen",
-)
+]
+#: A limit the supervisor applies while its condition holds (an event when it starts).
+LimitKind = Literal[
+    "f_max_ramp",
+    "slew_limited",
+    "sensor_stale",
+    "command_clipped",
+    "soft_limit_ap",
+    "soft_limit_ie",
+]
+#: Information: resets, settings, and the end of each limit condition (``<limit>_end``).
+InfoKind = Literal[
+    "reset",
+    "reset_refused",
+    "settings_rejected",
+    "limits_updated",
+    "f_max_ramp_end",
+    "slew_limited_end",
+    "sensor_stale_end",
+    "command_clipped_end",
+    "soft_limit_ap_end",
+    "soft_limit_ie_end",
+]
+#: Every kind of :class:`SafetyEvent`.
+EventKind = FaultKind | LimitKind | InfoKind
+#: How serious an event is: a latched ``fault``, a ``limit`` that changed a command, ``info``.
+Severity = Literal["fault", "limit", "info"]
+
+FAULT_KINDS: Final[tuple[FaultKind, ...]] = get_args(FaultKind)
+LIMIT_KINDS: Final[tuple[LimitKind, ...]] = get_args(LimitKind)
+#: The info event that ends each limit condition.
+LIMIT_END: Final[dict[LimitKind, InfoKind]] = {
+    "f_max_ramp": "f_max_ramp_end",
+    "slew_limited": "slew_limited_end",
+    "sensor_stale": "sensor_stale_end",
+    "command_clipped": "command_clipped_end",
+    "soft_limit_ap": "soft_limit_ap_end",
+    "soft_limit_ie": "soft_limit_ie_end",
+}
+_SOFT_LIMIT: Final[dict[Dof, LimitKind]] = {"ap": "soft_limit_ap", "ie": "soft_limit_ie"}
+_LIMIT_ENDS: Final = frozenset(LIMIT_END.values())
 
 
 def _is_real(value: object) -> bool:
@@ -375,9 +423,9 @@ class SafetyEvent:
     """Supervisor clock, s (sample index * dt_s)."""
     sample_index: int
     """Supervisor sample counter (0 = first step)."""
-    kind: str
+    kind: EventKind
     """E.g. ``watchdog_missing``, ``command_clipped``, ``soft_limit_ap``, ``settings_rejected``."""
-    severity: str
+    severity: Severity
     """``fault`` (latches), ``limit`` (the supervisor changed a command) or ``info``."""
     detail: str
     """Human-readable explanation."""
@@ -400,8 +448,8 @@ class SafetyEvent:
 class FaultState:
     """The latched fault: the first fault since the last successful reset."""
 
-    kind: str
-    """One of the fault kinds (see ``docs/safety.md``)."""
+    kind: FaultKind
+    """One of :data:`FAULT_KINDS` (see ``docs/safety.md``)."""
     detail: str
     """Human-readable explanation."""
     time_s: float
@@ -494,14 +542,16 @@ class SafetySupervisor:
         self._out = (0.0, 0.0)
         self._fault: FaultState | None = None
         self._stale = 0
-        self._stale_kind = "watchdog_missing"
+        self._stale_kind: FaultKind = "watchdog_missing"
         self._last_seq: int | None = None
         self._last_values: tuple[object, ...] | None = None
         self._held: Measurement | None = None  # last fresh, finite reading
         self._inputs_valid = False
-        self._active: set[str] = set()  # limit conditions currently on (events on transitions)
-        self._faults_prev: set[str] = set()  # fault conditions seen in the previous sample
-        self._faults_now: set[str] = set()
+        self._active: set[LimitKind] = (
+            set()
+        )  # limit conditions currently on (events on transitions)
+        self._faults_prev: set[FaultKind] = set()  # fault conditions seen in the previous sample
+        self._faults_now: set[FaultKind] = set()
         self._pending: list[SafetyEvent] = []
         self._restraint_n = {"ap": 0.0, "ie": 0.0}  # lagged restraint states
         # The control loop calls step() while the dashboard / REST API call update_limits(),
@@ -676,16 +726,16 @@ class SafetySupervisor:
         return self._k * self._dt_s
 
     def _event(
-        self, kind: str, severity: str, detail: str, values: Mapping[str, object]
+        self, kind: EventKind, severity: Severity, detail: str, values: Mapping[str, object]
     ) -> SafetyEvent:
         event = SafetyEvent(self._now(), self._k, kind, severity, detail, dict(values))
-        log = self._limit_log if severity == "limit" or kind.endswith("_end") else self._log
+        log = self._limit_log if severity == "limit" or kind in _LIMIT_ENDS else self._log
         log.append((self._n_events, event))
         self._n_events += 1
         self._pending.append(event)
         return event
 
-    def _latch(self, kind: str, detail: str, values: Mapping[str, object]) -> None:
+    def _latch(self, kind: FaultKind, detail: str, values: Mapping[str, object]) -> None:
         # A persisting condition is logged once, when it starts, so it cannot flood the log.
         if kind not in self._faults_prev:
             self._event(kind, "fault", detail, values)
@@ -694,13 +744,15 @@ class SafetySupervisor:
             self._fault = FaultState(kind, detail, self._now(), self._k)
         self._restraint_n = {"ap": 0.0, "ie": 0.0}
 
-    def _set_active(self, kind: str, on: bool, detail: str, values: Mapping[str, object]) -> None:
+    def _set_active(
+        self, kind: LimitKind, on: bool, detail: str, values: Mapping[str, object]
+    ) -> None:
         if on and kind not in self._active:
             self._active.add(kind)
             self._event(kind, "limit", detail, values)
         elif not on and kind in self._active:
             self._active.discard(kind)
-            self._event(f"{kind}_end", "info", f"{kind} no longer active", values)
+            self._event(LIMIT_END[kind], "info", f"{kind} no longer active", values)
 
     def _check_commands(self, medial: object, lateral: object) -> bool:
         values = {"command_medial_n": medial, "command_lateral_n": lateral}
@@ -715,6 +767,7 @@ class SafetySupervisor:
     def _check_measurement(self, m: Measurement | None) -> bool:
         lim = self._limits
         fresh = False
+        kind: FaultKind
         if m is None:
             kind, why = "watchdog_missing", "no measurement arrived"
         elif not isinstance(m, Measurement):
@@ -790,7 +843,7 @@ class SafetySupervisor:
             limit = soft.max_ap_mm_at(flexion) if dof == "ap" else soft.max_ie_deg_at(flexion)
         if soft is None or held is None or limit is None:
             self._restraint_n[dof] = 0.0
-            self._set_active(f"soft_limit_{dof}", False, "", {})
+            self._set_active(_SOFT_LIMIT[dof], False, "", {})
             return 0.0
         if dof == "ap":
             excess = float(held.ap_displacement_mm) - limit  # type: ignore[arg-type]
@@ -805,7 +858,7 @@ class SafetySupervisor:
             r = 0.0
         self._restraint_n[dof] = r
         self._set_active(
-            f"soft_limit_{dof}",
+            _SOFT_LIMIT[dof],
             r > 0.0,
             f"{dof.upper()} beyond the clinician limit {limit:.2f} {unit}",
             {"excess": excess, "restraint_n": r},

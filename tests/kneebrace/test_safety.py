@@ -772,3 +772,15 @@ def test_status_and_log_are_json_safe_after_faults() -> None:
     kinds = [(str(e["kind"]), e["severity"]) for e in log]
     kept = [k for k, sev in kinds if sev != "limit" and not k.endswith("_end")]
     assert kept == ["non_finite_measurement", "settings_rejected", "non_finite_settings", "reset"]
+
+
+def test_event_kinds_are_one_closed_set() -> None:
+    from typing import get_args
+
+    from kneebrace.safety import LIMIT_END, LIMIT_KINDS, EventKind, FaultKind, InfoKind
+
+    assert set(LIMIT_END) == set(LIMIT_KINDS)
+    assert set(LIMIT_END.values()) <= set(get_args(InfoKind))
+    kinds = [k for part in get_args(EventKind) for k in get_args(part)]
+    assert len(kinds) == len(set(kinds)) == 22
+    assert set(get_args(FaultKind)) <= set(kinds)
