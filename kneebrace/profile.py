@@ -6,7 +6,7 @@ A profile (one stored version, or the ``profile`` of an export) is a JSON object
      "knee_side": "right", "body_weight_kg": 87.5,
      "laxity": {"intact": {"ap": REF, "ie": REF}, "deficient": {"ap": REF, "ie": REF}},
      "gait": {"source": "default"} | {"source": "upload", "sha256": ..., "file_name": ...,
-              "format": "csv" | "mot", "side": null | "left" | "right",
+              "format": "csv" | "mot" | "c3d", "side": null | "left" | "right",
               "flexion_sign": "auto" | "positive" | "negative"},
      "brace": {"geometry": "default"},
      "settings": {... kneebrace.settings.BraceSettings.to_dict() ...},

@@ -84,7 +84,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="folder with any of " + ", ".join(LAXITY_FILES.values()) + " (others: built-in)",
     )
     patient.add_argument(
-        "--gait", type=Path, default=None, help="gait CSV or OpenSim .mot/.sto (default: normative)"
+        "--gait",
+        type=Path,
+        default=None,
+        help="gait CSV, OpenSim .mot/.sto or C3D (default: normative)",
     )
     patient.add_argument(
         "--side",

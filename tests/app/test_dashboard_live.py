@@ -421,7 +421,7 @@ def test_scene_and_gui_are_complete_and_drawn_from_the_physics_geometry(live: Li
             "AP-IE priority r", "AP learning gain [N/mm]", "IE learning gain [N/deg]",
             "PAM slew rate [N/s]", "max PAM force [N]", "inverse plant",
             "bound learning to PAM range", "Reset learning", "body weight [kg]",
-            "Upload injured-knee laxity CSV", "gait", "Upload gait (CSV, OpenSim .mot/.sto)",
+            "Upload injured-knee laxity CSV", "gait", "Upload gait (CSV, OpenSim .mot/.sto, C3D)",
             "motion file knee", "motion file flexion sign", "Save to profile",
             "Export report", "magnification [x]", "speed [x real time]", "Pause",
             "Reset simulation", "Reset fault", "patient",
@@ -534,7 +534,7 @@ def test_patient_and_gait_choice_through_the_gui(live: Live) -> None:
         # A fresh GUI was drawn for PA-2: use its controls from here on.
         await _until(lambda: tab.component("patient")["value"] == "PA-2")
         session = live.manager._entries[int(sid)].session
-        await tab.upload("Upload gait (CSV, OpenSim .mot/.sto)", "walk.csv", gait_csv)
+        await tab.upload("Upload gait (CSV, OpenSim .mot/.sto, C3D)", "walk.csv", gait_csv)
         await _until(lambda: session.gait == "walk.csv")
         await _until(
             lambda: any(
@@ -652,7 +652,7 @@ def test_rest_uploads_are_what_the_dashboard_runs_and_dashboard_uploads_are_vers
         assert session.run.cycle_data.n_strides == 3
         # An upload in the dashboard, then Save: one new version whose diff is that upload.
         await _until(lambda: tab.component("patient")["value"] == "PA-2")
-        await tab.upload("Upload gait (CSV, OpenSim .mot/.sto)", "walk2.csv", other_gait)
+        await tab.upload("Upload gait (CSV, OpenSim .mot/.sto, C3D)", "walk2.csv", other_gait)
         await _until(lambda: session.gait == "walk2.csv")
         await tab.click("Save to profile")
         await _until(lambda: any("Saved to" in t for t in tab.markdown_texts()))
@@ -708,4 +708,5 @@ def test_dockerfile_runs_what_make_run_runs() -> None:
     # Same command and port; the container binds all interfaces so the port can be published.
     assert argv[:2] == make_run.split()[:2] == ["kneebrace", "serve"]
     assert argv[argv.index("--port") + 1] == make_run.split()[make_run.split().index("--port") + 1]
-    assert "pip install" in docker and "-e ." in docker  # paths resolve as in a checkout
+    # paths resolve as in a checkout; the image has the product (app extra), not the test tools
+    assert "pip install" in docker and "-e '.[app]'" in docker
