@@ -11,7 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
-from kneebrace.calibration import CALIBRATE_COMMAND, calibrate, write_calibration
+from kneebrace.calibration import calibrate, write_calibration
 from kneebrace.calibration_data import read_calibration
 from kneebrace.geometry import BraceGeometry
 
@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     }
     print(json.dumps(summary, indent=2))
     if args.write or args.out is not None:
-        command = CALIBRATE_COMMAND
+        command = "kneebrace calibrate" + (" --write" if args.out is None else f" --out {args.out}")
         if args.max_nfev != 100:
             command += f" --max-nfev {args.max_nfev}"
         print(f"wrote {write_calibration(result, path=args.out, command=command)}")

@@ -411,3 +411,18 @@ def test_a_tampered_or_stale_file_is_refused(monkeypatch: pytest.MonkeyPatch) ->
         assert read_calibration(check_inputs=False).geometry_mm
     finally:
         read_calibration.cache_clear()
+
+
+def test_the_calibrate_command_writes_a_file_that_reads_back(tmp_path, capsys) -> None:
+    from kneebrace.cli import main
+
+    out = tmp_path / "C926B_R.json"
+    assert main(["calibrate", "--max-nfev", "1", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    record = record_from_json(out.read_text("utf-8"))
+    assert record.command == f"kneebrace calibrate --out {out} --max-nfev 1"
+    assert record.inputs == input_hashes() and record.nfev is not None and record.nfev >= 3
+    assert record.starts == read_calibration().starts  # the further starts carry over
+    # one evaluation per start cannot beat the shipped optimum by more than round-off
+    assert record.cost >= read_calibration().cost * (1 - 1e-6)
+    assert f"wrote {out}" in printed
