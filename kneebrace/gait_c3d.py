@@ -114,17 +114,39 @@ def _open(source: Source) -> tuple[IO[bytes], str | None]:
     return io.BytesIO(raw), Path(name).name if isinstance(name, str) else None
 
 
+#: How the ``c3d`` package fails on bytes that are not a well-formed C3D file (found by
+#: ``tests/kneebrace/test_gait_c3d.py`` on random and damaged files).
+_PARSE_ERRORS: Final = (
+    ValueError,
+    AssertionError,
+    KeyError,
+    IndexError,
+    EOFError,
+    OverflowError,
+    struct.error,
+)
+
+#: Parameters every file needs here (the package's accessors fail without them).
+_REQUIRED: Final = ("POINT:LABELS", "POINT:RATE", "POINT:USED")
+
+
 def _reader(handle: IO[bytes], file: str | None) -> c3d.Reader:
     # The package warns about optional parameters it does not find (e.g. POINT:DESCRIPTIONS);
     # those do not change what is read here.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         try:
-            return c3d.Reader(handle)
-        except (ValueError, AssertionError, KeyError, IndexError, EOFError, struct.error) as exc:
+            reader = c3d.Reader(handle)
+        except _PARSE_ERRORS as exc:
             raise KneebraceDataError(
                 DataProblem(f"not a readable C3D file ({exc})", file=file)
             ) from None
+    missing = [key for key in _REQUIRED if reader.get(key) is None]
+    if missing:
+        raise KneebraceDataError(
+            [DataProblem(f"not a C3D point file: no {key} parameter", file=file) for key in missing]
+        )
+    return reader
 
 
 def _string(reader: c3d.Reader, key: str) -> str | None:
@@ -242,7 +264,13 @@ def read_c3d_knee(
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        frames = [points for _, points, _ in reader.read_frames(copy=True)]
+        warnings.simplefilter("ignore", RuntimeWarning)  # damaged values: NaN, refused below
+        try:
+            frames = [points for _, points, _ in reader.read_frames(copy=True)]
+        except _PARSE_ERRORS as exc:
+            raise KneebraceDataError(
+                DataProblem(f"the C3D frames cannot be read ({exc})", file=file)
+            ) from None
     if not frames:
         raise KneebraceDataError(DataProblem("the file has no frames", file=file))
     points = np.asarray(frames, dtype=float)  # (n, labels, 5): x, y, z, residual, cameras

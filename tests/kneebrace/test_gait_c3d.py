@@ -156,7 +156,7 @@ def test_cli_simulates_a_c3d_gait(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert summary["sources"]["gait"]["built_in"] is False
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(
     data=st.one_of(
         st.binary(max_size=3000),
