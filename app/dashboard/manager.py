@@ -303,11 +303,13 @@ class DashboardManager:
             for cid, future in pending.items():
                 try:
                     still = future.result(RECHECK_TIMEOUT_S + 1.0)
-                except Exception:
+                    if not still:
+                        log.info("dashboard tab %s: principal revoked, closing", cid)
+                except Exception:  # no answer: the proxy's event loop stands still (fail closed)
                     future.cancel()
+                    log.warning("dashboard tab %s: principal re-check unanswered, closing", cid)
                     still = False
                 if not still:
-                    log.info("dashboard tab %s: principal revoked, closing", cid)
                     self.close_tab(cid, "signed out")
 
     # ----------------------------------------------------------------- sessions

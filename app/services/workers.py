@@ -130,8 +130,15 @@ class WorkerPool:
         return future
 
     async def run(self, clinic_id: int, fn: Callable[..., T], *args: Any) -> T:
-        """``fn(*args)`` in a worker, awaited without blocking the event loop."""
-        return await asyncio.wrap_future(self.submit(clinic_id, fn, *args))
+        """``fn(*args)`` in a worker, awaited without blocking the event loop.
+
+        The submission itself runs on a thread: ``ProcessPoolExecutor.submit`` starts a
+        worker process when it has fewer than ``workers``, and the first start waits (in
+        ``forkserver.read_signed``) until the forkserver has imported this module and its
+        imports, seconds of CPU. On the event loop that froze every request and, past the
+        re-check timeout, made the dashboard close open tabs."""
+        future = await asyncio.to_thread(self.submit, clinic_id, fn, *args)
+        return await asyncio.wrap_future(future)
 
     def shutdown(self) -> None:
         """Cancel queued tasks and kill the running ones' processes (their futures fail with

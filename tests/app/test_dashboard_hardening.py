@@ -105,8 +105,15 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
         thread.join(10)
 
 
-def _run(scenario: Any) -> None:
-    asyncio.run(asyncio.wait_for(scenario(), 120))
+def _run(scenario: Any, *, timeout_s: float = 120.0) -> None:
+    """Run ``scenario`` with a guard against a hang (not a speed limit)."""
+    asyncio.run(asyncio.wait_for(scenario(), timeout_s))
+
+
+#: The hang guard of the report test: one worker process at nice 10 builds the reports, so it
+#: yields to everything else on a busy machine (3 reports took up to 145 s with both cores
+#: busy and other load, about 10 s idle).
+REPORT_TIMEOUT_S = 600.0
 
 
 async def _closed_within(tab: Tab, timeout_s: float) -> float:
@@ -315,16 +322,25 @@ def test_the_proxy_filter_counts_upload_parts() -> None:
 
 # --- finding 6: the report off the event loop -----------------------------------------------
 def test_health_stays_fast_while_reports_are_built(server: Server) -> None:
-    """6 report downloads at once: /health keeps answering (median printed for the report;
-    main built the zip inside the async route, /health went from 2 ms to 2350 ms). The
-    downloads are audited as dashboard.report."""
+    """6 report downloads of an open tab at once: each answers with the report or 429 with
+    ``Retry-After`` (never 404 or 500), ``/health`` answers throughout (its latency is printed
+    for the report, not asserted: a benchmark, not a timed test), the tab stays open, and the
+    downloads are audited as ``dashboard.report``.
+
+    Failed twice before: the zip was built inside the async route (/health 2 ms -> 2350 ms);
+    then the first download started the pool's worker process on the event loop, which stood
+    still until the forkserver had imported the app (1.7-3.8 s on the shared machine, 5.7-14 s
+    with both cores busy). Past 6 s the revocation watcher's re-check of the tab timed out and
+    closed it (fail closed), so the other downloads of the signed-in tab answered 404."""
     name, cookies = server.user()
 
     async def scenario() -> None:
         tab = await server.tab(cookies)
         sid = tab.client_id
         await asyncio.sleep(3.0)  # some history to plot
-        async with httpx.AsyncClient(base_url=server.base, cookies=cookies, timeout=120) as http:
+        async with httpx.AsyncClient(
+            base_url=server.base, cookies=cookies, timeout=REPORT_TIMEOUT_S
+        ) as http:
             latencies: list[float] = []
 
             async def probe() -> None:
@@ -338,17 +354,23 @@ def test_health_stays_fast_while_reports_are_built(server: Server) -> None:
             done = asyncio.Event()
             prober = asyncio.create_task(probe())
             url = f"/api/dashboard/sessions/{sid}/report.zip"
+            begin = time.perf_counter()
             answers = await asyncio.gather(*(http.get(url) for _ in range(6)))
+            took_s = time.perf_counter() - begin
             done.set()
             await prober
         statuses = sorted(r.status_code for r in answers)
         assert set(statuses) <= {200, 429} and 200 in statuses, statuses
+        assert not tab.closed, "the open tab was closed while its reports were built"
         for r in answers:
             if r.status_code == 429:
                 assert int(r.headers["Retry-After"]) >= 1
+            else:
+                assert r.content.startswith(b"PK"), "not a zip"
         print(
-            f"\n/health during 6 report downloads ({statuses}): median "
+            f"\n/health during 6 report downloads ({statuses}, {took_s:.1f} s): median "
             f"{statistics.median(latencies) * 1000:.1f} ms, max {max(latencies) * 1000:.1f} ms"
+            f" over {len(latencies)} requests"
         )
         with server.db.read() as session:
             from app.db.models import AuditEntry
@@ -357,4 +379,4 @@ def test_health_stays_fast_while_reports_are_built(server: Server) -> None:
         assert reports == statuses.count(200)
         await tab.ws.close()
 
-    _run(scenario)
+    _run(scenario, timeout_s=REPORT_TIMEOUT_S)

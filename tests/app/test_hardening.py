@@ -5,6 +5,8 @@ orphaned jobs. Each test failed on main before the fix (see the issue's findings
 
 from __future__ import annotations
 
+import asyncio
+import operator
 import os
 import sqlite3
 import stat
@@ -13,6 +15,8 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
+from concurrent.futures import Future
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -24,6 +28,7 @@ from app.core.config import Settings
 from app.db.models import BrowserSession, SimulationJob
 from app.main import create_app
 from app.services import accounts
+from app.services.workers import WorkerPool
 from tests.app.conftest import ORIGIN, PASSWORD, World, make_settings, populate
 
 WRITE = "A:read-write"
@@ -453,6 +458,43 @@ def test_health_answers_quickly_while_simulations_run(sqlite_world: World) -> No
         f"\n/health during 3 sync simulations: median {statistics.median(latencies) * 1000:.1f}"
         f" ms, max {max(latencies) * 1000:.1f} ms over {len(latencies)} requests"
     )
+
+
+class _SlowToStartExecutor:
+    """Stands in for ``ProcessPoolExecutor``, whose ``submit`` can wait seconds for a worker
+    process to start: this ``submit`` returns only after the event loop ran while it waited."""
+
+    def __init__(self) -> None:
+        self.submitting = threading.Event()
+        self.loop_ran = threading.Event()
+
+    def submit(self, fn: Callable[..., int], *args: int) -> Future[int]:
+        self.submitting.set()
+        if not self.loop_ran.wait(5.0):
+            raise AssertionError("the event loop stood still while a worker was being started")
+        future: Future[int] = Future()
+        future.set_result(fn(*args))
+        return future
+
+
+def test_the_event_loop_runs_while_the_pool_starts_a_worker(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``WorkerPool.run`` (reports, synchronous simulations) submits from a thread: a worker's
+    start (the forkserver importing the app: seconds) never holds up the event loop."""
+    pool = WorkerPool(workers=1, queue_limit=1, clinic_quota=1)
+    executor = _SlowToStartExecutor()
+    monkeypatch.setattr(pool, "_executor", lambda: executor)
+
+    async def scenario() -> int:
+        task = asyncio.create_task(pool.run(1, operator.add, 2, 3))
+        while not executor.submitting.is_set():
+            await asyncio.sleep(0.01)
+        executor.loop_ran.set()  # only reached if submit is not blocking this loop
+        return await task
+
+    assert asyncio.run(scenario()) == 5
+    assert pool.in_flight == 0  # the slot is released when the task ends
 
 
 def test_allowed_origin_in_conftest_is_the_default(sqlite_world: World) -> None:
