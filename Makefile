@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint docs venv clean bench experiments lock
+.PHONY: run test lint docs venv clean bench experiments lock notebook
 
 # Every install takes its versions from the lock file (constraints.txt); `make lock` refreshes it
 # from what PyPI offers today (then run `make test` and commit both). The development venv has
@@ -37,6 +37,10 @@ lint: $(STAMP)
 # offline; warnings are errors.
 docs: $(STAMP)
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet --site-dir site
+
+# Run the docs' notebook again and save its outputs (shown by the docs site as saved).
+notebook: $(STAMP)
+	$(BIN)/jupyter nbconvert --to notebook --execute --inplace examples/getting_started.ipynb
 
 bench: $(STAMP)
 	$(BIN)/kneebrace bench --json

@@ -12,6 +12,12 @@ theme:
     - content.code.copy
 plugins:
   - search
+  # The notebook in examples/ (docs/getting_started.ipynb links to it), shown with the outputs
+  # it was saved with (`make notebook` runs it again); not executed while building.
+  - mkdocs-jupyter:
+      execute: false
+      include_source: true
+      include_requirejs: false
   - mkdocstrings:
       default_handler: python
       handlers:
@@ -38,6 +44,8 @@ markdown_extensions:
   - pymdownx.highlight
 nav:
   - Home: index.md
+  - Getting started (notebook): getting_started.ipynb
+  - Examples: examples.md
   - The model:
       - Model and departures: model.md
       - Laxity: laxity.md

@@ -70,7 +70,7 @@ __all__ = [
     "read_opensim_mot",
 ]
 
-Source = str | os.PathLike[str] | IO[str] | IO[bytes]
+Source = str | os.PathLike[str] | bytes | IO[str] | IO[bytes]
 FillMissing = Literal["error", "normative"]
 Interpolation = Literal["linear", "cubic"]
 #: How a motion file's knee angle relates to flexion (see :func:`read_opensim_mot`).
@@ -102,6 +102,8 @@ def _read_text(source: Source) -> tuple[str, str | None]:
     if isinstance(source, str | os.PathLike):
         path = Path(source)
         return path.read_text(encoding="utf-8-sig"), path.name
+    if isinstance(source, bytes):
+        return source.decode("utf-8-sig"), None
     raw = source.read()
     text = raw.decode("utf-8-sig") if isinstance(raw, bytes) else raw
     name = getattr(source, "name", None)
