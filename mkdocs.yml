@@ -80,6 +80,11 @@ nav:
       - gait_import: reference/kneebrace.gait_import.md
       - geometry: reference/kneebrace.geometry.md
       - laxity: reference/kneebrace.laxity.md
+      - laxity.curve: reference/kneebrace.laxity.curve.md
+      - laxity.interpolation: reference/kneebrace.laxity.interpolation.md
+      - laxity.knee: reference/kneebrace.laxity.knee.md
+      - laxity.deficient: reference/kneebrace.laxity.deficient.md
+      - laxity.cadaver: reference/kneebrace.laxity.cadaver.md
       - laxity_report: reference/kneebrace.laxity_report.md
       - live: reference/kneebrace.live.md
       - loop: reference/kneebrace.loop.md

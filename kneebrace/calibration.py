@@ -557,7 +557,7 @@ def calibration_residuals(
     n = len(data.ap) + len(data.ie) + _n_penalties()
     try:
         geometry, shapes, offsets = _from_vector(values)
-        intact = KneeLaxityModel.fit(load_default_laxity("intact"), data_offsets=offsets)
+        intact = KneeLaxityModel.fit_intact(load_default_laxity("intact"), data_offsets=offsets)
         ratio_fit = deficient_ratio_fit.with_reference(intact)
         shape_penalty = _shape_penalty(ratio_fit, shapes)
         # Sweep the nearest feasible knee: the ratio fit at the angles whose shape is infeasible.
@@ -592,8 +592,8 @@ def calibrated_knee_models(
 ) -> dict[str, KneeLaxityModel]:
     """Intact knee fitted with ``data_offsets`` and the deficient knee on it with the IE
     ``shapes`` (every FE point matched exactly), ``{"intact": ..., "deficient": ...}``."""
-    intact = KneeLaxityModel.fit(load_default_laxity("intact"), data_offsets=data_offsets)
-    deficient = KneeLaxityModel.fit(
+    intact = KneeLaxityModel.fit_intact(load_default_laxity("intact"), data_offsets=data_offsets)
+    deficient = KneeLaxityModel.fit_deficient(
         load_default_laxity("deficient"), reference=intact, extra_laxity_shapes={"ie": shapes}
     )
     return {"intact": intact, "deficient": deficient}

@@ -68,8 +68,10 @@ def fit_knee_pair(
     external branches coincide with the healthy knee's (the ACL restrains anterior translation
     and internal rotation only; thesis Sec. 3.3.5.1, 3.3.6.1).
     """
-    healthy = KneeLaxityModel.fit(intact, interpolation=interpolation)
-    injured = KneeLaxityModel.fit(deficient, interpolation=interpolation, reference=healthy)
+    healthy = KneeLaxityModel.fit_intact(intact, interpolation=interpolation)
+    injured = KneeLaxityModel.fit_deficient(
+        deficient, interpolation=interpolation, reference=healthy
+    )
     return {"intact": healthy, "deficient": injured}
 
 

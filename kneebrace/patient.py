@@ -219,9 +219,9 @@ class Patient:
         intact = (
             default["intact"]
             if not uploaded & {"intact_ap", "intact_ie"}
-            else KneeLaxityModel.fit(self.laxity_data("intact"))
+            else KneeLaxityModel.fit_intact(self.laxity_data("intact"))
         )
-        deficient = KneeLaxityModel.fit(self.laxity_data("deficient"), reference=intact)
+        deficient = KneeLaxityModel.fit_deficient(self.laxity_data("deficient"), reference=intact)
         return {"intact": intact, "deficient": deficient}
 
     # ------------------------------------------------------------------------------- gait

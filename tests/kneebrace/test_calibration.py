@@ -193,7 +193,7 @@ def test_calibrated_intact_has_no_data_error_violation():
     # The check is not vacuous: offsets far outside the data error violate it.
     far = {"ie": {60.0: {0.0: 3.0}}, "ap": {30.0: {-20.041: 1.0}}}
     moved = data_error_violations(
-        KneeLaxityModel.fit(load_default_laxity("intact"), data_offsets=far)
+        KneeLaxityModel.fit_intact(load_default_laxity("intact"), data_offsets=far)
     )
     assert moved["ie"][60.0] > 0.5 and moved["ap"][30.0] > 0.2
 
@@ -279,7 +279,7 @@ def test_a_uniform_offset_shifts_the_fitted_curve_exactly(shift, dof, angle):
     loads = data.block(dof, angle)[0]
     offsets = {dof: {angle: {float(f): shift for f in np.unique(loads)}}}
     base = default_knee_models(deficient_fit="ratio")["intact"]
-    moved = KneeLaxityModel.fit(data, data_offsets=offsets)
+    moved = KneeLaxityModel.fit_intact(data, data_offsets=offsets)
     j = base.flexion_deg_by_dof[dof].index(angle)
     assert_close(
         moved.curves[dof][j].displacement, base.curves[dof][j].displacement + shift, atol=1e-7
@@ -298,10 +298,11 @@ def test_data_offsets_are_validated():
         ({"ap": {30.0: {0.0: float("nan")}}}, "finite"),
     ):
         with pytest.raises(ValueError, match=match):
-            KneeLaxityModel.fit(data, data_offsets=bad)
+            KneeLaxityModel.fit_intact(data, data_offsets=bad)
+    # an injured knee takes no data offsets: its posterior/external branches are its reference's
     intact = default_knee_models()["intact"]
-    with pytest.raises(ValueError, match="without reference"):
-        KneeLaxityModel.fit(
+    with pytest.raises(TypeError, match="data_offsets"):
+        KneeLaxityModel.fit_deficient(  # type: ignore[call-arg]
             load_default_laxity("deficient"),
             reference=intact,
             data_offsets={"ap": {30.0: {0.0: 0.1}}},

@@ -223,9 +223,9 @@ def test_injured_knee_with_angles_the_reference_lacks_is_rejected():
         ap_file_name="injured_ap.csv",
         ie_file_name="injured_ie.csv",
     )
-    reference = KneeLaxityModel.fit(healthy)
+    reference = KneeLaxityModel.fit_intact(healthy)
     with pytest.raises(KneebraceDataError) as info:
-        KneeLaxityModel.fit(injured, reference=reference)
+        KneeLaxityModel.fit_deficient(injured, reference=reference)
     (problem,) = info.value.problems
     assert (problem.file, problem.flexion_deg, problem.column) == (
         "injured_ap.csv",
@@ -255,8 +255,8 @@ def test_patient_upload_fits_with_same_code_and_properties():
         ap_file_name="b.csv",
         ie_file_name="j.csv",
     )
-    intact = KneeLaxityModel.fit(healthy)
-    deficient = KneeLaxityModel.fit(injured, reference=intact)
+    intact = KneeLaxityModel.fit_intact(healthy)
+    deficient = KneeLaxityModel.fit_deficient(injured, reference=intact)
     assert intact.fitted_flexion_deg == (10.0, 50.0, 90.0)
     assert intact.flexion_deg_by_dof["ap"] == (10.0, 50.0)
     assert_close(deficient.ap_displacement_mm([80.0, 80.0], [10.0, 50.0]), [6.0, 12.0], atol=1e-6)
