@@ -877,6 +877,15 @@ class KneeLaxityModel:
         reference = None if self.reference is None else self.reference.with_interpolation(mode)
         return replace(self, interpolation=mode, reference=reference)
 
+    def displacement_tables(
+        self, dof: Dof
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The knot tables ``"displacement"`` mode evaluates, as copies: fitted angles (deg),
+        load knots (N or N*mm), and displacement (mm or deg) and compliance at the knots, one
+        row per angle. What :mod:`kneebrace.kernel.pack` packs for the compiled kernel."""
+        own = self._own[dof]
+        return own.angles.copy(), own.knots.copy(), own.disp.copy(), own.comp.copy()
+
     # -- compliance direction -----------------------------------------------------------------
     def ap_displacement_mm(
         self, ap_force_n: npt.ArrayLike, flexion_deg: npt.ArrayLike

@@ -1,0 +1,199 @@
+"""The kernel's state: struct-of-arrays with a leading run dimension.
+
+Everything one run carries from one sample to the next (the measured pose, the controller's
+feedforward and learned signals, the supervisor's output, fault, watchdog and event log, the
+PAMs' slew state) is a row of these arrays, so ``R`` runs step together and a live run keeps its
+state between calls. The memory of one run is fixed when it is allocated
+(:func:`bytes_per_run`): the ILC memory (two signals of the longest period) and the two event
+rings dominate.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from kneebrace.kernel.events import N_ACTIVE, N_FAULTS, NO_FAULT, RECORD_SIZE
+
+Array = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+#: Run status codes (0 = running).
+RUNNING = 0
+PLANT_NOT_CONVERGED = 1
+
+
+class PlantStateArrays(NamedTuple):
+    """The braced knee as last solved, and the loop's sample counter."""
+
+    pose: Array
+    """[R, 2] braced AP (mm) and IE (deg) at the end of the previous sample."""
+    has_pose: BoolArray
+    """[R] False before the first sample (the knee then starts unbraced)."""
+    sequence: IntArray
+    """[R] samples stepped (the sensor's sequence number)."""
+    status: IntArray
+    """[R] :data:`RUNNING` or the failure code that stopped the run."""
+    status_sample: IntArray
+    """[R] sample (of the call) at which the run stopped."""
+
+
+class ControllerStateArrays(NamedTuple):
+    """Inverse-plant feedforward and the two Arimoto ILCs (index 0 AP, 1 IE)."""
+
+    feedforward: Array
+    """[R, 2] last relaxed feedforward components, N."""
+    previous_reference: Array
+    """[R, 2] last sample's reference (AP mm, IE deg), for the learning error."""
+    has_previous_reference: BoolArray
+    """[R]"""
+    ilc_signal: Array
+    """[R, 2, P] learned signals u over one iteration, N (the first ``ilc_period`` used)."""
+    ilc_period: IntArray
+    """[R] samples per ILC iteration (gait cycle)."""
+    ilc_phase: IntArray
+    """[R, 2] sample of the iteration the next step outputs."""
+    ilc_pending: IntArray
+    """[R, 2] stored sample the next error is credited to (-1: none)."""
+    ilc_iteration: IntArray
+    """[R, 2] completed iterations."""
+
+
+class SupervisorStateArrays(NamedTuple):
+    """The safety supervisor (``kneebrace.safety.SafetySupervisor``'s private state)."""
+
+    output_n: Array
+    """[R, 2] last supervised medial and lateral force, N."""
+    sample_index: IntArray
+    """[R] samples supervised."""
+    fault_kind: IntArray
+    """[R] latched fault kind (:mod:`kneebrace.kernel.events`), -1 = none."""
+    fault_reason: IntArray
+    fault_sample_index: IntArray
+    fault_time_s: Array
+    fault_values: Array
+    """[R, 2] numbers of the latched fault's detail text."""
+    stale_samples: IntArray
+    stale_kind: IntArray
+    last_sequence: Array
+    """[R] largest sequence number seen (NaN: none yet)."""
+    has_last_values: BoolArray
+    last_values: Array
+    """[R, 3] last reading's flexion, AP, IE (NaN for a missing channel)."""
+    has_held: BoolArray
+    held: Array
+    """[R, 5] last fresh reading: sequence, time_s, flexion, AP, IE."""
+    inputs_valid: BoolArray
+    active: BoolArray
+    """[R, 6] limit conditions currently on."""
+    faults_previous: BoolArray
+    """[R, 6] fault conditions seen in the previous sample."""
+    faults_now: BoolArray
+    restraint_n: Array
+    """[R, 2] lagged soft-limit restraint (AP, IE), N."""
+    n_events: IntArray
+    """[R] events logged so far (the next event's ordinal)."""
+    log: Array
+    """[R, 2, capacity, record] the two event rings (faults and info; limits)."""
+    log_written: IntArray
+    """[R, 2] records ever written to each ring."""
+
+
+class PamStateArrays(NamedTuple):
+    """The PAMs' slew state."""
+
+    delivered_n: Array
+    """[R, 2] force delivered in the previous sample, N."""
+
+
+class StateArrays(NamedTuple):
+    """The whole closed loop's state."""
+
+    plant: PlantStateArrays
+    controller: ControllerStateArrays
+    supervisor: SupervisorStateArrays
+    pam: PamStateArrays
+
+    @property
+    def n_runs(self) -> int:
+        return int(self.plant.has_pose.shape[0])
+
+
+def new_supervisor_state(n_runs: int, *, log_size: int) -> SupervisorStateArrays:
+    """A fresh supervisor (no fault, zero output, empty logs of ``log_size`` per ring)."""
+    if not 1 <= log_size <= 100_000:
+        raise ValueError(f"log_size must be in [1, 100000], got {log_size}")
+    b = np.zeros
+    return SupervisorStateArrays(
+        output_n=b((n_runs, 2)),
+        sample_index=b(n_runs, dtype=np.int64),
+        fault_kind=np.full(n_runs, NO_FAULT, dtype=np.int64),
+        fault_reason=b(n_runs, dtype=np.int64),
+        fault_sample_index=b(n_runs, dtype=np.int64),
+        fault_time_s=b(n_runs),
+        fault_values=b((n_runs, 2)),
+        stale_samples=b(n_runs, dtype=np.int64),
+        stale_kind=np.full(n_runs, 4, dtype=np.int64),  # watchdog_missing
+        last_sequence=np.full(n_runs, np.nan),
+        has_last_values=b(n_runs, dtype=np.bool_),
+        last_values=b((n_runs, 3)),
+        has_held=b(n_runs, dtype=np.bool_),
+        held=b((n_runs, 5)),
+        inputs_valid=b(n_runs, dtype=np.bool_),
+        active=b((n_runs, N_ACTIVE), dtype=np.bool_),
+        faults_previous=b((n_runs, N_FAULTS), dtype=np.bool_),
+        faults_now=b((n_runs, N_FAULTS), dtype=np.bool_),
+        restraint_n=b((n_runs, 2)),
+        n_events=b(n_runs, dtype=np.int64),
+        log=b((n_runs, 2, log_size, RECORD_SIZE)),
+        log_written=b((n_runs, 2), dtype=np.int64),
+    )
+
+
+def new_controller_state(period_samples: npt.ArrayLike) -> ControllerStateArrays:
+    """Nothing learned yet: zero signals, phase 0, no pending update, no feedforward."""
+    periods = np.asarray(period_samples, dtype=np.int64)
+    n_runs = periods.size
+    if n_runs and periods.min() < 1:
+        raise ValueError("ILC periods must be >= 1 sample")
+    width = int(periods.max()) if n_runs else 1
+    return ControllerStateArrays(
+        feedforward=np.zeros((n_runs, 2)),
+        previous_reference=np.zeros((n_runs, 2)),
+        has_previous_reference=np.zeros(n_runs, dtype=np.bool_),
+        ilc_signal=np.zeros((n_runs, 2, width)),
+        ilc_period=periods.copy(),
+        ilc_phase=np.zeros((n_runs, 2), dtype=np.int64),
+        ilc_pending=np.full((n_runs, 2), -1, dtype=np.int64),
+        ilc_iteration=np.zeros((n_runs, 2), dtype=np.int64),
+    )
+
+
+def new_state(period_samples: npt.ArrayLike, *, log_size: int) -> StateArrays:
+    """A fresh closed loop for each run (one ILC period per run)."""
+    controller = new_controller_state(period_samples)
+    n_runs = controller.ilc_period.size
+    return StateArrays(
+        plant=PlantStateArrays(
+            pose=np.zeros((n_runs, 2)),
+            has_pose=np.zeros(n_runs, dtype=np.bool_),
+            sequence=np.zeros(n_runs, dtype=np.int64),
+            status=np.zeros(n_runs, dtype=np.int64),
+            status_sample=np.zeros(n_runs, dtype=np.int64),
+        ),
+        controller=controller,
+        supervisor=new_supervisor_state(n_runs, log_size=log_size),
+        pam=PamStateArrays(delivered_n=np.zeros((n_runs, 2))),
+    )
+
+
+def bytes_per_run(state: StateArrays) -> int:
+    """Memory of one run's state, bytes (every array's share of its leading dimension)."""
+    total = 0
+    for part in state:
+        for array in part:
+            total += array.nbytes // max(1, array.shape[0])
+    return total
