@@ -104,6 +104,27 @@ def kernel_function(function: F) -> F:
     return _compile(function, _nrt=False)
 
 
+class DirectCall:
+    """A kernel function called from Python without numba's per-call argument typing.
+
+    Typing a struct-of-arrays argument costs numba's dispatcher tens of microseconds per call;
+    this compiles (or loads) the function for the first call's argument types and then calls
+    that machine code directly (about 1 us). Every later call must pass arguments of exactly
+    those types: the callers are the kernel's own adapters, which pass their own arrays (fixed
+    dtype, dimensions and C layout) and explicit ``int``/``float``/``bool`` scalars.
+    """
+
+    def __init__(self, function: Any) -> None:
+        self._function = function
+        self._entry: Callable[..., Any] | None = None
+
+    def __call__(self, *args: Any) -> Any:
+        if self._entry is None:
+            signature = tuple(numba.typeof(arg) for arg in args)
+            self._entry = self._function.compile(signature)
+        return self._entry(*args)
+
+
 @kernel_function
 def py_max(a, b):
     """Python's ``max(a, b)`` exactly: ``a`` unless ``b > a`` (so NaN and -0.0 behave alike)."""

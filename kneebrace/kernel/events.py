@@ -11,7 +11,7 @@ This module names the codes and turns records back into the reference's
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Final
 
 import numpy as np
@@ -141,15 +141,15 @@ def _number(name: str, value: float) -> object:
     return float(value)
 
 
-def event_values(kind: int, n_values: int, values: npt.NDArray[np.float64]) -> dict[str, object]:
+def event_values(kind: int, n_values: int, values: Sequence[float]) -> dict[str, object]:
     """The values dict of a record (the first ``n_values`` named values of its kind)."""
     base = kind - N_ACTIVE if FIRST_ACTIVE + N_ACTIVE <= kind < SETTINGS_REJECTED else kind
     names = _VALUE_NAMES.get(base, ())[:n_values]
-    return {name: _number(name, float(v)) for name, v in zip(names, values, strict=False)}
+    return {name: _number(name, v) for name, v in zip(names, values, strict=False)}
 
 
 def event_detail(
-    kind: int, reason: int, values: npt.NDArray[np.float64], *, type_name: str | None = None
+    kind: int, reason: int, values: Sequence[float], *, type_name: str | None = None
 ) -> str:
     """The reference's detail text for a record (numbers taken from its values)."""
     if kind == NON_FINITE_COMMAND:
@@ -185,27 +185,43 @@ def event_detail(
     raise ValueError(f"event kind {kind} has its detail text on the Python side")
 
 
-def render(record: npt.NDArray[np.float64], *, type_name: str | None = None) -> SafetyEvent:
+def render(record: npt.ArrayLike, *, type_name: str | None = None) -> SafetyEvent:
     """One log record as the reference's :class:`SafetyEvent`."""
-    kind = int(record[REC_KIND])
-    values = record[REC_VALUES:]
+    rec = np.asarray(record, dtype=float).tolist()
+    kind = int(rec[REC_KIND])
+    values = rec[REC_VALUES:]
     return SafetyEvent(
-        time_s=float(record[REC_TIME]),
-        sample_index=int(record[REC_SAMPLE]),
+        time_s=rec[REC_TIME],
+        sample_index=int(rec[REC_SAMPLE]),
         kind=KIND_NAMES[kind],
         severity=severity(kind),
-        detail=event_detail(kind, int(record[REC_REASON]), values, type_name=type_name),
-        values=event_values(kind, int(record[REC_N_VALUES]), values),
+        detail=event_detail(kind, int(rec[REC_REASON]), values, type_name=type_name),
+        values=event_values(kind, int(rec[REC_N_VALUES]), values),
     )
 
 
 def log_records(
-    log: npt.NDArray[np.float64], written: npt.NDArray[np.int64]
+    log: npt.NDArray[np.float64],
+    written: npt.NDArray[np.int64],
+    *,
+    since: int = 0,
+    n_events: int | None = None,
 ) -> npt.NDArray[np.float64]:
-    """The records of one run's two rings (``log[2, cap, RECORD_SIZE]``), oldest first."""
+    """The records of one run's two rings (``log[2, cap, RECORD_SIZE]``) with ordinal
+    ``>= since``, oldest first. Given ``n_events`` (the run's event count), only the ring slots
+    written since then are read."""
     capacity = log.shape[1]
-    kept = [log[ring, : min(int(written[ring]), capacity)] for ring in (FAULT_LOG, LIMIT_LOG)]
+    kept = []
+    for ring in (FAULT_LOG, LIMIT_LOG):
+        total = int(written[ring])
+        count = min(total, capacity)
+        if n_events is not None:
+            count = min(count, n_events - since)
+        slots = np.arange(total - count, total) % capacity
+        kept.append(log[ring, slots])
     records = np.concatenate(kept, axis=0)
+    if since:
+        records = records[records[:, REC_ORDINAL] >= since]
     return records[np.argsort(records[:, REC_ORDINAL], kind="stable")]
 
 

@@ -18,9 +18,11 @@ import numpy.typing as npt
 
 from kneebrace.actuators import PamLimits
 from kneebrace.control.controller import ControllerSettings
+from kneebrace.kernel import loop as compiled
+from kneebrace.kernel._jit import DirectCall
 from kneebrace.kernel.control import AP, IE
 from kneebrace.kernel.io import column_slots, loop_inputs, typed_column
-from kneebrace.kernel.loop import COLUMNS, run_samples
+from kneebrace.kernel.loop import COLUMNS
 from kneebrace.kernel.pack import (
     LoopModel,
     SettingsArrays,
@@ -40,6 +42,9 @@ from kneebrace.kernel.supervision import KernelSupervisor
 from kneebrace.safety import FaultState, SafetyLimits
 
 Array = npt.NDArray[np.float64]
+
+
+run_samples = DirectCall(compiled.run_samples)
 
 
 class KernelLoop:

@@ -20,6 +20,8 @@ from collections.abc import Mapping
 import numpy as np
 
 from kneebrace.kernel import events as ev
+from kneebrace.kernel import supervisor as compiled
+from kneebrace.kernel._jit import DirectCall
 from kneebrace.kernel.pack import SupervisorSettingsArrays, new_settings, soft_limit_points
 from kneebrace.kernel.pack import write_supervisor_settings as _write_settings
 from kneebrace.kernel.state import SupervisorStateArrays, new_supervisor_state
@@ -29,10 +31,6 @@ from kneebrace.kernel.supervisor import (
     NON_INTEGER_SEQUENCE,
     NOT_A_MEASUREMENT,
     PRESENT,
-    latch,
-    log_event,
-    reset_fault,
-    supervise,
 )
 
 # The reference's own judges of Python objects and its settings parser: one definition each.
@@ -52,6 +50,10 @@ from kneebrace.safety import (
 )
 
 _RAW_VALUE_KINDS = (ev.NON_FINITE_COMMAND, ev.INVALID_COMMAND)
+supervise = DirectCall(compiled.supervise)
+reset_fault = DirectCall(compiled.reset_fault)
+log_event = DirectCall(compiled.log_event)
+latch = DirectCall(compiled.latch)
 
 
 def _as_float(value: object) -> float:
@@ -209,7 +211,11 @@ class KernelSupervisor:
             k = int(s.sample_index[0])
             out = (float(s.output_n[0, 0]), float(s.output_n[0, 1]))
             fault = self.fault
-            held = self._held
+            held: object = self._held
+            if held is None and s.has_held[0]:  # stepped by the closed loop: the held reading
+                sequence, time_s, flexion, ap, ie = s.held[0].tolist()
+                number = None if math.isnan(sequence) else int(sequence)
+                held = Measurement(number, time_s, flexion, ap, ie)
             active = [ev.ACTIVE_NAMES[i] for i in np.flatnonzero(s.active[0])]
             return {
                 "sample_index": k,
@@ -225,7 +231,7 @@ class KernelSupervisor:
                 "active_limits": sorted(active),
                 "last_measurement": None
                 if held is None
-                else {k: _json_number(v) for k, v in dataclasses.asdict(held).items()},
+                else {k: _json_number(v) for k, v in dataclasses.asdict(held).items()},  # type: ignore[call-overload]
                 "limits": self._limits.as_dict(),
             }
 
@@ -260,10 +266,11 @@ class KernelSupervisor:
         s = self._state
         if int(s.n_events[0]) == self._drained:
             return
-        for record in ev.log_records(s.log[0], s.log_written[0]):
+        records = ev.log_records(
+            s.log[0], s.log_written[0], since=self._drained, n_events=int(s.n_events[0])
+        )
+        for record in records:
             ordinal = int(record[ev.REC_ORDINAL])
-            if ordinal < self._drained:
-                continue
             kind = int(record[ev.REC_KIND])
             reason = int(record[ev.REC_REASON])
             if ordinal in self._overrides:

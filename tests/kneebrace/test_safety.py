@@ -1,4 +1,6 @@
-"""Tests of the safety supervisor (kneebrace.safety)."""
+"""Tests of the safety supervisor: every behaviour test runs against the reference
+(kneebrace.safety.SafetySupervisor) and the compiled kernel's (kneebrace.kernel.KernelSupervisor),
+through the ``supervisor_type`` fixture (tests/kneebrace/conftest.py)."""
 
 from __future__ import annotations
 
@@ -162,11 +164,11 @@ def test_soft_limit_interpolation_stays_between_neighbouring_points(table, flexi
         assert lo - 1e-9 <= value <= hi + 1e-9
 
 
-def test_limits_round_trip_through_json() -> None:
+def test_limits_round_trip_through_json(supervisor_type) -> None:
     soft = SoftLimits.from_points([(0, 6.0, 8.0), (90, 13.0, 20.0)], ap_gain_n=10.0)
     lim = SafetyLimits(f_max_n=55.0, watchdog_samples=20, soft_limits=soft)
     assert SafetyLimits.from_dict(json.loads(json.dumps(lim.as_dict()))) == lim
-    sup = SafetySupervisor(SafetyLimits(), dt_s=DT_S)
+    sup = supervisor_type(SafetyLimits(), dt_s=DT_S)
     sup.update_limits({"soft_limits": {"flexion_deg": [90.0], "max_anterior_ap_mm": [12.0]}})
     assert sup.limits.soft_limits == SoftLimits.from_points([(90, 12.0, None)])
     for bad in ({"soft_limits": {"flexion_deg": [90.0], "gain": 1.0}}, {"f_max": 50.0}):
@@ -211,9 +213,9 @@ def test_restraint_is_monotone_bounded_and_continuous(d, step, gain, length) -> 
 # --- slew, clipping and events ----------------------------------------------------------------
 
 
-def test_output_rises_and_falls_at_the_slew_limits() -> None:
+def test_output_rises_and_falls_at_the_slew_limits(supervisor_type) -> None:
     lim = SafetyLimits(rise_rate_n_per_s=800.0, fall_rate_n_per_s=1600.0)
-    sup = SafetySupervisor(lim, dt_s=DT_S)
+    sup = supervisor_type(lim, dt_s=DT_S)
     outs = [sup.step(1e6, -1e6, fresh(k)) for k in range(120)]
     medial = np.array([o.medial_n for o in outs])
     assert_close(medial[:99], 0.8 * np.arange(1, 100))  # 800 N/s -> 0.8 N per sample
@@ -228,8 +230,8 @@ def test_output_rises_and_falls_at_the_slew_limits() -> None:
     assert sup.fault is None
 
 
-def test_commands_inside_the_limits_pass_unaltered() -> None:
-    sup = SafetySupervisor(SafetyLimits(), dt_s=DT_S)
+def test_commands_inside_the_limits_pass_unaltered(supervisor_type) -> None:
+    sup = supervisor_type(SafetyLimits(), dt_s=DT_S)
     out = run_to_steady(sup, 37.5, 12.25, 100)
     assert (out.medial_n, out.lateral_n) == (37.5, 12.25)
     assert out.events == ()
@@ -255,9 +257,11 @@ def test_commands_inside_the_limits_pass_unaltered() -> None:
         ("sequence", 1.5),
     ],
 )
-def test_non_finite_input_ramps_to_zero_and_latches(source: str, bad: object) -> None:
+def test_non_finite_input_ramps_to_zero_and_latches(
+    supervisor_type, source: str, bad: object
+) -> None:
     lim = SafetyLimits()
-    sup = SafetySupervisor(lim, dt_s=DT_S)
+    sup = supervisor_type(lim, dt_s=DT_S)
     prev = (run_to_steady(sup, 60.0, 20.0, 100).medial_n, 20.0)
     k = 100
     if source == "command":
@@ -288,8 +292,8 @@ def test_non_finite_input_ramps_to_zero_and_latches(source: str, bad: object) ->
     assert out.fault is None and 0.0 < out.medial_n <= lim.rise_rate_n_per_s * DT_S + EPS_N
 
 
-def test_reset_is_refused_while_inputs_are_invalid() -> None:
-    sup = SafetySupervisor(SafetyLimits(), dt_s=DT_S)
+def test_reset_is_refused_while_inputs_are_invalid(supervisor_type) -> None:
+    sup = supervisor_type(SafetyLimits(), dt_s=DT_S)
     run_to_steady(sup, 50.0, 50.0, 10)
     sup.step(math.nan, 1.0, fresh(10))
     assert not sup.reset()
@@ -320,14 +324,16 @@ def _stop_sensor(kind: str, k: int) -> Measurement | None:
     "kind", ["missing", "same_sequence", "identical_values", "channel_missing"]
 )
 @pytest.mark.parametrize("watchdog_samples, fault_ramp", [(50, 1280.0), (7, 80.0), (200, 5120.0)])
-def test_watchdog_reaches_zero_within_the_stated_bound(kind, watchdog_samples, fault_ramp) -> None:
+def test_watchdog_reaches_zero_within_the_stated_bound(
+    supervisor_type, kind, watchdog_samples, fault_ramp
+) -> None:
     lim = SafetyLimits(
         watchdog_samples=watchdog_samples,
         rise_rate_n_per_s=5120.0,
         fall_rate_n_per_s=5120.0,
         fault_ramp_rate_n_per_s=fault_ramp,
     )
-    sup = SafetySupervisor(lim, dt_s=DT_S)
+    sup = supervisor_type(lim, dt_s=DT_S)
     for k in range(99):
         sup.step(80.0, 80.0, fresh(k))
     last = sup.step(80.0, 80.0, Measurement(99, 0.099, 30.0, 2.0, 1.0))  # last fresh sample
@@ -356,16 +362,16 @@ def test_watchdog_reaches_zero_within_the_stated_bound(kind, watchdog_samples, f
     assert sup.reset()
 
 
-def test_watchdog_ignores_identical_values_when_told_to() -> None:
+def test_watchdog_ignores_identical_values_when_told_to(supervisor_type) -> None:
     lim = SafetyLimits(watchdog_samples=5, watchdog_identical_values=False)
-    sup = SafetySupervisor(lim, dt_s=DT_S)
+    sup = supervisor_type(lim, dt_s=DT_S)
     for k in range(100):
         out = sup.step(10.0, 10.0, Measurement(k, k * DT_S, 30.0, 2.0, 1.0))
     assert out.fault is None and out.medial_n == 10.0
 
 
-def test_watchdog_counts_only_consecutive_stale_samples() -> None:
-    sup = SafetySupervisor(SafetyLimits(watchdog_samples=5), dt_s=DT_S)
+def test_watchdog_counts_only_consecutive_stale_samples(supervisor_type) -> None:
+    sup = supervisor_type(SafetyLimits(watchdog_samples=5), dt_s=DT_S)
     for k in range(200):
         out = sup.step(10.0, 10.0, None if k % 5 else fresh(k))  # 4 missing, 1 fresh, ...
     assert out.fault is None
@@ -374,8 +380,8 @@ def test_watchdog_counts_only_consecutive_stale_samples() -> None:
 # --- settings changes -------------------------------------------------------------------------
 
 
-def test_out_of_range_settings_are_refused_without_a_fault() -> None:
-    sup = SafetySupervisor(SafetyLimits(), dt_s=DT_S)
+def test_out_of_range_settings_are_refused_without_a_fault(supervisor_type) -> None:
+    sup = supervisor_type(SafetyLimits(), dt_s=DT_S)
     run_to_steady(sup, 30.0, 30.0, 50)
     before = sup.limits
     for bad in ({"f_max_n": 500.0}, {"watchdog_samples": -3}, {"no_such_field": 1.0}):
@@ -389,8 +395,8 @@ def test_out_of_range_settings_are_refused_without_a_fault() -> None:
 
 
 @pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
-def test_non_finite_settings_are_refused_and_latch_a_fault(value: float) -> None:
-    sup = SafetySupervisor(SafetyLimits(), dt_s=DT_S)
+def test_non_finite_settings_are_refused_and_latch_a_fault(supervisor_type, value: float) -> None:
+    sup = supervisor_type(SafetyLimits(), dt_s=DT_S)
     run_to_steady(sup, 30.0, 30.0, 50)
     with pytest.raises(ValueError):
         sup.update_limits({"rise_rate_n_per_s": value})
@@ -400,9 +406,9 @@ def test_non_finite_settings_are_refused_and_latch_a_fault(value: float) -> None
     assert out.medial_n == 0.0
 
 
-def test_lowering_f_max_ramps_down_at_the_fall_rate() -> None:
+def test_lowering_f_max_ramps_down_at_the_fall_rate(supervisor_type) -> None:
     lim = SafetyLimits()
-    sup = SafetySupervisor(lim, dt_s=DT_S)
+    sup = supervisor_type(lim, dt_s=DT_S)
     prev = (run_to_steady(sup, 80.0, 5.0, 100).medial_n, 5.0)
     new = sup.update_limits({"f_max_n": 20.0})
     outs = []
@@ -420,11 +426,11 @@ def test_lowering_f_max_ramps_down_at_the_fall_rate() -> None:
     assert_close(out.medial_n, 20.0 + raised.rise_rate_n_per_s * DT_S)
 
 
-def test_settings_and_resets_from_another_thread_keep_the_invariants() -> None:
+def test_settings_and_resets_from_another_thread_keep_the_invariants(supervisor_type) -> None:
     """The dashboard / REST API change settings, reset and read the log while the control loop
     runs: nothing but the expected ValueError is raised and every output keeps the invariants
     (against the loosest limits the other thread sets)."""
-    sup = SafetySupervisor(SafetyLimits(), dt_s=DT_S)
+    sup = supervisor_type(SafetyLimits(), dt_s=DT_S)
     changes: list[dict[str, object]] = [
         {"f_max_n": 30.0},
         {"f_max_n": 80.0},
@@ -488,10 +494,10 @@ _sensor = st.one_of(
     steps=st.lists(st.tuples(_command, _command, _sensor, st.booleans()), max_size=60),
     soft=st.booleans(),
 )
-def test_invariants_hold_for_any_input_sequence(steps, soft) -> None:
+def test_invariants_hold_for_any_input_sequence(supervisor_type, steps, soft) -> None:
     soft_limits = SoftLimits.from_points([(0, 4.0, 5.0), (90, 13.0, 20.0)]) if soft else None
     lim = SafetyLimits(soft_limits=soft_limits, watchdog_samples=3)
-    sup = SafetySupervisor(lim, dt_s=DT_S)
+    sup = supervisor_type(lim, dt_s=DT_S)
     prev = (0.0, 0.0)
     seq = 0
     for medial, lateral, sensor, try_reset in steps:
@@ -552,11 +558,13 @@ def _random_stream(rng: np.random.Generator, n: int, p: tuple[float, ...]):
     soft=st.booleans(),
     resets=st.integers(0, 3),
 )
-def test_invariants_hold_for_random_streams(seed, p, watchdog, soft, resets) -> None:
+def test_invariants_hold_for_random_streams(
+    supervisor_type, seed, p, watchdog, soft, resets
+) -> None:
     rng = np.random.default_rng(seed)
     soft_limits = SoftLimits.from_points([(0, 4.0, 5.0), (90, 13.0, 20.0)]) if soft else None
     lim = SafetyLimits(soft_limits=soft_limits, watchdog_samples=watchdog)
-    sup = SafetySupervisor(lim, dt_s=DT_S)
+    sup = supervisor_type(lim, dt_s=DT_S)
     prev = (0.0, 0.0)
     reset_at = set(rng.integers(0, 60, size=resets))
     for k, (medial, lateral, m) in enumerate(_random_stream(rng, 60, p)):
@@ -572,7 +580,7 @@ def test_invariants_hold_for_random_streams(seed, p, watchdog, soft, resets) -> 
 # --- ILC windup -------------------------------------------------------------------------------
 
 
-def test_learned_signal_bounds_stop_windup_under_a_persistent_error() -> None:
+def test_learned_signal_bounds_stop_windup_under_a_persistent_error(supervisor_type) -> None:
     lim = SafetyLimits(f_max_n=60.0)
     bounds = learned_signal_bounds(lim)
     assert bounds == {"ap": (0.0, 60.0), "ie": (-60.0, 60.0)}
@@ -580,7 +588,7 @@ def test_learned_signal_bounds_stop_windup_under_a_persistent_error() -> None:
     ilc_ap = ArimotoILC(n_t, 4.0, bounds=bounds["ap"])  # thesis Sec. 5.6 learning gains
     ilc_ie = ArimotoILC(n_t, 1.0, bounds=bounds["ie"])
     wound_up = ArimotoILC(n_t, 4.0)  # the thesis's unbounded ILC, for comparison
-    sup = SafetySupervisor(lim, dt_s=DT_S)
+    sup = supervisor_type(lim, dt_s=DT_S)
     prev = (0.0, 0.0)
     k = 0
     for _ in range(40 * n_t):  # the error never goes away (the brace cannot reach the reference)
@@ -635,10 +643,10 @@ def _equilibrium_excess_mm(load_n: float, limit_mm: float, soft: SoftLimits) -> 
     return float(brentq(residual, 0.0, 20.0))
 
 
-def test_soft_limit_holds_ap_near_the_clinician_limit_under_anterior_load() -> None:
+def test_soft_limit_holds_ap_near_the_clinician_limit_under_anterior_load(supervisor_type) -> None:
     soft = SoftLimits.from_points([(0, 6.0, None), (90, 13.0, None)])  # Sec. 2.4.2 example
     lim = SafetyLimits(soft_limits=soft, watchdog_identical_values=False)
-    sup = SafetySupervisor(lim, dt_s=DT_S)
+    sup = supervisor_type(lim, dt_s=DT_S)
     ramp = np.linspace(0.0, 100.0, 1000)  # anterior load ramped up over 1 s, then held
     loads = np.concatenate([ramp, np.full(1000, 100.0)])
     xs, forces = _closed_loop(sup, loads)
@@ -655,22 +663,22 @@ def test_soft_limit_holds_ap_near_the_clinician_limit_under_anterior_load() -> N
     assert "soft_limit_ap" in kinds
 
 
-def test_unlagged_soft_limit_chatter_is_bounded_by_the_slew_limit() -> None:
+def test_unlagged_soft_limit_chatter_is_bounded_by_the_slew_limit(supervisor_type) -> None:
     soft = SoftLimits.from_points([(90, 13.0, None)], restraint_time_constant_s=0.0)
     lim = SafetyLimits(soft_limits=soft, watchdog_identical_values=False)
-    xs, forces = _closed_loop(SafetySupervisor(lim, dt_s=DT_S), np.full(2000, 100.0))
+    xs, forces = _closed_loop(supervisor_type(lim, dt_s=DT_S), np.full(2000, 100.0))
     d = _equilibrium_excess_mm(100.0, 13.0, soft)
     slew_n = lim.rise_rate_n_per_s * DT_S
     assert np.ptp(forces[1000:]) <= 2 * slew_n + EPS_N
     assert np.all(np.abs(xs[1000:] - (13.0 + d)) <= 2 * slew_n / K_AP_N_PER_MM + 1e-6)
 
 
-def test_soft_limit_holds_the_thesis_plant_near_13_mm_at_90_deg() -> None:
+def test_soft_limit_holds_the_thesis_plant_near_13_mm_at_90_deg(supervisor_type) -> None:
     """The Sec. 2.4.2 example on the fitted cadaver knee with the calibrated brace."""
     plant, _ = default_plant()
     soft = SoftLimits.from_points([(90, 13.0, None)])
     lim = SafetyLimits(soft_limits=soft, watchdog_identical_values=False)
-    sup = SafetySupervisor(lim, dt_s=DT_S)
+    sup = supervisor_type(lim, dt_s=DT_S)
     loads = np.concatenate([np.linspace(0.0, 100.0, 1000), np.full(1000, 100.0)])
     pose = plant.step_braced(90.0, 0.0, 0.0, 0.0, 0.0)
     prev = (0.0, 0.0)
@@ -697,18 +705,18 @@ def test_soft_limit_holds_the_thesis_plant_near_13_mm_at_90_deg() -> None:
     assert np.max(steps) < 0.25 * lim.rise_rate_n_per_s * DT_S  # smooth, no jump
 
 
-def test_soft_limit_gives_way_when_the_actuators_saturate() -> None:
+def test_soft_limit_gives_way_when_the_actuators_saturate(supervisor_type) -> None:
     soft = SoftLimits.from_points([(90, 13.0, None)])
     lim = SafetyLimits(soft_limits=soft, f_max_n=20.0, watchdog_identical_values=False)
-    sup = SafetySupervisor(lim, dt_s=DT_S)
+    sup = supervisor_type(lim, dt_s=DT_S)
     xs, forces = _closed_loop(sup, np.full(1500, 100.0))
     assert_close(forces[-500:], 40.0)  # both PAMs at f_max: no headroom left
     assert_close(xs[-1], _braced_knee_ap_mm(100.0, 20.0, 20.0))
 
 
-def test_ie_soft_limit_pulls_laterally_and_relieves_medially() -> None:
+def test_ie_soft_limit_pulls_laterally_and_relieves_medially(supervisor_type) -> None:
     soft = SoftLimits.from_points([(90, None, 10.0)])
-    sup = SafetySupervisor(SafetyLimits(soft_limits=soft), dt_s=DT_S)
+    sup = supervisor_type(SafetyLimits(soft_limits=soft), dt_s=DT_S)
     out = None
     for k in range(500):
         out = sup.step(30.0, 30.0, Measurement(k, k * DT_S, 90.0, 2.0, 12.0 + 1e-9 * (k % 2)))
@@ -752,8 +760,8 @@ def test_actuator_path_forwards_only_fresh_commands_of_its_supervisor() -> None:
         path.accept(other)
 
 
-def test_status_and_log_are_json_safe_after_faults() -> None:
-    sup = SafetySupervisor(SafetyLimits(), dt_s=DT_S, log_size=4)
+def test_status_and_log_are_json_safe_after_faults(supervisor_type) -> None:
+    sup = supervisor_type(SafetyLimits(), dt_s=DT_S, log_size=4)
     sup.step(math.nan, math.inf, Measurement(0, 0.0, math.nan, math.inf, -math.inf))
     with pytest.raises(ValueError):
         sup.update_limits({"f_max_n": math.nan})

@@ -1,5 +1,6 @@
 """Stateful property test of the safety supervisor: random sensor streams, commands, settings
-changes, resets and NaN/inf injections, checked against a small model of what must happen."""
+changes, resets and NaN/inf injections, checked against a small model of what must happen; run
+against the reference supervisor and the compiled kernel's."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
 
 from kneebrace.conventions import PAM_MAX_FORCE_N
+from kneebrace.kernel import KernelSupervisor
 from kneebrace.safety import (
     FAULT_KINDS,
     MAX_SLEW_RATE_N_PER_S,
@@ -50,6 +52,8 @@ _SOFT = st.sampled_from(
 
 
 class SupervisorMachine(RuleBasedStateMachine):
+    supervisor_type: type = SafetySupervisor
+
     @initialize(
         watchdog=st.integers(1, 8),
         rise=st.floats(80.0, MAX_SLEW_RATE_N_PER_S),
@@ -58,7 +62,7 @@ class SupervisorMachine(RuleBasedStateMachine):
         soft=_SOFT,
     )
     def start(self, watchdog, rise, fall, f_max, soft) -> None:
-        self.sup = SafetySupervisor(
+        self.sup = self.supervisor_type(
             SafetyLimits(
                 f_max_n=f_max,
                 rise_rate_n_per_s=rise,
@@ -203,8 +207,14 @@ class SupervisorMachine(RuleBasedStateMachine):
         assert len(self.sup.fault_log()) <= 2 * 1000  # two bounded logs (faults, limits)
 
 
+class KernelSupervisorMachine(SupervisorMachine):
+    supervisor_type = KernelSupervisor
+
+
 TestSupervisorMachine = SupervisorMachine.TestCase
-TestSupervisorMachine.settings = settings(max_examples=400, stateful_step_count=30, **CI_SETTINGS)
+TestKernelSupervisorMachine = KernelSupervisorMachine.TestCase
+for _case in (TestSupervisorMachine, TestKernelSupervisorMachine):
+    _case.settings = settings(max_examples=400, stateful_step_count=30, **CI_SETTINGS)
 
 
 _JUNK = st.one_of(st.floats(), st.sampled_from([True, None, "80", 1e400, -1]))
@@ -228,10 +238,10 @@ def _setting(near: st.SearchStrategy[object]) -> st.SearchStrategy[object]:
         },
     )
 )
-def test_settings_can_never_be_made_unsafe(values) -> None:
+def test_settings_can_never_be_made_unsafe(supervisor_type, values) -> None:
     """Whatever a browser sends, accepted limits are finite and within the hardware range,
     and a refused change leaves the running supervisor's limits untouched."""
-    sup = SafetySupervisor(SafetyLimits(), dt_s=DT_S)
+    sup = supervisor_type(SafetyLimits(), dt_s=DT_S)
     try:
         lim = sup.update_limits(values)
     except ValueError:
