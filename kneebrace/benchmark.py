@@ -1,25 +1,44 @@
-"""Speed of the plant solver: the vectorized solve against a naive per-sample baseline.
+"""Speed of the plant solver and of the closed loop (``kneebrace bench``).
+
+Plant solver: the vectorized solve against a naive per-sample baseline.
 
 The workload (issue 2, "Speed"): all three knees (intact, deficient, braced) for 12 s of the
 default gait at 1 kHz, the brace driven by a given force profile. The naive baseline solves every
 sample on its own with :func:`scipy.optimize.brentq` on the fitted stiffness curves (load as a
 function of displacement), the braced knee by alternating AP and IE brentq solves until the pose
-stops moving. Benchmarks measure; they are never timed assertions in tests.
+stops moving.
+
+Closed loop (issue 12): the compiled kernel (:mod:`kneebrace.kernel`) against today's Python
+path (:func:`kneebrace.simulation.simulate`) on the same 12 s gait run, batches of independent
+runs, the kernel's first-call compile time (cold and cached) and its memory per run. Benchmarks
+measure; they are never timed assertions in tests.
 """
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import tempfile
 import time
 import tracemalloc
 from dataclasses import dataclass
+from types import ModuleType
+from typing import Any
 
 import numpy as np
 from scipy.optimize import brentq
 
+from kneebrace.actuators import PamLimits
+from kneebrace.control.controller import ControllerSettings
+from kneebrace.control.inverse_plant import InversePlantTables, identify_inverse_plant
 from kneebrace.conventions import AP_LOAD_LIMIT_N, IE_TORQUE_LIMIT_NMM
-from kneebrace.gait import normative_gait
+from kneebrace.gait import GaitProfile, normative_gait
 from kneebrace.geometry import BraceGeometry, brace_loads
+from kneebrace.model import default_plant
 from kneebrace.plant import KneeBracePlant
+from kneebrace.safety import Measurement
+from kneebrace.simulation import simulate, simulation_safety_limits
 
 
 @dataclass(frozen=True)
@@ -157,4 +176,233 @@ def run_benchmark(
         speedup=float(naive_s / best),
         peak_memory_mib=peak / 2**20,
         max_abs_difference_mm=difference,
+    )
+
+
+# -- the closed loop: compiled kernel against today's Python path (issue 12) ---------------------
+
+#: A fresh process times the kernel's first call: the model is built first (the Python path
+#: needs it too), then the kernel is imported and each compiled entry point called once.
+_FIRST_CALL_SCRIPT = """
+import time
+from kneebrace.benchmark import closed_loop_case, first_kernel_calls
+case = closed_loop_case(duration_s=0.2)
+start = time.perf_counter()
+first_kernel_calls(case)
+print(time.perf_counter() - start)
+"""
+
+
+def _kernel() -> ModuleType:
+    """:mod:`kneebrace.kernel`, imported at first use so that a fresh process can time it."""
+    import kneebrace.kernel
+
+    return kneebrace.kernel
+
+
+@dataclass(frozen=True)
+class ClosedLoopCase:
+    """One patient walking: the default plant, normative gait at 1 kHz, gait flexion."""
+
+    plant: KneeBracePlant
+    geometry: BraceGeometry
+    tables: InversePlantTables
+    gait: GaitProfile
+    reference_ap_mm: np.ndarray
+    reference_ie_deg: np.ndarray
+
+    def inputs(self) -> dict[str, np.ndarray]:
+        g = self.gait
+        return {
+            "flexion_deg": np.asarray(g.flexion_deg),
+            "ap_force_n": np.asarray(g.ap_force_n),
+            "ie_torque_nmm": np.asarray(g.ie_torque_nmm),
+            "reference_ap_mm": self.reference_ap_mm,
+            "reference_ie_deg": self.reference_ie_deg,
+        }
+
+    def model(self) -> Any:
+        return _kernel().LoopModel(plant=self.plant, geometry=self.geometry, tables=self.tables)
+
+    def configs(self, runs: int) -> list[Any]:
+        """``runs`` differing settings: r cycles through 1, 0.5, 0; the gains vary."""
+        rng = np.random.default_rng(12)
+        out = []
+        for r in range(runs):
+            settings = ControllerSettings(
+                priority_r=(1.0, 0.5, 0.0)[r % 3],
+                gamma_ap_n_per_mm=4.0 if r == 0 else float(rng.uniform(2.0, 6.0)),
+                gamma_ie_n_per_deg=1.0 if r == 0 else float(rng.uniform(0.5, 2.0)),
+            )
+            out.append(
+                _kernel().RunConfig(
+                    controller=settings,
+                    safety=simulation_safety_limits(settings.f_max_n),
+                    pam_limits=PamLimits(f_max_n=settings.f_max_n),
+                    period_samples=1100,
+                )
+            )
+        return out
+
+    def run_kernel(self, runs: int, **options: Any) -> Any:
+        """``runs`` complete runs through :func:`kneebrace.kernel.run_batch`."""
+        return _kernel().run_batch(
+            [self.model()], self.configs(runs), dt_s=0.001, **self.inputs(), **options
+        )
+
+    def live_loop(self) -> Any:
+        """A :class:`kneebrace.kernel.KernelLoop` for the first configuration."""
+        config = self.configs(1)[0]
+        return _kernel().KernelLoop(
+            self.model(),
+            settings=config.controller,
+            safety_limits=config.safety,
+            pam_limits=config.pam_limits,
+            period_samples=config.period_samples,
+            dt_s=0.001,
+        )
+
+
+def closed_loop_case(*, duration_s: float = 12.0) -> ClosedLoopCase:
+    """The default plant through ``duration_s`` of normative gait at 1 kHz (gait flexion)."""
+    plant, geometry = default_plant()
+    gait = normative_gait(duration_s=duration_s, rate_hz=1000.0)
+    unbraced = plant.solve(gait.flexion_deg, gait.ap_force_n, gait.ie_torque_nmm, 0.0, 0.0)
+    grid = tuple(plant.deficient.fitted_flexion_deg)  # type: ignore[attr-defined]
+    return ClosedLoopCase(
+        plant=plant,
+        geometry=geometry,
+        tables=identify_inverse_plant(plant, flexion_deg=grid),
+        gait=gait,
+        reference_ap_mm=np.asarray(unbraced.intact_ap_mm),
+        reference_ie_deg=np.asarray(unbraced.intact_ie_deg),
+    )
+
+
+def first_kernel_calls(case: ClosedLoopCase) -> None:
+    """Import the kernel and call each compiled entry point once (a batch, a live loop, the
+    supervisor's adapter)."""
+    case.run_kernel(1)
+    inputs = case.inputs()
+    case.live_loop().step(*inputs.values())
+    sup = _kernel().KernelSupervisor(case.configs(1)[0].safety, dt_s=0.001)
+    sup.step(10.0, 10.0, Measurement(0, 0.0, 30.0, 1.0, 1.0))
+    sup.reset()
+    sup.update_limits({"f_max_n": 60.0})
+
+
+@dataclass(frozen=True)
+class ClosedLoopBench:
+    """Closed-loop speed: kernel and Python path on the same run, batches, compile, memory."""
+
+    closed_loop_us_per_sample: float
+    closed_loop_python_us_per_sample: float
+    max_abs_difference: dict[str, float]
+    batch_runs_per_s: dict[str, float]
+    batch_seconds: dict[str, float]
+    threads: int
+    first_call_s: dict[str, float]
+    bytes_per_live_run: int
+    bytes_per_batch_run: int
+    samples: int
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "closed_loop_us_per_sample": self.closed_loop_us_per_sample,
+            "closed_loop_python_us_per_sample": self.closed_loop_python_us_per_sample,
+            "closed_loop_speedup": self.closed_loop_python_us_per_sample
+            / self.closed_loop_us_per_sample,
+            "closed_loop_max_abs_difference": self.max_abs_difference,
+            "batch_runs_per_s": self.batch_runs_per_s,
+            "batch_seconds": self.batch_seconds,
+            "batch_threads": self.threads,
+            "first_call_s": self.first_call_s,
+            "bytes_per_live_run": self.bytes_per_live_run,
+            "bytes_per_batch_run": self.bytes_per_batch_run,
+            "closed_loop_samples": self.samples,
+            "closed_loop_note": (
+                "one 12 s normative-gait run at 1 kHz with gait flexion and default settings; "
+                "kernel = run_batch with one run, Python path = simulate(with_oracle=False) on "
+                "the same run (best of the repeats, interleaved); batches record braced AP/IE "
+                "with 16 log events per ring, in chunks of at most 512 runs; first_call_s = "
+                "import + first call of every compiled entry point in a fresh process, with an "
+                "empty cache (cold) and with the cache the cold process wrote (cached); "
+                "bytes_per_live_run = a KernelLoop's state (1100-sample ILC, 1000-event logs), "
+                "bytes_per_batch_run = state plus the two recorded 12 s columns"
+            ),
+        }
+
+
+def _first_call_seconds(cache_dir: str) -> float:
+    env = {**os.environ, "NUMBA_CACHE_DIR": cache_dir}
+    out = subprocess.run(
+        [sys.executable, "-c", _FIRST_CALL_SCRIPT],
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def run_closed_loop_benchmark(
+    *,
+    repeats: int = 3,
+    batch_sizes: tuple[int, ...] = (1, 16, 256, 4096),
+    first_call: bool = True,
+    threads: int | None = None,
+) -> ClosedLoopBench:
+    """Time the compiled closed loop against :func:`kneebrace.simulation.simulate`."""
+    case = closed_loop_case()
+    n = case.gait.n_samples
+    case.run_kernel(1)  # compile or load before timing
+    kernel_best = python_best = np.inf
+    python = kernel = None
+    for _ in range(repeats):  # interleaved, so that load from other work hits both alike
+        start = time.perf_counter()
+        kernel = case.run_kernel(1, threads=1)
+        kernel_best = min(kernel_best, time.perf_counter() - start)
+        start = time.perf_counter()
+        python = simulate(
+            plant=case.plant,
+            geometry=case.geometry,
+            gait=case.gait,
+            flexion="gait",
+            tables=case.tables,
+            with_oracle=False,
+        )
+        python_best = min(python_best, time.perf_counter() - start)
+    assert kernel is not None and python is not None
+    difference = {
+        name: float(np.max(np.abs(kernel.columns[name][0] - python.series[name].to_numpy())))
+        for name in ("braced_ap_mm", "braced_ie_deg", "medial_n", "lateral_n")
+    }
+
+    n_threads = threads or os.cpu_count() or 1
+    runs_per_s, seconds = {}, {}
+    record = ("braced_ap_mm", "braced_ie_deg")
+    for size in batch_sizes:
+        start = time.perf_counter()
+        for first in range(0, size, 512):
+            case.run_kernel(min(512, size - first), record=record, log_size=16, threads=n_threads)
+        seconds[str(size)] = time.perf_counter() - start
+        runs_per_s[str(size)] = size / seconds[str(size)]
+
+    first_call_s: dict[str, float] = {}
+    if first_call:
+        with tempfile.TemporaryDirectory() as cache_dir:
+            first_call_s["cold"] = _first_call_seconds(cache_dir)
+            first_call_s["cached"] = _first_call_seconds(cache_dir)
+
+    return ClosedLoopBench(
+        closed_loop_us_per_sample=kernel_best / n * 1e6,
+        closed_loop_python_us_per_sample=python_best / n * 1e6,
+        max_abs_difference=difference,
+        batch_runs_per_s=runs_per_s,
+        batch_seconds=seconds,
+        threads=n_threads,
+        first_call_s=first_call_s,
+        bytes_per_live_run=case.live_loop().state_bytes,
+        bytes_per_batch_run=_kernel().batch_bytes_per_run(1100, log_size=16) + 2 * n * 8,
+        samples=n,
     )

@@ -48,10 +48,15 @@ def pam_line(brace, m, c, s, cp, sp, ap_mm, side):
 
 
 @kernel_function
-def pam_lengths_mm(brace, m, flexion_deg, ap_mm, ie_deg):
-    """Length of the medial and lateral PAM lines, mm (``geometry.pam_lengths_mm``)."""
-    c = math.cos(flexion_deg * DEG)
-    s = math.sin(flexion_deg * DEG)
+def cos_sin_deg(angle_deg):
+    """``(cos, sin)`` of an angle in deg (flexion is constant over a sample: computed once)."""
+    return math.cos(angle_deg * DEG), math.sin(angle_deg * DEG)
+
+
+@kernel_function
+def pam_lengths_mm(brace, m, c, s, ap_mm, ie_deg):
+    """Length of the medial and lateral PAM lines, mm (``geometry.pam_lengths_mm``), at the
+    flexion whose :func:`cos_sin_deg` is ``(c, s)``."""
     cp = math.cos(ie_deg * DEG)
     sp = math.sin(ie_deg * DEG)
     length_m = pam_line(brace, m, c, s, cp, sp, ap_mm, MEDIAL)[2]
@@ -60,8 +65,9 @@ def pam_lengths_mm(brace, m, flexion_deg, ap_mm, ie_deg):
 
 
 @kernel_function
-def brace_loads_with_derivatives(brace, m, flexion_deg, ap_mm, ie_deg, f_medial_n, f_lateral_n):
-    """Brace AP force (N), IE torque (N*mm) and their pose derivatives (thesis Sec. 3.4.2).
+def brace_loads_with_derivatives(brace, m, c, s, ap_mm, ie_deg, f_medial_n, f_lateral_n):
+    """Brace AP force (N), IE torque (N*mm) and their pose derivatives (thesis Sec. 3.4.2), at
+    the flexion whose :func:`cos_sin_deg` is ``(c, s)``.
 
     Returns ``(ap_force_n, ie_torque_nmm, dap_dap_n_per_mm, dap_die_n_per_deg,
     die_dap_nmm_per_mm, die_die_nmm_per_deg)``, term by term as
@@ -69,8 +75,6 @@ def brace_loads_with_derivatives(brace, m, flexion_deg, ap_mm, ie_deg, f_medial_
     ``dF/dpsi = dT/dap = -f (w_x - u_x u.w) / l`` and
     ``dT/dpsi = -f (|w|^2 - (u.w)^2) / l + f u.(e_z x w)``, summed over both PAMs.
     """
-    c = math.cos(flexion_deg * DEG)
-    s = math.sin(flexion_deg * DEG)
     cp = math.cos(ie_deg * DEG)
     sp = math.sin(ie_deg * DEG)
     t0 = 0.0

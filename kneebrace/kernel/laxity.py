@@ -33,12 +33,17 @@ def flexion_weights(angles, n_angles, flexion_deg):
 
 
 @kernel_function
-def disp_forward(tables, m, dof, load, flexion_deg):
-    """Displacement x (mm or deg) and compliance dx/dF at ``load`` inside the operating range
+def weights(tables, m, dof, flexion_deg):
+    """:func:`flexion_weights` of one knee's ``dof`` tables (constant over a sample)."""
+    return flexion_weights(tables.angles_deg[m, dof], tables.n_angles[m, dof], flexion_deg)
+
+
+@kernel_function
+def disp_forward(tables, m, dof, load, a, w):
+    """Displacement x (mm or deg) and compliance dx/dF at ``load`` inside the operating range,
+    between fitted angles ``a`` and ``a + 1`` with weight ``w`` (:func:`weights`)
     (``laxity._Tables.disp_forward_scalar``): the blended knot row's quadratic segment."""
-    angles = tables.angles_deg[m, dof]
     knots = tables.knots_load[m, dof]
-    a, w = flexion_weights(angles, tables.n_angles[m, dof], flexion_deg)
     n_knots = tables.n_knots[m, dof]
     k = py_min(py_max(bisect_right(knots, n_knots, load) - 1, 0), n_knots - 2)
     h = knots[k + 1] - knots[k]
@@ -54,12 +59,12 @@ def disp_forward(tables, m, dof, load, flexion_deg):
 
 
 @kernel_function
-def extended_forward(tables, m, dof, load, flexion_deg):
+def extended_forward(tables, m, dof, load, a, w):
     """:func:`disp_forward` continued linearly (C1) beyond the operating load range
     (``plant._ExtendedKnee.evaluate_scalar``): ``(x, compliance, outside_range)``."""
     limit = tables.load_limit[dof]
     clipped = py_min(py_max(load, -limit), limit)
-    x, c = disp_forward(tables, m, dof, clipped, flexion_deg)
+    x, c = disp_forward(tables, m, dof, clipped, a, w)
     if clipped != load:
         return x + c * (load - clipped), c, True
     return x, c, False
@@ -80,9 +85,8 @@ def disp_inverse(tables, m, dof, x, flexion_deg):
     :func:`disp_forward`, clipped to the operating range (``KneeLaxityModel.ap_force_n`` /
     ``ie_torque_nmm`` in displacement mode, ``laxity._Tables.disp_inverse``). The caller checks
     that ``x`` lies in the range the operating loads produce."""
-    angles = tables.angles_deg[m, dof]
     knots = tables.knots_load[m, dof]
-    a, w = flexion_weights(angles, tables.n_angles[m, dof], flexion_deg)
+    a, w = weights(tables, m, dof, flexion_deg)
     v = 1.0 - w
     disp = tables.displacement[m, dof]
     comp = tables.compliance[m, dof]
@@ -110,8 +114,7 @@ def disp_inverse(tables, m, dof, x, flexion_deg):
 @kernel_function
 def displacement_range(tables, m, dof, flexion_deg):
     """Displacement at the lower and upper operating load limit (``laxity._Tables.disp_ends``)."""
-    angles = tables.angles_deg[m, dof]
-    a, w = flexion_weights(angles, tables.n_angles[m, dof], flexion_deg)
+    a, w = weights(tables, m, dof, flexion_deg)
     v = 1.0 - w
     disp = tables.displacement[m, dof]
     last = tables.n_knots[m, dof] - 1

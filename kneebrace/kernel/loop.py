@@ -30,9 +30,9 @@ import numpy as np
 import numpy.typing as npt
 
 from kneebrace.kernel._jit import kernel_function
-from kneebrace.kernel.brace import pam_lengths_mm
+from kneebrace.kernel.brace import cos_sin_deg, pam_lengths_mm
 from kneebrace.kernel.control import controller_step
-from kneebrace.kernel.laxity import AP, IE, extended_forward
+from kneebrace.kernel.laxity import AP, IE, extended_forward, weights
 from kneebrace.kernel.pam import pam_step_pair
 from kneebrace.kernel.plant import CONVERGED, step_braced, unbraced_pose
 from kneebrace.kernel.state import PLANT_NOT_CONVERGED, RUNNING
@@ -142,7 +142,8 @@ def loop_sample(model, settings, state, r, inputs, j, recorded, column_slot):
         float(sequence), sequence * dt_s, flexion, measured_ap, measured_ie, missing,
     )  # fmt: skip
 
-    length_m, length_l = pam_lengths_mm(model.brace, m, flexion, pose_ap, pose_ie)
+    c, s = cos_sin_deg(flexion)
+    length_m, length_l = pam_lengths_mm(model.brace, m, c, s, pose_ap, pose_ie)
     medial, lateral, pressure_m, pressure_l, reachable = pam_step_pair(
         model.pam, m, settings.pam, state.pam, r, cmd_m, cmd_l, length_m, length_l, dt_s
     )
@@ -174,8 +175,11 @@ def loop_sample(model, settings, state, r, inputs, j, recorded, column_slot):
         _record(recorded, column_slot, r, REACHABLE, k, 1.0 if reachable else 0.0)
         _record(recorded, column_slot, r, FAULT_KIND, k, float(state.supervisor.fault_kind[r]))
         if column_slot[DEFICIENT_AP] >= 0 or column_slot[DEFICIENT_IE] >= 0:
-            deficient_ap = extended_forward(model.deficient, m, AP, force, flexion)[0]
-            deficient_ie = extended_forward(model.deficient, m, IE, torque, flexion)[0]
+            knee = model.deficient
+            a_ap, w_ap = weights(knee, m, AP, flexion)
+            a_ie, w_ie = weights(knee, m, IE, flexion)
+            deficient_ap = extended_forward(knee, m, AP, force, a_ap, w_ap)[0]
+            deficient_ie = extended_forward(knee, m, IE, torque, a_ie, w_ie)[0]
             _record(recorded, column_slot, r, DEFICIENT_AP, k, deficient_ap)
             _record(recorded, column_slot, r, DEFICIENT_IE, k, deficient_ie)
     return CONVERGED

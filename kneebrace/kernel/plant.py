@@ -10,8 +10,8 @@ sample's pose, exactly as :meth:`kneebrace.plant.KneeBracePlant.step_braced`.
 from __future__ import annotations
 
 from kneebrace.kernel._jit import kernel_function
-from kneebrace.kernel.brace import brace_loads_with_derivatives
-from kneebrace.kernel.laxity import AP, IE, extended_forward
+from kneebrace.kernel.brace import brace_loads_with_derivatives, cos_sin_deg
+from kneebrace.kernel.laxity import AP, IE, extended_forward, weights
 
 #: Status codes of a plant solve (0 = converged).
 CONVERGED = 0
@@ -21,8 +21,11 @@ NOT_CONVERGED = 1
 @kernel_function
 def unbraced_pose(model, m, flexion_deg, ap_force_n, ie_torque_nmm):
     """The deficient knee without the brace: ``(ap_mm, ie_deg)`` (Newton's starting point)."""
-    x = extended_forward(model.deficient, m, AP, ap_force_n, flexion_deg)[0]
-    phi = extended_forward(model.deficient, m, IE, ie_torque_nmm, flexion_deg)[0]
+    knee = model.deficient
+    a_ap, w_ap = weights(knee, m, AP, flexion_deg)
+    a_ie, w_ie = weights(knee, m, IE, flexion_deg)
+    x = extended_forward(knee, m, AP, ap_force_n, a_ap, w_ap)[0]
+    phi = extended_forward(knee, m, IE, ie_torque_nmm, a_ie, w_ie)[0]
     return x, phi
 
 
@@ -38,14 +41,16 @@ def step_braced(model, m, flexion_deg, ap_force_n, ie_torque_nmm, f_medial_n, f_
     tolerance_mm = newton.tolerance_mm[m]
     tolerance_deg = newton.tolerance_deg[m]
     quadratic_step = newton.quadratic_step[m]
+    knee = model.deficient
+    c, s = cos_sin_deg(flexion_deg)  # what is constant over the sample is evaluated once
+    a_ap, w_ap = weights(knee, m, AP, flexion_deg)
+    a_ie, w_ie = weights(knee, m, IE, flexion_deg)
     for _ in range(newton.max_iterations[m]):
         brace_ap, brace_ie, dap_dap, dap_die, die_dap, die_die = brace_loads_with_derivatives(
-            model.brace, m, flexion_deg, x, phi, f_medial_n, f_lateral_n
+            model.brace, m, c, s, x, phi, f_medial_n, f_lateral_n
         )
-        x_new, cx, _ = extended_forward(model.deficient, m, AP, ap_force_n + brace_ap, flexion_deg)
-        phi_new, cphi, _ = extended_forward(
-            model.deficient, m, IE, ie_torque_nmm + brace_ie, flexion_deg
-        )
+        x_new, cx, _ = extended_forward(knee, m, AP, ap_force_n + brace_ap, a_ap, w_ap)
+        phi_new, cphi, _ = extended_forward(knee, m, IE, ie_torque_nmm + brace_ie, a_ie, w_ie)
         r1 = x - x_new
         r2 = phi - phi_new
         if abs(r1) < tolerance_mm and abs(r2) < tolerance_deg:

@@ -549,7 +549,8 @@ def test_brace_loads_and_lengths_are_the_geometry_module_s(
 ) -> None:
     geometry = gait_conditions.geometry
     expected = brace_loads_with_derivatives(geometry, flexion, ap, ie, medial, lateral)
-    got = kbrace.brace_loads_with_derivatives(packed.brace, 0, flexion, ap, ie, medial, lateral)
+    c, s = kbrace.cos_sin_deg(flexion)
+    got = kbrace.brace_loads_with_derivatives(packed.brace, 0, c, s, ap, ie, medial, lateral)
     fields = (
         "ap_force_n",
         "ie_torque_nmm",
@@ -560,7 +561,7 @@ def test_brace_loads_and_lengths_are_the_geometry_module_s(
     )
     assert got == tuple(float(getattr(expected, f)) for f in fields)
     lengths = pam_lengths_mm(geometry, flexion, ap, ie)
-    assert kbrace.pam_lengths_mm(packed.brace, 0, flexion, ap, ie) == tuple(map(float, lengths))
+    assert kbrace.pam_lengths_mm(packed.brace, 0, c, s, ap, ie) == tuple(map(float, lengths))
 
 
 @settings(max_examples=300, **CI_SETTINGS)
@@ -576,7 +577,8 @@ def test_laxity_curves_and_inverse_are_the_fitted_knee_s(
     limit = float(packed.deficient.load_limit[0 if dof == "ap" else 1])
     d = 0 if dof == "ap" else 1
     load = fraction * limit
-    x, c, outside = klaxity.extended_forward(packed.deficient, 0, d, load, flexion)
+    a, w = klaxity.weights(packed.deficient, 0, d, flexion)
+    x, c, outside = klaxity.extended_forward(packed.deficient, 0, d, load, a, w)
     assert outside == (abs(load) > limit)
     inside = min(max(load, -limit), limit)
     expected = knee.displacement_and_compliance_scalar(dof, inside, flexion)
