@@ -8,6 +8,9 @@ COPY . .
 # Editable, as `make venv` installs it: assets/meshes and patient_profiles/examples (the demo
 # patient) resolve from the source tree exactly as in a checkout.
 RUN pip install --no-cache-dir -c constraints.txt -e .
+# Compile the closed-loop kernel into the image (kneebrace/kernel/__pycache__), so the first
+# sample does not wait ~1 min for numba; a different CPU than the build machine's recompiles once.
+RUN python -m kneebrace.kernel
 # Database and first-start state outside the image; the one-time admin password is printed to the
 # container log on the first start.
 ENV KNEEBRACE_DATA_DIR=/data

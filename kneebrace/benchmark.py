@@ -37,7 +37,6 @@ from kneebrace.gait import GaitProfile, normative_gait
 from kneebrace.geometry import BraceGeometry, brace_loads
 from kneebrace.model import default_plant
 from kneebrace.plant import KneeBracePlant
-from kneebrace.safety import Measurement
 from kneebrace.simulation import simulate, simulation_safety_limits
 
 
@@ -185,10 +184,11 @@ def run_benchmark(
 #: needs it too), then the kernel is imported and each compiled entry point called once.
 _FIRST_CALL_SCRIPT = """
 import time
-from kneebrace.benchmark import closed_loop_case, first_kernel_calls
+from kneebrace.benchmark import closed_loop_case
 case = closed_loop_case(duration_s=0.2)
 start = time.perf_counter()
-first_kernel_calls(case)
+from kneebrace.kernel.warm import compile_kernel
+compile_kernel(case.model())
 print(time.perf_counter() - start)
 """
 
@@ -279,18 +279,6 @@ def closed_loop_case(*, duration_s: float = 12.0) -> ClosedLoopCase:
     )
 
 
-def first_kernel_calls(case: ClosedLoopCase) -> None:
-    """Import the kernel and call each compiled entry point once (a batch, a live loop, the
-    supervisor's adapter)."""
-    case.run_kernel(1)
-    inputs = case.inputs()
-    case.live_loop().step(*inputs.values())
-    sup = _kernel().KernelSupervisor(case.configs(1)[0].safety, dt_s=0.001)
-    sup.step(10.0, 10.0, Measurement(0, 0.0, 30.0, 1.0, 1.0))
-    sup.reset()
-    sup.update_limits({"f_max_n": 60.0})
-
-
 @dataclass(frozen=True)
 class ClosedLoopBench:
     """Closed-loop speed: kernel and Python path on the same run, batches, compile, memory."""
@@ -300,7 +288,9 @@ class ClosedLoopBench:
     max_abs_difference: dict[str, float]
     batch_runs_per_s: dict[str, float]
     batch_seconds: dict[str, float]
+    batch_cpu_seconds: dict[str, float]
     threads: int
+    load_average: float
     first_call_s: dict[str, float]
     bytes_per_live_run: int
     bytes_per_batch_run: int
@@ -315,7 +305,9 @@ class ClosedLoopBench:
             "closed_loop_max_abs_difference": self.max_abs_difference,
             "batch_runs_per_s": self.batch_runs_per_s,
             "batch_seconds": self.batch_seconds,
+            "batch_cpu_seconds": self.batch_cpu_seconds,
             "batch_threads": self.threads,
+            "load_average_1min": self.load_average,
             "first_call_s": self.first_call_s,
             "bytes_per_live_run": self.bytes_per_live_run,
             "bytes_per_batch_run": self.bytes_per_batch_run,
@@ -324,7 +316,9 @@ class ClosedLoopBench:
                 "one 12 s normative-gait run at 1 kHz with gait flexion and default settings; "
                 "kernel = run_batch with one run, Python path = simulate(with_oracle=False) on "
                 "the same run (best of the repeats, interleaved); batches record braced AP/IE "
-                "with 16 log events per ring, in chunks of at most 512 runs; first_call_s = "
+                "with 16 log events per ring, in chunks of at most 512 runs (batch_cpu_seconds: "
+                "CPU time of all threads, what a batch costs whatever else loads the machine); "
+                "first_call_s = "
                 "import + first call of every compiled entry point in a fresh process, with an "
                 "empty cache (cold) and with the cache the cold process wrote (cached); "
                 "bytes_per_live_run = a KernelLoop's state (1100-sample ILC, 1000-event logs), "
@@ -381,11 +375,13 @@ def run_closed_loop_benchmark(
     n_threads = threads or os.cpu_count() or 1
     runs_per_s, seconds = {}, {}
     record = ("braced_ap_mm", "braced_ie_deg")
+    cpu_seconds = {}
     for size in batch_sizes:
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         for first in range(0, size, 512):
             case.run_kernel(min(512, size - first), record=record, log_size=16, threads=n_threads)
         seconds[str(size)] = time.perf_counter() - start
+        cpu_seconds[str(size)] = time.process_time() - cpu_start
         runs_per_s[str(size)] = size / seconds[str(size)]
 
     first_call_s: dict[str, float] = {}
@@ -400,7 +396,9 @@ def run_closed_loop_benchmark(
         max_abs_difference=difference,
         batch_runs_per_s=runs_per_s,
         batch_seconds=seconds,
+        batch_cpu_seconds=cpu_seconds,
         threads=n_threads,
+        load_average=os.getloadavg()[0],
         first_call_s=first_call_s,
         bytes_per_live_run=case.live_loop().state_bytes,
         bytes_per_batch_run=_kernel().batch_bytes_per_run(1100, log_size=16) + 2 * n * 8,

@@ -18,6 +18,8 @@ small functions named like the Python reference's, one module per topic:
 ``kernel.supervision``  :class:`KernelSupervisor` (the reference supervisor's interface)
 ``kernel.live``         :class:`KernelLoop` (one live run, stepped in chunks)
 ``kernel.batch``        :func:`run_batch` (many complete runs)
+``kernel.io``           building and checking inputs, typing recorded columns
+``kernel.warm``         :func:`compile_kernel` (``python -m kneebrace.kernel``)
 ======================  ===========================================================
 """
 
@@ -27,6 +29,7 @@ from kneebrace.kernel.live import KernelLoop
 from kneebrace.kernel.loop import COLUMNS, LoopInputs
 from kneebrace.kernel.pack import LoopModel, RunConfig
 from kneebrace.kernel.supervision import KernelSupervisor
+from kneebrace.kernel.warm import compile_kernel
 
 __all__ = [
     "CACHE_DIR",
@@ -38,5 +41,6 @@ __all__ = [
     "LoopModel",
     "RunConfig",
     "batch_bytes_per_run",
+    "compile_kernel",
     "run_batch",
 ]
