@@ -18,6 +18,7 @@ import numpy.typing as npt
 
 from kneebrace.actuators import PamLimits
 from kneebrace.control.controller import ControllerSettings
+from kneebrace.control.ilc import _check_period  # the ILC's own period validation
 from kneebrace.kernel import loop as compiled
 from kneebrace.kernel._jit import DirectCall
 from kneebrace.kernel.control import AP, IE
@@ -343,11 +344,3 @@ class KernelLoop:
     def controller_state(self) -> ControllerStateArrays:
         """The controller's state arrays (row 0), read-only use."""
         return self._controller_state
-
-
-def _check_period(period_samples: int) -> int:
-    if isinstance(period_samples, bool) or not isinstance(period_samples, int | np.integer):
-        raise TypeError(f"period_samples must be an int, got {type(period_samples).__name__}")
-    if period_samples < 1:
-        raise ValueError(f"period_samples must be >= 1, got {period_samples}")
-    return int(period_samples)

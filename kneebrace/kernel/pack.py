@@ -21,6 +21,7 @@ import numpy.typing as npt
 
 from kneebrace.actuators import DEFAULT_PAM_MODEL, PamLimits, PamModel
 from kneebrace.control.controller import ControllerSettings
+from kneebrace.control.ilc import _check_period  # the ILC's own period validation
 from kneebrace.control.inverse_plant import InversePlantTables
 from kneebrace.conventions import AP_LOAD_LIMIT_N, IE_TORQUE_LIMIT_NMM
 from kneebrace.geometry import BraceGeometry, GeometricBrace
@@ -318,7 +319,7 @@ class RunConfig:
     pam_limits:
         PAM force range and slew (N_max/s, ``None`` = ideal).
     period_samples:
-        ILC iteration length (the gait cycle), samples, >= 1.
+        ILC iteration length (the gait cycle), samples, an int >= 1.
     model:
         Index of the run's :class:`LoopModel` in the models packed with it, >= 0.
     """
@@ -330,10 +331,7 @@ class RunConfig:
     model: int = 0
 
     def __post_init__(self) -> None:
-        if isinstance(self.period_samples, bool) or not isinstance(self.period_samples, int):
-            raise ValueError(f"period_samples must be an int, got {self.period_samples!r}")
-        if self.period_samples < 1:
-            raise ValueError(f"period_samples must be >= 1, got {self.period_samples}")
+        _check_period(self.period_samples)
         if isinstance(self.model, bool) or not isinstance(self.model, int) or self.model < 0:
             raise ValueError(f"model must be an index >= 0, got {self.model!r}")
 
