@@ -20,11 +20,17 @@ COPY . .
 # Editable, as `make venv` installs it: assets/meshes and patient_profiles/examples (the demo
 # patient) resolve from the source tree exactly as in a checkout.
 RUN pip install --no-cache-dir -c constraints.txt -e .
+# Compile the closed-loop kernel into the image as the user that runs it (numba needs its cache
+# directory writable even to load from it), so the first sample does not wait for the compiler;
+# a host with another CPU model than the build machine's compiles once into the same directory.
+ENV NUMBA_CACHE_DIR=/var/cache/kneebrace
+RUN mkdir -p /var/cache/kneebrace && chown kneebrace:kneebrace /var/cache/kneebrace
+USER kneebrace
+RUN python -m kneebrace.kernel
 # Database and first-start state outside the image. Without a terminal the one-time admin
 # password is written to /data/initial-admin-password (0600), never to the container log.
 ENV KNEEBRACE_DATA_DIR=/data
 VOLUME /data
-USER kneebrace
 EXPOSE 8000
 HEALTHCHECK --interval=30s --timeout=5s --start-period=60s --retries=3 \
     CMD ["python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/health', timeout=4).status != 200)"]
