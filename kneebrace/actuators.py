@@ -441,27 +441,6 @@ def pam_output(
     )
 
 
-def _pam_output_one(
-    command: float, length: float, model: PamModel
-) -> tuple[float, float, float, bool]:
-    """Plain-Python :func:`pam_output` for one PAM: (force_n, pressure_kpa, contraction,
-    reachable). Same rules; the tests check both agree."""
-    if not (math.isfinite(command) and math.isfinite(length)):
-        raise ValueError("force_command_n and length_mm must be finite")
-    if command < 0:
-        raise ValueError("force_command_n must be >= 0: a PAM can only pull")
-    if length <= 0:
-        raise ValueError("length_mm must be > 0")
-    eps = (model.rest_length_mm - length) / model.rest_length_mm
-    a, b = model._bracket_coefficients
-    gain = model.area_mm2 * _KPA_TO_N_PER_MM2 * (a * (1.0 - max(eps, 0.0)) ** 2 - b)
-    if gain <= 0:
-        return 0.0, 0.0, eps, command == 0.0
-    capacity = gain * model.max_pressure_kpa
-    force = min(command, capacity)
-    return force, min(force / gain, model.max_pressure_kpa), eps, command <= capacity * (1 + 1e-12)
-
-
 class PamActuators:
     """Both PAMs per sample: limits and slew (:class:`SlewLimiter`), then Eq. 2.2 pressure.
 
@@ -505,59 +484,9 @@ class PamActuators:
         if lengths.min(initial=1.0) <= 0:
             raise ValueError("length_mm must be > 0")
         slewed = self._limiter.step(command_n, dt_s)
-        rows = [
-            _pam_output_one(command, length, self.model)
-            for command, length in zip(
-                slewed.ravel().tolist(), lengths.ravel().tolist(), strict=True
-            )
-        ]
-        force, pressure, contraction, reachable = (
-            np.array(col).reshape(slewed.shape) for col in zip(*rows, strict=True)
-        )
-        self._limiter.reset(force)
-        return PamOutput(
-            force_n=force.astype(float),
-            pressure_kpa=pressure.astype(float),
-            contraction=contraction.astype(float),
-            reachable=reachable.astype(bool),
-        )
-
-    def step_pair(
-        self,
-        medial_n: float,
-        lateral_n: float,
-        medial_length_mm: float,
-        lateral_length_mm: float,
-        dt_s: float,
-    ) -> tuple[float, float, float, float, bool]:
-        """:meth:`step` for the two-PAM brace in plain Python (the per-sample control loop).
-
-        Returns ``(medial_n, lateral_n, medial_kpa, lateral_kpa, both_reachable)``, the same
-        numbers as :meth:`step`; the slew state is shared, so the two can be mixed.
-        """
-        if self._limiter.delivered_n.shape != (2,):
-            raise ValueError("step_pair needs a two-channel actuator")
-        dt = _check_dt(dt_s)
-        commands = (float(medial_n), float(lateral_n))
-        lengths = (float(medial_length_mm), float(lateral_length_mm))
-        if not all(math.isfinite(v) for v in commands + lengths):
-            raise ValueError("commands and lengths must be finite")
-        if min(lengths) <= 0:
-            raise ValueError("length_mm must be > 0")
-        limits = self.limits
-        rise = limits.rise_rate_n_per_s * dt
-        fall = limits.fall_rate_n_per_s * dt
-        snap = _snap_n(limits)
-        previous = self._limiter._state.tolist()
-        out = []
-        for command, length, before in zip(commands, lengths, previous, strict=True):
-            target = min(max(command, 0.0), limits.f_max_n)
-            slewed = before + min(max(target - before, -fall), rise)
-            if abs(target - slewed) <= snap:
-                slewed = target
-            out.append(_pam_output_one(slewed, length, self.model))
-        self._limiter._state = np.array([out[0][0], out[1][0]])
-        return out[0][0], out[1][0], out[0][1], out[1][1], out[0][3] and out[1][3]
+        out = pam_output(slewed, lengths, self.model)
+        self._limiter.reset(out.force_n)
+        return out
 
 
 __all__ = [

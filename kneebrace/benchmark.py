@@ -8,14 +8,16 @@ sample on its own with :func:`scipy.optimize.brentq` on the fitted stiffness cur
 function of displacement), the braced knee by alternating AP and IE brentq solves until the pose
 stops moving.
 
-Closed loop (issue 12): the compiled kernel (:mod:`kneebrace.kernel`) against today's Python
-path (:func:`kneebrace.simulation.simulate`) on the same 12 s gait run, batches of independent
-runs, the kernel's first-call compile time (cold and cached) and its memory per run. Benchmarks
-measure; they are never timed assertions in tests.
+Closed loop (issue 12): the compiled kernel (:mod:`kneebrace.kernel`, what every run steps)
+against the reference loop (:mod:`kneebrace.reference`) on the same 12 s gait run, batches of
+independent runs, the first call in a fresh process (cold and cached compile) and the memory of
+a live run. Benchmarks measure; they are never timed assertions in tests.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 import subprocess
 import sys
@@ -23,21 +25,23 @@ import tempfile
 import time
 import tracemalloc
 from dataclasses import dataclass
-from types import ModuleType
-from typing import Any
 
 import numpy as np
 from scipy.optimize import brentq
 
-from kneebrace.actuators import PamLimits
-from kneebrace.control.controller import ControllerSettings
-from kneebrace.control.inverse_plant import InversePlantTables, identify_inverse_plant
+from kneebrace.control.inverse_plant import InversePlantTables
 from kneebrace.conventions import AP_LOAD_LIMIT_N, IE_TORQUE_LIMIT_NMM
-from kneebrace.gait import GaitProfile, normative_gait
+from kneebrace.gait import normative_gait
 from kneebrace.geometry import BraceGeometry, brace_loads
+from kneebrace.kernel import LoopModel, RunConfig, loop_inputs, run_batch
+from kneebrace.live import LiveRun
+from kneebrace.loop import ClosedLoop, build_closed_loop, identify_patient_inverse_plant, run_config
 from kneebrace.model import default_plant
+from kneebrace.patient import Patient
 from kneebrace.plant import KneeBracePlant
-from kneebrace.simulation import simulate, simulation_safety_limits
+from kneebrace.reference import ReferenceLoop, run_reference
+from kneebrace.settings import BraceSettings
+from kneebrace.simulation import simulate
 
 
 @dataclass(frozen=True)
@@ -178,89 +182,79 @@ def run_benchmark(
     )
 
 
-# -- the closed loop: compiled kernel against today's Python path (issue 12) ---------------------
+# -- the closed loop: the compiled kernel against the reference loop (issue 12) ------------------
 
-#: A fresh process times the kernel's first call: the model is built first (the Python path
-#: needs it too), then the kernel is imported and each compiled entry point called once.
-_FIRST_CALL_SCRIPT = """
+#: A fresh process's first closed loop (imports included), printed as seconds: ``kernel`` is
+#: the import of the kernel and the first call of each compiled entry point on a prebuilt model;
+#: ``simulation`` a whole first 1 s ``simulate_patient`` of the default patient from a cold start.
+_FIRST_CALL_SCRIPTS = {
+    "kernel": """
 import time
-from kneebrace.benchmark import closed_loop_case
-case = closed_loop_case(duration_s=0.2)
+from kneebrace.control.inverse_plant import identify_inverse_plant
+from kneebrace.model import default_plant
+plant, geometry = default_plant()
+tables = identify_inverse_plant(plant, flexion_deg=(30.0,))
 start = time.perf_counter()
+from kneebrace.kernel.pack import LoopModel
 from kneebrace.kernel.warm import compile_kernel
-compile_kernel(case.model())
+compile_kernel(LoopModel(plant=plant, geometry=geometry, tables=tables))
 print(time.perf_counter() - start)
-"""
-
-
-def _kernel() -> ModuleType:
-    """:mod:`kneebrace.kernel`, imported at first use so that a fresh process can time it."""
-    import kneebrace.kernel
-
-    return kneebrace.kernel
+""",
+    "simulation": """
+import time
+start = time.perf_counter()
+from kneebrace.patient import Patient
+from kneebrace.settings import BraceSettings
+from kneebrace.simulation import simulate_patient
+simulate_patient(Patient(), BraceSettings(), duration_s=1.0, with_oracle=False)
+print(time.perf_counter() - start)
+""",
+}
 
 
 @dataclass(frozen=True)
 class ClosedLoopCase:
-    """One patient walking: the default plant, normative gait at 1 kHz, gait flexion."""
+    """One patient walking: the default plant, 12 s of normative gait at 1 kHz, gait flexion,
+    default settings; the loop's inputs and the reference loop's."""
 
     plant: KneeBracePlant
     geometry: BraceGeometry
     tables: InversePlantTables
-    gait: GaitProfile
-    reference_ap_mm: np.ndarray
-    reference_ie_deg: np.ndarray
+    inputs: dict[str, np.ndarray]
+    stride_samples: int
 
-    def inputs(self) -> dict[str, np.ndarray]:
-        g = self.gait
-        return {
-            "flexion_deg": np.asarray(g.flexion_deg),
-            "ap_force_n": np.asarray(g.ap_force_n),
-            "ie_torque_nmm": np.asarray(g.ie_torque_nmm),
-            "reference_ap_mm": self.reference_ap_mm,
-            "reference_ie_deg": self.reference_ie_deg,
-        }
+    def loop(self, settings: BraceSettings | None = None) -> ClosedLoop:
+        return build_closed_loop(
+            plant=self.plant,
+            geometry=self.geometry,
+            settings=settings or BraceSettings(),
+            period_samples=self.stride_samples,
+            dt_s=0.001,
+            tables=self.tables,
+        )
 
-    def model(self) -> Any:
-        return _kernel().LoopModel(plant=self.plant, geometry=self.geometry, tables=self.tables)
+    def reference_loop(self) -> ReferenceLoop:
+        return ReferenceLoop(
+            plant=self.plant,
+            geometry=self.geometry,
+            tables=self.tables,
+            settings=BraceSettings(),
+            period_samples=self.stride_samples,
+            dt_s=0.001,
+        )
 
-    def configs(self, runs: int) -> list[Any]:
+    def configs(self, runs: int) -> list[RunConfig]:
         """``runs`` differing settings: r cycles through 1, 0.5, 0; the gains vary."""
         rng = np.random.default_rng(12)
         out = []
         for r in range(runs):
-            settings = ControllerSettings(
+            settings = BraceSettings(
                 priority_r=(1.0, 0.5, 0.0)[r % 3],
                 gamma_ap_n_per_mm=4.0 if r == 0 else float(rng.uniform(2.0, 6.0)),
                 gamma_ie_n_per_deg=1.0 if r == 0 else float(rng.uniform(0.5, 2.0)),
             )
-            out.append(
-                _kernel().RunConfig(
-                    controller=settings,
-                    safety=simulation_safety_limits(settings.f_max_n),
-                    pam_limits=PamLimits(f_max_n=settings.f_max_n),
-                    period_samples=1100,
-                )
-            )
+            out.append(run_config(settings, period_samples=self.stride_samples))
         return out
-
-    def run_kernel(self, runs: int, **options: Any) -> Any:
-        """``runs`` complete runs through :func:`kneebrace.kernel.run_batch`."""
-        return _kernel().run_batch(
-            [self.model()], self.configs(runs), dt_s=0.001, **self.inputs(), **options
-        )
-
-    def live_loop(self) -> Any:
-        """A :class:`kneebrace.kernel.KernelLoop` for the first configuration."""
-        config = self.configs(1)[0]
-        return _kernel().KernelLoop(
-            self.model(),
-            settings=config.controller,
-            safety_limits=config.safety,
-            pam_limits=config.pam_limits,
-            period_samples=config.period_samples,
-            dt_s=0.001,
-        )
 
 
 def closed_loop_case(*, duration_s: float = 12.0) -> ClosedLoopCase:
@@ -268,73 +262,68 @@ def closed_loop_case(*, duration_s: float = 12.0) -> ClosedLoopCase:
     plant, geometry = default_plant()
     gait = normative_gait(duration_s=duration_s, rate_hz=1000.0)
     unbraced = plant.solve(gait.flexion_deg, gait.ap_force_n, gait.ie_torque_nmm, 0.0, 0.0)
-    grid = tuple(plant.deficient.fitted_flexion_deg)  # type: ignore[attr-defined]
     return ClosedLoopCase(
         plant=plant,
         geometry=geometry,
-        tables=identify_inverse_plant(plant, flexion_deg=grid),
-        gait=gait,
-        reference_ap_mm=np.asarray(unbraced.intact_ap_mm),
-        reference_ie_deg=np.asarray(unbraced.intact_ie_deg),
+        tables=identify_patient_inverse_plant(plant),
+        inputs={
+            "flexion_deg": np.asarray(gait.flexion_deg),
+            "ap_force_n": np.asarray(gait.ap_force_n),
+            "ie_torque_nmm": np.asarray(gait.ie_torque_nmm),
+            "reference_ap_mm": np.asarray(unbraced.intact_ap_mm),
+            "reference_ie_deg": np.asarray(unbraced.intact_ie_deg),
+        },
+        stride_samples=int(round(float(gait.stride_time_s or 1.1) * 1000.0)),
     )
 
 
 @dataclass(frozen=True)
 class ClosedLoopBench:
-    """Closed-loop speed: kernel and Python path on the same run, batches, compile, memory."""
+    """Closed-loop speed: kernel and reference on the same run, batches, compile, memory."""
 
     closed_loop_us_per_sample: float
     closed_loop_python_us_per_sample: float
     max_abs_difference: dict[str, float]
+    simulate_s: float
     batch_runs_per_s: dict[str, float]
     batch_seconds: dict[str, float]
     batch_cpu_seconds: dict[str, float]
     threads: int
-    load_average: float
+    load_average: list[float]
     first_call_s: dict[str, float]
-    bytes_per_live_run: int
-    bytes_per_batch_run: int
+    first_simulation_s: dict[str, float]
+    bytes_per_live_run: dict[str, int]
     samples: int
 
     def as_dict(self) -> dict[str, object]:
-        return {
-            "closed_loop_us_per_sample": self.closed_loop_us_per_sample,
-            "closed_loop_python_us_per_sample": self.closed_loop_python_us_per_sample,
-            "closed_loop_speedup": self.closed_loop_python_us_per_sample
-            / self.closed_loop_us_per_sample,
-            "closed_loop_max_abs_difference": self.max_abs_difference,
-            "batch_runs_per_s": self.batch_runs_per_s,
-            "batch_seconds": self.batch_seconds,
-            "batch_cpu_seconds": self.batch_cpu_seconds,
-            "batch_threads": self.threads,
-            "load_average_1min": self.load_average,
-            "first_call_s": self.first_call_s,
-            "bytes_per_live_run": self.bytes_per_live_run,
-            "bytes_per_batch_run": self.bytes_per_batch_run,
-            "closed_loop_samples": self.samples,
-            "closed_loop_note": (
-                "one 12 s normative-gait run at 1 kHz with gait flexion and default settings; "
-                "kernel = run_batch with one run, Python path = simulate(with_oracle=False) on "
-                "the same run (best of the repeats, interleaved); batches record braced AP/IE "
-                "with 16 log events per ring, in chunks of at most 512 runs (batch_cpu_seconds: "
-                "CPU time of all threads, what a batch costs whatever else loads the machine); "
-                "first_call_s = "
-                "import + first call of every compiled entry point in a fresh process, with an "
-                "empty cache (cold) and with the cache the cold process wrote (cached); "
-                "bytes_per_live_run = a KernelLoop's state (1100-sample ILC, 1000-event logs), "
-                "bytes_per_batch_run = state plus the two recorded 12 s columns"
-            ),
-        }
+        out: dict[str, object] = dataclasses.asdict(self)
+        out["closed_loop_speedup"] = (
+            self.closed_loop_python_us_per_sample / self.closed_loop_us_per_sample
+        )
+        out["load_average_1min"] = out.pop("load_average")
+        out["batch_threads"] = out.pop("threads")
+        out["closed_loop_samples"] = out.pop("samples")
+        out["closed_loop_note"] = (
+            "one 12 s normative-gait run at 1 kHz, gait flexion, default settings: kernel = "
+            "ClosedLoop.step over the run (best of the repeats), reference = "
+            "kneebrace.reference.ReferenceLoop on the same run, interleaved; simulate_s = the "
+            "whole simulate() call (identification, reference knee, loop, summary, no oracle); "
+            "batches: 12 s runs of differing settings on one gait cycle read cyclically, "
+            "nothing recorded but the last 2 s mean errors, in run_batch calls of <= 1024 runs "
+            "(batch_cpu_seconds = CPU time of the process's threads, what a batch costs "
+            "whatever else loads the machine); first_call_s = a fresh process importing the "
+            "kernel and calling each compiled entry point (prebuilt model), first_simulation_s "
+            "= a fresh process's first 1 s simulate_patient including every import, each with "
+            "an empty cache (cold) and with the cache the cold process wrote (cached); "
+            "bytes_per_live_run = a LiveRun's kernel state and its history ring (fixed sizes)"
+        )
+        return out
 
 
-def _first_call_seconds(cache_dir: str) -> float:
+def _first_call_seconds(script: str, cache_dir: str) -> float:
     env = {**os.environ, "NUMBA_CACHE_DIR": cache_dir}
     out = subprocess.run(
-        [sys.executable, "-c", _FIRST_CALL_SCRIPT],
-        env=env,
-        check=True,
-        capture_output=True,
-        text=True,
+        [sys.executable, "-c", script], env=env, check=True, capture_output=True, text=True
     )
     return float(out.stdout.strip().splitlines()[-1])
 
@@ -346,61 +335,76 @@ def run_closed_loop_benchmark(
     first_call: bool = True,
     threads: int | None = None,
 ) -> ClosedLoopBench:
-    """Time the compiled closed loop against :func:`kneebrace.simulation.simulate`."""
+    """Time the compiled closed loop against the reference loop (:mod:`kneebrace.reference`)."""
     case = closed_loop_case()
-    n = case.gait.n_samples
-    case.run_kernel(1)  # compile or load before timing
-    kernel_best = python_best = np.inf
-    python = kernel = None
-    for _ in range(repeats):  # interleaved, so that load from other work hits both alike
+    n = len(case.inputs["flexion_deg"])
+    inputs = ClosedLoop.inputs(**case.inputs)
+    case.loop().step(inputs, 10)  # compile or load before timing
+    kernel_best = python_best = math.inf
+    kernel: dict[str, np.ndarray] = {}
+    python = None
+    for i in range(repeats):  # interleaved, so that load from other work hits both alike
         start = time.perf_counter()
-        kernel = case.run_kernel(1, threads=1)
+        kernel = case.loop().step(inputs, n)
         kernel_best = min(kernel_best, time.perf_counter() - start)
-        start = time.perf_counter()
-        python = simulate(
-            plant=case.plant,
-            geometry=case.geometry,
-            gait=case.gait,
-            flexion="gait",
-            tables=case.tables,
-            with_oracle=False,
-        )
-        python_best = min(python_best, time.perf_counter() - start)
-    assert kernel is not None and python is not None
+        if i < 2:  # the reference takes seconds: two repeats
+            start = time.perf_counter()
+            python = run_reference(case.reference_loop(), **case.inputs)
+            python_best = min(python_best, time.perf_counter() - start)
+    assert python is not None
     difference = {
-        name: float(np.max(np.abs(kernel.columns[name][0] - python.series[name].to_numpy())))
+        name: float(np.max(np.abs(kernel[name] - python[name].to_numpy())))
         for name in ("braced_ap_mm", "braced_ie_deg", "medial_n", "lateral_n")
     }
+    gait = normative_gait(duration_s=12.0)
+    start = time.perf_counter()
+    simulate(plant=case.plant, geometry=case.geometry, gait=gait, with_oracle=False)
+    simulate_s = time.perf_counter() - start
 
     n_threads = threads or os.cpu_count() or 1
-    runs_per_s, seconds = {}, {}
-    record = ("braced_ap_mm", "braced_ie_deg")
-    cpu_seconds = {}
+    cycle = {k: v[: case.stride_samples] for k, v in case.inputs.items()}
+    cycle_inputs = loop_inputs(1, **cycle)
+    model = LoopModel(plant=case.plant, geometry=case.geometry, tables=case.tables)
+    runs_per_s, seconds, cpu_seconds = {}, {}, {}
     for size in batch_sizes:
+        configs = case.configs(size)
         start, cpu_start = time.perf_counter(), time.process_time()
-        for first in range(0, size, 512):
-            case.run_kernel(min(512, size - first), record=record, log_size=16, threads=n_threads)
+        for first in range(0, size, 1024):
+            run_batch(
+                [model],
+                configs[first : first + 1024],
+                cycle_inputs,
+                n_samples=n,
+                dt_s=0.001,
+                record=(),
+                error_window_samples=2000,
+                log_size=16,
+                threads=n_threads,
+            )
         seconds[str(size)] = time.perf_counter() - start
         cpu_seconds[str(size)] = time.process_time() - cpu_start
         runs_per_s[str(size)] = size / seconds[str(size)]
 
     first_call_s: dict[str, float] = {}
+    first_simulation_s: dict[str, float] = {}
     if first_call:
-        with tempfile.TemporaryDirectory() as cache_dir:
-            first_call_s["cold"] = _first_call_seconds(cache_dir)
-            first_call_s["cached"] = _first_call_seconds(cache_dir)
-
+        for name, target in (("kernel", first_call_s), ("simulation", first_simulation_s)):
+            with tempfile.TemporaryDirectory() as cache_dir:
+                target["cold"] = _first_call_seconds(_FIRST_CALL_SCRIPTS[name], cache_dir)
+                target["cached"] = _first_call_seconds(_FIRST_CALL_SCRIPTS[name], cache_dir)
+    live = LiveRun(Patient(), BraceSettings())
     return ClosedLoopBench(
         closed_loop_us_per_sample=kernel_best / n * 1e6,
         closed_loop_python_us_per_sample=python_best / n * 1e6,
         max_abs_difference=difference,
+        simulate_s=simulate_s,
         batch_runs_per_s=runs_per_s,
         batch_seconds=seconds,
         batch_cpu_seconds=cpu_seconds,
         threads=n_threads,
-        load_average=os.getloadavg()[0],
+        load_average=[round(v, 2) for v in os.getloadavg()],
         first_call_s=first_call_s,
-        bytes_per_live_run=case.live_loop().state_bytes,
-        bytes_per_batch_run=_kernel().batch_bytes_per_run(1100, log_size=16) + 2 * n * 8,
+        first_simulation_s=first_simulation_s,
+        bytes_per_live_run=live.memory_bytes(),
         samples=n,
     )

@@ -61,7 +61,6 @@ True
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -317,55 +316,6 @@ def _lines(
     return lines[0], lines[1], work[17]
 
 
-def _scalars(*values: ArrayLike) -> list[float] | None:
-    """The inputs as floats if every one is a scalar (0-d), else None."""
-    out = []
-    for value in values:
-        if isinstance(value, float | int):
-            out.append(float(value))
-        elif isinstance(value, np.ndarray | np.generic) and value.ndim == 0:
-            out.append(float(value))
-        else:
-            return None
-    return out
-
-
-def _scalar_lines(
-    geometry: BraceGeometry, values: list[float]
-) -> list[tuple[float, float, float, float, float]]:
-    """Plain-Python :func:`_lines` for one pose (about 20x cheaper than numpy on scalars, which
-    matters in per-sample closed loops); same checks as :func:`_prepare`."""
-    names = ("flexion_deg", "ap_displacement_mm", "ie_rotation_deg", "f_medial_n", "f_lateral_n")
-    for name, value in zip(names, values, strict=False):
-        if not math.isfinite(value):
-            raise ValueError(f"{name} contains non-finite values")
-    for name, value in zip(names[3:], values[3:], strict=False):
-        if value < 0.0:
-            raise ValueError(f"{name} must be >= 0: a PAM can only pull")
-    flexion, ap, ie = values[:3]
-    if not FLEXION_MIN_DEG <= flexion <= FLEXION_MAX_DEG:
-        raise OperatingRangeError(
-            f"flexion_deg must lie in [{FLEXION_MIN_DEG:g}, {FLEXION_MAX_DEG:g}] deg"
-        )
-    c, s = math.cos(flexion * _DEG), math.sin(flexion * _DEG)
-    cp, sp = math.cos(ie * _DEG), math.sin(ie * _DEG)
-    xf, zf = geometry.femur_anterior_mm, geometry.femur_proximal_mm
-    xt, zt = geometry.tibia_anterior_mm, -geometry.tibia_distal_mm
-    femur_bx = c * xf - s * zf - ap
-    dz = s * xf + c * zf - zt
-    lines = []
-    for sign in (1.0, -1.0):
-        yf, yt = sign * geometry.femur_half_width_mm, sign * geometry.tibia_half_width_mm
-        rx = cp * xt - sp * yt
-        ry = sp * xt + cp * yt
-        dx, dy = femur_bx - rx, yf - ry
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if length < 1e-6:
-            raise OperatingRangeError("a PAM line has zero length at this pose")
-        lines.append((dx / length, dy / length, length, -ry, rx))
-    return lines
-
-
 def pam_lengths_mm(
     geometry: BraceGeometry,
     flexion_deg: ArrayLike,
@@ -397,10 +347,6 @@ def pam_lengths_mm(
     OperatingRangeError
         If flexion is outside 0-90 deg.
     """
-    scalars = _scalars(flexion_deg, ap_displacement_mm, ie_rotation_deg)
-    if scalars is not None:
-        (_, _, length_m, _, _), (_, _, length_l, _, _) = _scalar_lines(geometry, scalars)
-        return np.asarray(length_m), np.asarray(length_l)
     shape, (flexion, ap, ie) = _prepare(flexion_deg, ap_displacement_mm, ie_rotation_deg)
     medial, lateral, _ = _lines(geometry, flexion, ap, ie)
     return medial.length_mm.reshape(shape).copy(), lateral.length_mm.reshape(shape).copy()
@@ -446,15 +392,6 @@ def brace_loads(
     OperatingRangeError
         If flexion is outside 0-90 deg.
     """
-    scalars = _scalars(flexion_deg, ap_displacement_mm, ie_rotation_deg, f_medial_n, f_lateral_n)
-    if scalars is not None:
-        ap_total, ie_total = 0.0, 0.0
-        for (ux, uy, _, wx, wy), pull in zip(
-            _scalar_lines(geometry, scalars), scalars[3:], strict=True
-        ):
-            ap_total += pull * ux
-            ie_total += pull * (ux * wx + uy * wy)
-        return np.asarray(ap_total), np.asarray(ie_total)
     shape, (flexion, ap, ie, medial, lateral) = _prepare(
         flexion_deg, ap_displacement_mm, ie_rotation_deg, f_medial_n, f_lateral_n
     )
@@ -516,9 +453,6 @@ def brace_loads_with_derivatives(
     Jacobian is symmetric because the loads derive from the potential ``f_m l_m + f_l l_l``.
     Arguments, units and errors as :func:`brace_loads`.
     """
-    scalars = _scalars(flexion_deg, ap_displacement_mm, ie_rotation_deg, f_medial_n, f_lateral_n)
-    if scalars is not None:
-        return _scalar_derivatives(geometry, scalars)
     shape, (flexion, ap, ie, medial, lateral) = _prepare(
         flexion_deg, ap_displacement_mm, ie_rotation_deg, f_medial_n, f_lateral_n
     )
@@ -559,31 +493,6 @@ def brace_loads_with_derivatives(
         total[5] += t2
     total[5] *= _DEG
     rows = total.reshape(6, *shape)
-    return BraceLoadDerivatives(
-        ap_force_n=rows[0],
-        ie_torque_nmm=rows[1],
-        dap_dap_n_per_mm=rows[2],
-        dap_die_n_per_deg=rows[3],
-        die_dap_nmm_per_mm=rows[4],
-        die_die_nmm_per_deg=rows[5],
-    )
-
-
-def _scalar_derivatives(geometry: BraceGeometry, scalars: list[float]) -> BraceLoadDerivatives:
-    total = [0.0] * 6
-    for (ux, uy, length, wx, wy), force in zip(
-        _scalar_lines(geometry, scalars), scalars[3:], strict=True
-    ):
-        uw = ux * wx + uy * wy
-        f_over_l = force / length
-        cross = f_over_l * (wx - ux * uw)
-        total[0] += force * ux
-        total[1] += force * uw
-        total[2] -= f_over_l * (1.0 - ux * ux)
-        total[3] -= cross * _DEG
-        total[4] -= cross
-        total[5] += (-f_over_l * (wx * wx + wy * wy - uw * uw) + force * (uy * wx - ux * wy)) * _DEG
-    rows = [np.asarray(value) for value in total]
     return BraceLoadDerivatives(
         ap_force_n=rows[0],
         ie_torque_nmm=rows[1],

@@ -28,11 +28,9 @@ F <= 0 the deficient tables are copies of the intact ones, so both knees agree e
 
 from __future__ import annotations
 
-import bisect
 import functools
 from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field, replace
-from functools import cached_property
 from types import MappingProxyType
 from typing import ClassVar, Final, Literal
 
@@ -468,31 +466,6 @@ class _Tables:
         slope = (c1 - c0) / h
         return x0 + t * (c0 + 0.5 * slope * t), c0 + slope * t
 
-    @cached_property
-    def _lists(self) -> tuple[list[float], list[float], list[list[float]], list[list[float]]]:
-        return (
-            self.angles.tolist(),
-            self.knots.tolist(),
-            self.disp.tolist(),
-            self.comp.tolist(),
-        )
-
-    def disp_forward_scalar(self, load: float, flexion: float) -> tuple[float, float]:
-        """:meth:`disp_forward` for one sample in plain Python (the per-sample control loop)."""
-        angles, knots, disp, comp = self._lists
-        a = min(max(bisect.bisect_right(angles, flexion) - 1, 0), len(angles) - 2)
-        w = min(max((flexion - angles[a]) / (angles[a + 1] - angles[a]), 0.0), 1.0)
-        k = min(max(bisect.bisect_right(knots, load) - 1, 0), len(knots) - 2)
-        h = knots[k + 1] - knots[k]
-        t = load - knots[k]
-        v = 1.0 - w
-        da, db, ca, cb = disp[a], disp[a + 1], comp[a], comp[a + 1]
-        x0 = v * da[k] + w * db[k]
-        c0 = v * ca[k] + w * cb[k]
-        c1 = v * ca[k + 1] + w * cb[k + 1]
-        slope = (c1 - c0) / h
-        return x0 + t * (c0 + 0.5 * slope * t), c0 + slope * t
-
     def disp_ends(
         self, a: np.ndarray, b: np.ndarray, w: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -916,26 +889,6 @@ class KneeLaxityModel:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Displacement (mm or deg) and compliance (mm/N or deg/(N*mm)) in one evaluation."""
         return self._forward(dof, load, flexion_deg)
-
-    def displacement_and_compliance_scalar(
-        self, dof: Dof, load: float, flexion_deg: float
-    ) -> tuple[float, float]:
-        """:meth:`displacement_and_compliance` for one sample, in plain Python (fast path of the
-        per-sample control loop; the same numbers as the array version)."""
-        limit = LOAD_LIMIT[dof]
-        if not (-limit <= load <= limit):
-            raise OperatingRangeError(
-                f"{COLUMNS[dof][1]} {load:g} is outside the operating range [{-limit:g}, {limit:g}]"
-            )
-        if not (FLEXION_MIN_DEG <= flexion_deg <= FLEXION_MAX_DEG):
-            raise OperatingRangeError(
-                f"flexion_deg {flexion_deg:g} is outside the operating range "
-                f"[{FLEXION_MIN_DEG:g}, {FLEXION_MAX_DEG:g}]"
-            )
-        if self.interpolation != "displacement":
-            x, c = self._forward(dof, load, flexion_deg)
-            return float(x), float(c)
-        return self._own[dof].disp_forward_scalar(float(load), float(flexion_deg))
 
     # -- stiffness direction (inverse) --------------------------------------------------------
     def ap_force_n(

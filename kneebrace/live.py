@@ -53,6 +53,8 @@ HISTORY_SAMPLES = 30_000
 KEEP_CYCLES = 1000
 #: Settings changes kept in the history.
 KEEP_SETTINGS_CHANGES = 1000
+#: What a live run records of the loop per sample.
+_RECORDED = ("braced_ap_mm", "braced_ie_deg", "medial_n", "lateral_n")
 
 
 @dataclass(frozen=True)
@@ -134,6 +136,10 @@ class _Ring:
         self._end = (self._end + n) % self.capacity
         self._count = min(self.capacity, self._count + n)
 
+    @property
+    def nbytes(self) -> int:
+        return sum(column.nbytes for column in self._data.values())
+
     def last(self, n: int | None) -> dict[str, np.ndarray]:
         count = self._count if n is None else min(max(n, 0), self._count)
         at = (self._end - count + np.arange(count)) % self.capacity
@@ -207,14 +213,16 @@ class LiveRun:
         self.tables: InversePlantTables = prepared.tables
         self._reference = prepared.reference
         cycle = prepared.cycle
-        self._inputs = [
-            cycle.flexion_deg.tolist(),
-            cycle.ap_force_n.tolist(),
-            cycle.ie_torque_nmm.tolist(),
-            self._reference["intact_ap_mm"].tolist(),
-            self._reference["intact_ie_deg"].tolist(),
-        ]
-        self._stride_starts = frozenset(cycle.stride_starts)
+        self._inputs = ClosedLoop.inputs(
+            flexion_deg=cycle.flexion_deg,
+            ap_force_n=cycle.ap_force_n,
+            ie_torque_nmm=cycle.ie_torque_nmm,
+            reference_ap_mm=self._reference["intact_ap_mm"],
+            reference_ie_deg=self._reference["intact_ie_deg"],
+        )
+        # Cycle counting per sample: a stride starts at these phases (one cycle array's length).
+        self._stride_start = np.zeros(cycle.n_samples, dtype=np.int64)
+        self._stride_start[list(cycle.stride_starts)] = 1
 
     def reset(self) -> None:
         """t = 0, nothing learned, a fresh supervisor and PAMs; history cleared."""
@@ -262,15 +270,7 @@ class LiveRun:
             self._record_changes(old.to_dict(), settings.to_dict())
 
     def _rebuild_controller(self) -> None:
-        fresh = build_closed_loop(
-            plant=self.plant,
-            geometry=self.geometry,
-            settings=self.settings,
-            period_samples=self.cycle_data.stride_samples,
-            dt_s=self.dt_s,
-            tables=self.tables,
-        )
-        self.loop.controller = fresh.controller
+        self.loop.restart_controller(self.settings)
         self._align_learning()
 
     def set_patient(self, patient: Patient) -> None:
@@ -293,18 +293,14 @@ class LiveRun:
                 self.cycle_data.n_samples
             )
             if self.cycle_data.stride_samples != old_period:
-                self.loop.controller.set_period(self.cycle_data.stride_samples)
+                self.loop.set_period(self.cycle_data.stride_samples)
             self._align_learning()
             self._record_changes(_patient_view(old), _patient_view(patient))
 
     def _align_learning(self) -> None:
         """Step the ILCs (playback, no learning) to this point of the gait cycle, so one ILC
         iteration stays one gait cycle (thesis Sec. 4.4.2)."""
-        controller = self.loop.controller
-        for ilc in (controller.ilc_ap, controller.ilc_ie):
-            target = self.phase % ilc.period_samples
-            while ilc.phase != target:
-                ilc.step(None)
+        self.loop.play_back_to_phase(self.phase % self.loop.period_samples)
 
     def _record_changes(self, old: dict[str, Any], new: dict[str, Any]) -> None:
         for name in new:
@@ -316,7 +312,7 @@ class LiveRun:
     def reset_learning(self) -> None:
         """Forget the learned signals and the inverse-plant state; time goes on."""
         with self.lock:
-            self.loop.controller.reset_learning()
+            self.loop.reset_learning()
             self._align_learning()
 
     def reset_fault(self) -> bool:
@@ -336,7 +332,8 @@ class LiveRun:
 
     # ------------------------------------------------------------------- stepping
     def step(self, n_samples: int) -> StepBatch:
-        """Advance ``n_samples`` control samples through ``ClosedLoop.step`` (Sec. 4.2-4.5)."""
+        """Advance ``n_samples`` control samples through ``ClosedLoop.step`` (Sec. 4.2-4.5): one
+        call of the compiled loop for the whole chunk."""
         if n_samples < 1:
             raise ValueError("n_samples must be >= 1")
         with self.lock:
@@ -353,46 +350,21 @@ class LiveRun:
             self.lock.release()
 
     def _step(self, n_samples: int) -> StepBatch:
-        flexion, ap_force, ie_torque, ref_ap, ref_ie = self._inputs
-        n_cycle = len(flexion)
-        starts = self._stride_starts
-        phases: list[int] = []
-        cycles: list[int] = []
-        braced_ap: list[float] = []
-        braced_ie: list[float] = []
-        medial: list[float] = []
-        lateral: list[float] = []
-        loop_step = self.loop.step
-        phase, cycle, first = self.phase, self.cycle, self.sample_index == 0
-        for _ in range(n_samples):
-            if phase in starts and not first:
-                cycle += 1
-            first = False
-            result = loop_step(
-                flexion_deg=flexion[phase],
-                ap_force_n=ap_force[phase],
-                ie_torque_nmm=ie_torque[phase],
-                reference_ap_mm=ref_ap[phase],
-                reference_ie_deg=ref_ie[phase],
-            )
-            phases.append(phase)
-            cycles.append(cycle)
-            braced_ap.append(result.braced_ap_mm)
-            braced_ie.append(result.braced_ie_deg)
-            medial.append(result.delivered_medial_n)
-            lateral.append(result.delivered_lateral_n)
-            phase += 1
-            if phase == n_cycle:
-                phase = 0
-        self.phase, self.cycle = phase, cycle
+        c = self.cycle_data
+        at = (self.phase + np.arange(n_samples)) % c.n_samples
+        starts = self._stride_start[at]
+        if self.sample_index == 0:
+            starts[0] = 0  # the first sample of a run opens cycle 0
+        cycles = self.cycle + np.cumsum(starts)
+        recorded = self.loop.step(self._inputs, n_samples, start=self.phase, record=_RECORDED)
+        self.phase = int(at[-1] + 1) % c.n_samples
+        self.cycle = int(cycles[-1])
         index = self.sample_index + np.arange(n_samples)
         self.sample_index += n_samples
-        at = np.asarray(phases, dtype=np.intp)
-        c = self.cycle_data
         ref = self._reference
         batch = StepBatch(
             time_s=index / self.sample_rate_hz,
-            cycle=np.asarray(cycles, dtype=np.int64),
+            cycle=cycles,
             flexion_deg=c.flexion_deg[at],
             ap_force_n=c.ap_force_n[at],
             ie_torque_nmm=c.ie_torque_nmm[at],
@@ -400,10 +372,10 @@ class LiveRun:
             intact_ie_deg=ref["intact_ie_deg"][at],
             deficient_ap_mm=ref["deficient_ap_mm"][at],
             deficient_ie_deg=ref["deficient_ie_deg"][at],
-            braced_ap_mm=np.asarray(braced_ap, dtype=np.float64),
-            braced_ie_deg=np.asarray(braced_ie, dtype=np.float64),
-            f_medial_n=np.asarray(medial, dtype=np.float64),
-            f_lateral_n=np.asarray(lateral, dtype=np.float64),
+            braced_ap_mm=recorded["braced_ap_mm"],  # type: ignore[arg-type]
+            braced_ie_deg=recorded["braced_ie_deg"],  # type: ignore[arg-type]
+            f_medial_n=recorded["medial_n"],  # type: ignore[arg-type]
+            f_lateral_n=recorded["lateral_n"],  # type: ignore[arg-type]
         )
         self.latest = batch
         self._history.append(batch)
@@ -428,6 +400,13 @@ class LiveRun:
         """Recovery of every kept completed gait cycle, oldest first."""
         with self.lock:
             return self.recovery.completed()
+
+    def memory_bytes(self) -> dict[str, int]:
+        """The run's fixed-size memory, bytes: the loop's state (the ILC memory and the
+        supervisor's two event logs) and the history ring (``history_samples`` of every
+        :class:`StepBatch` column). The recovery table and the settings history add at most
+        ``keep_cycles`` and 1000 small records."""
+        return {"kernel_state": self.loop.state_bytes, "history": self._history.nbytes}
 
     def sources(self) -> dict[str, DataSource]:
         """Where the knee data and the gait of this run come from."""

@@ -1,21 +1,23 @@
 """The one closed loop of the brace, and the one place it is built from a patient and settings.
 
 One sample of :class:`ClosedLoop` is the same for a batch run (:func:`kneebrace.simulation.
-simulate`), a REST job and the live dashboard (:class:`kneebrace.live.LiveRun`):
+simulate`), a REST job, the CLI, the Chapter 5 experiments and the live dashboard
+(:class:`kneebrace.live.LiveRun`), because they all step the one compiled implementation of it,
+:mod:`kneebrace.kernel` (``docs/architecture.md``, "Compiled kernel"):
 
 1. the sensors report the braced knee as it was at the end of the previous sample (a real sensor
-   is one sample old) and the flexion now;
-2. the controller (:class:`~kneebrace.control.controller.ThesisController`) turns the reference
-   (the ACL-intact knee under the same loads, thesis Sec. 4.3) and that measurement into a
-   request for both PAMs;
-3. the :class:`~kneebrace.safety.SafetySupervisor` turns the request into a sealed command
-   (limits, slew, faults, watchdog, soft limits); nothing else can drive a PAM
-   (:func:`~kneebrace.safety.forces_from_supervised`);
-4. the PAM model (:class:`~kneebrace.actuators.PamActuators`) applies the actuator's own force
-   range, slew rates (thesis Sec. 5.5) and the pressure it needs (Eq. 2.2);
+   is one sample old) and the flexion now; a :data:`Sensor` model adds noise, NaN or dropouts;
+2. the thesis controller (inverse plant, Arimoto ILC, Appendix E; the reference is
+   :class:`~kneebrace.control.controller.ThesisController`) turns the reference (the ACL-intact
+   knee under the same loads, thesis Sec. 4.3) and that measurement into a request for both PAMs;
+3. the safety supervisor turns the request into the PAM command (limits, slew, faults, watchdog,
+   soft limits); the PAM stage reads that command and nothing else (``docs/safety.md``);
+4. the PAM model applies the actuator's own force range, slew rates (thesis Sec. 5.5) and the
+   pressure it needs (Eq. 2.2);
 5. the static plant solves the braced knee's equilibrium under the delivered forces.
 
-:func:`build_closed_loop` makes that loop from :class:`~kneebrace.settings.BraceSettings`;
+:func:`build_closed_loop` makes that loop from :class:`~kneebrace.settings.BraceSettings` (and
+:func:`run_config` one run of a cohort batch, :func:`kneebrace.kernel.run_batch`);
 :func:`patient_plant` makes the plant from a :class:`~kneebrace.patient.Patient`. What the
 settings mean for each part is decided here once:
 
@@ -35,36 +37,69 @@ settings mean for each part is decided here once:
 from __future__ import annotations
 
 import dataclasses
-import math
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Final
 
-from kneebrace.actuators import PamActuators, PamLimits
-from kneebrace.control.controller import ControllerOutput, ThesisController
+import numpy as np
+import numpy.typing as npt
+
+from kneebrace.actuators import PamLimits
+from kneebrace.control.ilc import _check_period  # the ILC's own period validation
 from kneebrace.control.inverse_plant import InversePlantTables, identify_inverse_plant
 from kneebrace.conventions import PAM_MAX_FORCE_N
-from kneebrace.geometry import BraceGeometry, pam_lengths_mm
+from kneebrace.geometry import BraceGeometry
+from kneebrace.kernel.batch import step_runs
+from kneebrace.kernel.control import AP, IE
+from kneebrace.kernel.io import (
+    PERFECT_SENSOR,
+    column_slots,
+    loop_inputs,
+    sensor_arrays,
+    typed_columns,
+)
+from kneebrace.kernel.loop import COLUMNS, LoopInputs, SensorArrays
+from kneebrace.kernel.pack import (
+    LoopModel,
+    RunConfig,
+    SettingsArrays,
+    new_settings,
+    pack_models,
+    write_controller_settings,
+    write_pam_settings,
+)
+from kneebrace.kernel.state import (
+    ControllerStateArrays,
+    StateArrays,
+    bytes_per_run,
+    new_state,
+    raise_for_status,
+)
+from kneebrace.kernel.supervision import KernelSupervisor
 from kneebrace.model import build_plant, default_plant
 from kneebrace.patient import Patient
 from kneebrace.plant import KneeBracePlant
-from kneebrace.safety import (
-    Measurement,
-    SafetyLimits,
-    SafetySupervisor,
-    forces_from_supervised,
-)
+from kneebrace.safety import FaultState, SafetyLimits
 from kneebrace.settings import BraceSettings
 
 __all__ = [
+    "COLUMNS",
     "FAULT_RAMP_N_PER_S",
     "ClosedLoop",
-    "StepResult",
+    "LoopInputs",
+    "Sensor",
+    "SensorReadings",
+    "StrideHook",
     "build_closed_loop",
     "identify_patient_inverse_plant",
     "pam_limits_for",
     "patient_plant",
+    "run_config",
     "safety_limits_for",
 ]
+
+Array = npt.NDArray[np.float64]
 
 #: Ramp to zero after a supervisor fault, N/s (16 N_max/s, the supervisor's default); never
 #: faster than the clinician's slew rate (the supervisor requires ramp <= fall rate).
@@ -119,6 +154,60 @@ def identify_patient_inverse_plant(
     )
 
 
+def run_config(
+    settings: BraceSettings,
+    *,
+    period_samples: int,
+    relaxation: float = 0.5,
+    model: int = 0,
+) -> RunConfig:
+    """One run of a cohort batch (:func:`kneebrace.kernel.run_batch`) with these settings: the
+    same supervisor and PAM limits as :func:`build_closed_loop`."""
+    return RunConfig(
+        settings=settings,
+        safety=safety_limits_for(settings),
+        pam_limits=pam_limits_for(settings),
+        period_samples=period_samples,
+        relaxation=relaxation,
+        model=model,
+    )
+
+
+@dataclass(frozen=True)
+class SensorReadings:
+    """What a :data:`Sensor` reports over ``n`` samples, relative to the true pose.
+
+    Each field is a scalar (every sample) or an array of ``n`` values.
+
+    Attributes
+    ----------
+    ap_offset_mm:
+        Added to the true AP displacement, mm (noise, a bias); NaN or inf makes that reading
+        non-finite (the supervisor latches a fault).
+    ie_offset_deg:
+        Added to the true IE rotation, deg.
+    missing:
+        True where the sensor reports nothing (a dropout: the watchdog's path).
+    """
+
+    ap_offset_mm: npt.ArrayLike = 0.0
+    ie_offset_deg: npt.ArrayLike = 0.0
+    missing: npt.ArrayLike = False
+
+
+#: A sensor model: ``sensor(first_sample, n)`` says what the sensors report over samples
+#: ``first_sample .. first_sample + n - 1`` of the run (counted from 0 since the loop was built).
+Sensor = Callable[[int, int], SensorReadings]
+
+#: Called after the last sample of each stride (ILC iteration) and before the next is stepped,
+#: with the loop: a controller that updates its memory once per stride in Python (for example by
+#: solving a small optimisation) does so here, on :attr:`ClosedLoop.controller_state`.
+StrideHook = Callable[["ClosedLoop"], None]
+
+#: Columns a loop records by default (everything :func:`kneebrace.simulation.simulate` keeps).
+SIMULATION_COLUMNS: Final = COLUMNS
+
+
 def build_closed_loop(
     *,
     plant: KneeBracePlant,
@@ -148,77 +237,40 @@ def build_closed_loop(
     """
     if tables is None:
         tables = identify_patient_inverse_plant(plant)
-    if settings.controller != "thesis":
-        raise ValueError(f"unknown controller {settings.controller!r}")
-    controller = ThesisController(
-        tables,
-        period_samples=period_samples,
-        settings=settings,
-        relaxation=inverse_plant_relaxation,
-    )
     return ClosedLoop(
         plant=plant,
         geometry=geometry,
-        controller=controller,
-        supervisor=SafetySupervisor(safety_limits_for(settings), dt_s=dt_s),
-        actuators=PamActuators(pam_limits_for(settings)),
+        tables=tables,
+        settings=settings,
+        period_samples=period_samples,
         dt_s=dt_s,
+        relaxation=inverse_plant_relaxation,
     )
 
 
-Sensor = Callable[[int, float, float], tuple[float | None, float | None]]
-
-
-def _perfect_sensor(sequence: int, ap_mm: float, ie_deg: float) -> tuple[float, float]:
-    return ap_mm, ie_deg
-
-
-_NAN = float("nan")
-_FAILED_REQUEST = ControllerOutput(
-    f_medial_n=_NAN,
-    f_lateral_n=_NAN,
-    saturation_state=-1,
-    feedforward_ap_n=_NAN,
-    feedforward_ie_n=_NAN,
-    learned_ap_n=_NAN,
-    learned_ie_n=_NAN,
-)
-
-
-@dataclass(frozen=True)
-class StepResult:
-    """One closed-loop sample (forces in N, motion in mm and deg)."""
-
-    request: ControllerOutput
-    commanded_medial_n: float
-    commanded_lateral_n: float
-    delivered_medial_n: float
-    delivered_lateral_n: float
-    pressure_medial_kpa: float
-    pressure_lateral_kpa: float
-    reachable: bool
-    braced_ap_mm: float
-    braced_ie_deg: float
-    fault: str | None
-
-
 class ClosedLoop:
-    """Per-sample closed loop (see module docstring); the dashboard drives one per session.
+    """One closed loop (see the module docstring), stepped ``n`` samples per call.
+
+    The state is the kernel's struct-of-arrays with one run (:mod:`kneebrace.kernel.state`);
+    its size is fixed by the ILC period and the supervisor's log size (:attr:`state_bytes`).
+    Settings change between calls; the rare operations (reset the learning or a fault, a new
+    ILC period when the gait changes, a new knee) work on the state arrays in Python.
 
     Parameters
     ----------
-    plant:
-        The knee plant.
-    geometry:
-        The brace geometry the plant's brace model was built from (for PAM lengths).
-    controller:
-        The controller; any object with the :meth:`ThesisController.step` signature.
-    supervisor:
-        The safety supervisor every request passes.
-    actuators:
-        The PAM model.
+    plant, geometry, tables:
+        The patient's plant, the brace geometry it was built with and its identified inverse
+        plant (:class:`kneebrace.kernel.LoopModel` checks that the kernel models them).
+    settings:
+        The clinician's settings.
+    period_samples:
+        ILC iteration length (the gait cycle), samples.
     dt_s:
         Sample period, s.
+    relaxation:
+        Inverse-plant relaxation alpha in (0, 1] (research option; 1 = literal Eq. 4.1).
+    log_size:
+        Supervisor events kept per log.
     """
 
     def __init__(
@@ -226,123 +278,298 @@ class ClosedLoop:
         *,
         plant: KneeBracePlant,
         geometry: BraceGeometry,
-        controller: ThesisController,
-        supervisor: SafetySupervisor,
-        actuators: PamActuators,
+        tables: InversePlantTables,
+        settings: BraceSettings,
+        period_samples: int,
         dt_s: float,
+        relaxation: float = 0.5,
+        log_size: int = 1000,
     ) -> None:
-        self.plant = plant
-        self.geometry = geometry
-        self.controller = controller
-        self.supervisor = supervisor
-        self.actuators = actuators
-        self.dt_s = dt_s
-        self._sequence = 0
-        self._pose: tuple[float, float] | None = None
-        #: What the sensors report, given the sample number and the true pose (mm, deg); replace
-        #: it to inject noise, dropouts (None) or NaN. The default reports the pose exactly.
-        self.sensor: Sensor = _perfect_sensor
-        self.last_controller_error: str | None = None
+        self._lock = threading.RLock()
+        state = new_state([_check_period(period_samples)], log_size=1)
+        self._plant_state = state.plant
+        self._controller_state = state.controller
+        self._pam_state = state.pam
+        self._error_sums = np.zeros((1, 2))
+        self.set_plant(plant, geometry, tables)
+        arrays = new_settings(1, dt_s=dt_s)
+        write_controller_settings(arrays.controller, 0, settings, relaxation)
+        write_pam_settings(arrays.pam, 0, pam_limits_for(settings))
+        self._arrays = arrays
+        self._settings = settings
+        self.dt_s = float(dt_s)
+        self.relaxation = float(arrays.controller.relaxation[0])
+        self.supervisor = KernelSupervisor(
+            safety_limits_for(settings), dt_s=dt_s, log_size=log_size
+        )
+        #: What the sensors report (None: the true pose, exactly); see :data:`Sensor`.
+        self.sensor: Sensor | None = None
+        #: Python work between strides (None: none); see :data:`StrideHook`.
+        self.stride_hook: StrideHook | None = None
 
-    def reset(self) -> None:
-        """Back to an unactuated knee: forget the measurement and the actuator state."""
-        self._sequence = 0
-        self._pose = None
-        self.actuators = PamActuators(self.actuators.limits, self.actuators.model)
+    @staticmethod
+    def inputs(
+        *,
+        flexion_deg: npt.ArrayLike,
+        ap_force_n: npt.ArrayLike,
+        ie_torque_nmm: npt.ArrayLike,
+        reference_ap_mm: npt.ArrayLike,
+        reference_ie_deg: npt.ArrayLike,
+    ) -> LoopInputs:
+        """Checked inputs for :meth:`step` (deg, N, N*mm, mm, deg per sample), read cyclically.
 
+        Raises
+        ------
+        OperatingRangeError
+            If flexion or a load is outside the operating range.
+        """
+        return loop_inputs(
+            1,
+            flexion_deg=flexion_deg,
+            ap_force_n=ap_force_n,
+            ie_torque_nmm=ie_torque_nmm,
+            reference_ap_mm=reference_ap_mm,
+            reference_ie_deg=reference_ie_deg,
+        )
+
+    # -- stepping ---------------------------------------------------------------------------
+    def step(
+        self,
+        inputs: LoopInputs,
+        n_samples: int,
+        *,
+        start: int = 0,
+        record: Sequence[str] = SIMULATION_COLUMNS,
+    ) -> dict[str, npt.NDArray[np.generic]]:
+        """Advance ``n_samples`` samples; the recorded columns (:data:`COLUMNS`), ``[n]`` each.
+
+        Sample ``j`` takes its inputs from column ``(start + j) % L`` of ``inputs``
+        (:meth:`inputs`): a live run passes its gait cycle and the phase it is at.
+
+        Raises
+        ------
+        RuntimeError
+            If the braced knee's equilibrium does not converge (the loop stops there for good).
+        UnsupervisedCommandError
+            If the PAMs were stepped without a fresh supervised command.
+        """
+        record = tuple(record)
+        recorded = np.zeros((1, len(record), n_samples))
+        with self._lock:
+            done = 0
+            while done < n_samples:
+                piece = n_samples - done
+                if self.stride_hook is not None:
+                    piece = min(piece, self.period_samples - self.ilc_phase)
+                self._step_piece(inputs, start + done, piece, record, recorded[:, :, done:])
+                done += piece
+                if self.stride_hook is not None and self.ilc_phase == 0:
+                    self.stride_hook(self)
+        return typed_columns(record, recorded[0])
+
+    def _step_piece(
+        self,
+        inputs: LoopInputs,
+        start: int,
+        n: int,
+        record: tuple[str, ...],
+        recorded: Array,
+    ) -> None:
+        first = self.sample_count
+        sensor = PERFECT_SENSOR if self.sensor is None else self._sensor_arrays(first, n)
+        out = recorded if recorded.flags.c_contiguous else np.zeros(recorded.shape)
+        done = step_runs(
+            self._model, self._settings_arrays(), self._state_arrays(), 0, 1, inputs, int(start),
+            int(n), sensor, out, column_slots(record), self._error_sums, int(n),
+        )  # fmt: skip
+        if out is not recorded:
+            recorded[...] = out
+        self.supervisor.stepped_by_kernel()
+        if done < n:
+            raise_for_status(
+                int(self._plant_state.status[0]),
+                first + done,
+                max_iterations=self.plant.max_iterations,
+            )
+
+    def _sensor_arrays(self, first: int, n: int) -> SensorArrays:
+        assert self.sensor is not None
+        readings = self.sensor(first, n)
+        return sensor_arrays(
+            1,
+            n,
+            ap_offset_mm=readings.ap_offset_mm,
+            ie_offset_deg=readings.ie_offset_deg,
+            missing=readings.missing,
+        )
+
+    # -- settings and the knee --------------------------------------------------------------
     @property
     def settings(self) -> BraceSettings:
-        return self.controller.settings
+        return self._settings
 
     def apply_settings(self, settings: BraceSettings) -> None:
         """New settings from the next sample on (the dashboard's sliders); the learned signal,
         the delivered forces and the supervisor's state are kept. A change of controller kind
-        needs a new loop (:func:`build_closed_loop`).
+        goes through :meth:`restart_controller`.
 
         Raises
         ------
         ValueError
             If the supervisor refuses the limits (nothing changes then).
         """
-        if settings.controller != self.settings.controller:
-            raise ValueError("a different controller needs a new loop")
-        self.supervisor.update_limits(safety_limits_for(settings))
-        self.actuators.set_limits(pam_limits_for(settings))
-        self.controller.update(settings)
+        if settings.controller != self._settings.controller:
+            raise ValueError("a different controller needs restart_controller")
+        with self._lock:
+            self.supervisor.update_limits(safety_limits_for(settings))
+            write_controller_settings(self._arrays.controller, 0, settings, self.relaxation)
+            # The PAM model keeps the 80 N rating: its delivered force stays in range.
+            write_pam_settings(self._arrays.pam, 0, pam_limits_for(settings))
+            self._settings = settings
+            self._clamp_learned()
+
+    def _clamp_learned(self) -> None:
+        """Anti-windup (``ArimotoILC.bounds``): the whole learned signal is clamped at once."""
+        if self._settings.anti_windup:
+            c = self._controller_state
+            f_max = self._settings.f_max_n
+            np.clip(c.ilc_signal[0, AP], 0.0, f_max, out=c.ilc_signal[0, AP])
+            np.clip(c.ilc_signal[0, IE], -f_max, f_max, out=c.ilc_signal[0, IE])
+
+    def restart_controller(self, settings: BraceSettings) -> None:
+        """Another controller (kind) from the next sample on: nothing learned, the supervisor,
+        the PAMs and the knee go on."""
+        with self._lock:
+            write_controller_settings(self._arrays.controller, 0, settings, self.relaxation)
+            self._settings = settings
+            self.reset_learning()
+            self.apply_settings(settings)
 
     def set_plant(
         self, plant: KneeBracePlant, geometry: BraceGeometry, tables: InversePlantTables
     ) -> None:
-        """Swap the knee (a new laxity upload): learning, time and the supervisor go on."""
-        self.plant, self.geometry = plant, geometry
-        self.controller.set_tables(tables)
+        """Run another knee (a new laxity upload): the learned signals, time and the supervisor
+        go on; the inverse-plant feedforward starts afresh on the new tables
+        (``ThesisController.set_tables``)."""
+        model = pack_models([LoopModel(plant=plant, geometry=geometry, tables=tables)])
+        with self._lock:
+            self.plant, self.geometry, self.tables = plant, geometry, tables
+            self._model = model
+            self._controller_state.feedforward[0] = 0.0
 
-    def step(
-        self,
-        *,
-        flexion_deg: float,
-        ap_force_n: float,
-        ie_torque_nmm: float,
-        reference_ap_mm: float,
-        reference_ie_deg: float,
-    ) -> StepResult:
-        """Advance one sample under these external conditions and reference.
+    # -- the rare operations on the state ----------------------------------------------------
+    def reset_learning(self) -> None:
+        """Forget the learned ILC signals and the feedforward state
+        (``ThesisController.reset_learning``): zero signals, phase 0."""
+        with self._lock:
+            c = self._controller_state
+            c.ilc_signal[0] = 0.0
+            c.ilc_phase[0] = 0
+            c.ilc_iteration[0] = 0
+            c.ilc_pending[0] = -1
+            c.feedforward[0] = 0.0
+            c.has_previous_reference[0] = False
 
-        Bad sensor data never reaches an actuator as a NaN: a non-finite or missing reading is
-        withheld from the controller (which then holds and does not learn) and handed to the
-        supervisor, which latches a fault and ramps both PAMs to zero. A controller that fails
-        outright is treated as a non-finite request, with the same outcome.
-        """
-        if self._pose is None:
-            # Before the first sample the knee sits with the brace still off.
-            self._pose = self.plant.step_braced(flexion_deg, ap_force_n, ie_torque_nmm, 0.0, 0.0)
-        reading = self.sensor(self._sequence, *self._pose)
-        measured_ap, measured_ie = reading
-        valid = (
-            measured_ap is not None
-            and measured_ie is not None
-            and math.isfinite(measured_ap)
-            and math.isfinite(measured_ie)
-        )
-        try:
-            request = self.controller.step(
-                flexion_deg=flexion_deg,
-                reference_ap_mm=reference_ap_mm,
-                reference_ie_deg=reference_ie_deg,
-                measured_ap_mm=measured_ap if valid else None,
-                measured_ie_deg=measured_ie if valid else None,
-            )
-        except (ValueError, ArithmeticError) as error:
-            self.last_controller_error = str(error)
-            request = _FAILED_REQUEST
-        measurement = Measurement(
-            sequence=self._sequence,
-            time_s=self._sequence * self.dt_s,
-            flexion_deg=flexion_deg,
-            ap_displacement_mm=measured_ap,
-            ie_rotation_deg=measured_ie,
-        )
-        self._sequence += 1
-        command = self.supervisor.step(request.f_medial_n, request.f_lateral_n, measurement)
-        commanded = forces_from_supervised(command)
-        length_m, length_l = pam_lengths_mm(self.geometry, flexion_deg, *self._pose)
-        delivered_m, delivered_l, pressure_m, pressure_l, reachable = self.actuators.step_pair(
-            commanded[0], commanded[1], float(length_m), float(length_l), self.dt_s
-        )
-        ap, ie = self.plant.step_braced(
-            flexion_deg, ap_force_n, ie_torque_nmm, delivered_m, delivered_l, start=self._pose
-        )
-        self._pose = (ap, ie)
-        return StepResult(
-            request=request,
-            commanded_medial_n=commanded[0],
-            commanded_lateral_n=commanded[1],
-            delivered_medial_n=delivered_m,
-            delivered_lateral_n=delivered_l,
-            pressure_medial_kpa=pressure_m,
-            pressure_lateral_kpa=pressure_l,
-            reachable=reachable,
-            braced_ap_mm=float(ap),
-            braced_ie_deg=float(ie),
-            fault=None if command.fault is None else command.fault.kind,
+    def play_back_to_phase(self, phase: int) -> None:
+        """Step the ILC without learning until it outputs sample ``phase`` next (what
+        ``ArimotoILC.step(None)`` does), so that one iteration stays one gait cycle."""
+        with self._lock:
+            c = self._controller_state
+            period = int(c.ilc_period[0])
+            if not 0 <= phase < period:
+                raise ValueError(f"phase must be in [0, {period}), got {phase}")
+            for dof in (AP, IE):
+                while c.ilc_phase[0, dof] != phase:
+                    c.ilc_pending[0, dof] = c.ilc_phase[0, dof]
+                    c.ilc_phase[0, dof] += 1
+                    if c.ilc_phase[0, dof] == period:
+                        c.ilc_phase[0, dof] = 0
+                        c.ilc_iteration[0, dof] += 1
+
+    def set_period(self, period_samples: int) -> None:
+        """Change the ILC iteration length, keeping the learned shape over the cycle
+        (``ArimotoILC.set_period``: periodic linear re-sampling; phase and pending update move
+        to the same point of the cycle)."""
+        new_n = _check_period(period_samples)
+        with self._lock:
+            c = self._controller_state
+            old_n = int(c.ilc_period[0])
+            if new_n == old_n:
+                return
+            if new_n > c.ilc_signal.shape[2]:
+                grown = np.zeros((1, 2, new_n))
+                grown[:, :, : c.ilc_signal.shape[2]] = c.ilc_signal
+                c = c._replace(ilc_signal=grown)
+            old_phase = np.arange(old_n) / old_n
+            new_phase = np.arange(new_n) / new_n
+            for dof in (AP, IE):
+                signal = np.interp(new_phase, old_phase, c.ilc_signal[0, dof, :old_n], period=1.0)
+                c.ilc_signal[0, dof, :new_n] = signal
+                phase = round(int(c.ilc_phase[0, dof]) * new_n / old_n) % new_n
+                c.ilc_phase[0, dof] = phase
+                if c.ilc_pending[0, dof] >= 0:
+                    c.ilc_pending[0, dof] = (phase - 1) % new_n
+            c.ilc_period[0] = new_n
+            self._controller_state = c
+            self._clamp_learned()
+
+    def reset_fault(self) -> bool:
+        """The clinician's fault reset (:meth:`KernelSupervisor.reset`); True if it cleared."""
+        return self.supervisor.reset()
+
+    # -- readouts ---------------------------------------------------------------------------
+    @property
+    def fault(self) -> FaultState | None:
+        return self.supervisor.fault
+
+    def fault_log(self) -> list[dict[str, object]]:
+        """The supervisor's events, oldest first, JSON-safe."""
+        return self.supervisor.fault_log()
+
+    @property
+    def sample_count(self) -> int:
+        """Samples stepped since the loop was built."""
+        return int(self._plant_state.sequence[0])
+
+    @property
+    def period_samples(self) -> int:
+        return int(self._controller_state.ilc_period[0])
+
+    @property
+    def ilc_phase(self) -> int:
+        """Sample of the ILC iteration the next step plays."""
+        return int(self._controller_state.ilc_phase[0, AP])
+
+    def learned_signal_n(self) -> tuple[Array, Array]:
+        """Copies of the learned AP and IE signals over one iteration, N."""
+        c = self._controller_state
+        n = self.period_samples
+        return c.ilc_signal[0, AP, :n].copy(), c.ilc_signal[0, IE, :n].copy()
+
+    @property
+    def delivered_n(self) -> tuple[float, float]:
+        """Forces the PAMs delivered in the last sample, N."""
+        d = self._pam_state.delivered_n[0]
+        return float(d[0]), float(d[1])
+
+    @property
+    def controller_state(self) -> ControllerStateArrays:
+        """The controller's state arrays (row 0): its memory, for a :data:`StrideHook`."""
+        return self._controller_state
+
+    @property
+    def state_bytes(self) -> int:
+        """Memory of this loop's state arrays, bytes (fixed by the ILC period and log size)."""
+        return bytes_per_run(self._state_arrays())
+
+    # -- internals --------------------------------------------------------------------------
+    def _settings_arrays(self) -> SettingsArrays:
+        return self._arrays._replace(supervisor=self.supervisor.settings_arrays)
+
+    def _state_arrays(self) -> StateArrays:
+        return StateArrays(
+            plant=self._plant_state,
+            controller=self._controller_state,
+            supervisor=self.supervisor.state_arrays,
+            pam=self._pam_state,
         )

@@ -37,7 +37,6 @@ A linear knee (1 mm per 10 N, 1 deg per 1000 N*mm) with a brace that pulls strai
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 from typing import Literal, Protocol
 
@@ -70,10 +69,6 @@ class LaxityModel(Protocol):
     def displacement_and_compliance(
         self, dof: Literal["ap", "ie"], load: ArrayLike, flexion_deg: ArrayLike
     ) -> tuple[Array, Array]: ...
-
-    def displacement_and_compliance_scalar(
-        self, dof: Literal["ap", "ie"], load: float, flexion_deg: float
-    ) -> tuple[float, float]: ...
 
 
 class LoadDerivatives(Protocol):
@@ -160,12 +155,6 @@ class LinearKnee:
         stiffness, offset = self._constants(dof)
         load_arr, _ = np.broadcast_arrays(np.asarray(load, dtype=float), np.asarray(flexion_deg))
         return offset + load_arr / stiffness, np.full(load_arr.shape, 1.0 / stiffness)
-
-    def displacement_and_compliance_scalar(
-        self, dof: Literal["ap", "ie"], load: float, flexion_deg: float
-    ) -> tuple[float, float]:
-        stiffness, offset = self._constants(dof)
-        return offset + load / stiffness, 1.0 / stiffness
 
     def _constants(self, dof: str) -> tuple[float, float]:
         if dof == "ap":
@@ -264,18 +253,10 @@ class _ExtendedKnee:
             displacement = displacement + slope * (load - clipped)
         return displacement, slope, outside
 
-    def evaluate_scalar(
-        self, dof: Literal["ap", "ie"], load: float, flexion: float
-    ) -> tuple[float, float, bool]:
-        limit = LOAD_LIMIT[dof]
-        clipped = min(max(load, -limit), limit)
-        displacement, slope = self.model.displacement_and_compliance_scalar(dof, clipped, flexion)
-        if clipped != load:
-            return displacement + slope * (load - clipped), slope, True
-        return displacement, slope, False
 
-
-#: Newton step (mm, deg) below which the per-sample solve stops without a confirming iteration.
+#: Newton step (mm, deg) below which the per-sample solve (:mod:`kneebrace.kernel.plant`) stops
+#: without a confirming iteration: Newton converges quadratically, so the residual is then of
+#: order step^2 (< 1e-9), below the tolerances.
 _QUADRATIC_STEP = 1e-5
 
 
@@ -407,62 +388,6 @@ class KneeBracePlant:
             flexion, ap_force, ie_torque, medial, lateral, x0, phi0
         )
         return ap, ie
-
-    def step_braced(
-        self,
-        flexion_deg: float,
-        ap_force_n: float,
-        ie_torque_nmm: float,
-        f_medial_n: float,
-        f_lateral_n: float,
-        *,
-        start: tuple[float, float] | None = None,
-    ) -> tuple[float, float]:
-        """One sample of :meth:`solve_braced` in plain Python, for the per-sample control loop.
-
-        ``start`` (the previous sample's pose, mm and deg) warm-starts the Newton iteration; the
-        result is the same equilibrium as :meth:`solve_braced` to within the tolerances.
-        """
-        flexion, force, torque = float(flexion_deg), float(ap_force_n), float(ie_torque_nmm)
-        medial, lateral = float(f_medial_n), float(f_lateral_n)
-        if not (
-            FLEXION_MIN_DEG <= flexion <= FLEXION_MAX_DEG
-            and -AP_LOAD_LIMIT_N <= force <= AP_LOAD_LIMIT_N
-            and -IE_TORQUE_LIMIT_NMM <= torque <= IE_TORQUE_LIMIT_NMM
-        ):
-            check_operating_range(np.array(flexion), np.array(force), np.array(torque))
-        if not (0.0 <= medial < math.inf and 0.0 <= lateral < math.inf):
-            raise ValueError("PAM forces pull only: f_medial_n and f_lateral_n must be finite >= 0")
-        if start is None:
-            x = self._deficient.evaluate_scalar("ap", force, flexion)[0]
-            phi = self._deficient.evaluate_scalar("ie", torque, flexion)[0]
-        else:
-            x, phi = float(start[0]), float(start[1])
-        loads = self.brace.loads_with_derivatives
-        for _ in range(self.max_iterations):
-            d = loads(flexion, x, phi, medial, lateral)
-            brace_ap, brace_ie = float(d.ap_force_n), float(d.ie_torque_nmm)
-            x_new, cx, _ = self._deficient.evaluate_scalar("ap", force + brace_ap, flexion)
-            phi_new, cphi, _ = self._deficient.evaluate_scalar("ie", torque + brace_ie, flexion)
-            r1, r2 = x - x_new, phi - phi_new
-            if abs(r1) < self.tolerance_mm and abs(r2) < self.tolerance_deg:
-                return x, phi
-            j11 = 1.0 - cx * float(d.dap_dap_n_per_mm)
-            j12 = -cx * float(d.dap_die_n_per_deg)
-            j21 = -cphi * float(d.die_dap_nmm_per_mm)
-            j22 = 1.0 - cphi * float(d.die_die_nmm_per_deg)
-            det = j11 * j22 - j12 * j21
-            dx = (j22 * r1 - j12 * r2) / det
-            dphi = (-j21 * r1 + j11 * r2) / det
-            x -= dx
-            phi -= dphi
-            if abs(dx) < _QUADRATIC_STEP and abs(dphi) < _QUADRATIC_STEP:
-                # Newton converges quadratically: after a step this small the residual is of
-                # order step^2 (< 1e-9 here), below the tolerances, so the check is skipped.
-                return x, phi
-        raise RuntimeError(
-            f"braced-knee equilibrium did not converge in {self.max_iterations} iterations"
-        )
 
     def _solve_braced(
         self,

@@ -1,12 +1,12 @@
 """Batch closed-loop runs and their summary (thesis Ch. 5).
 
 :func:`simulate` runs a plant through a gait profile with one :class:`~kneebrace.loop.ClosedLoop`
-(built by :func:`kneebrace.loop.build_closed_loop`, the same loop a live dashboard session
-steps); :func:`simulate_patient` does so for a :class:`~kneebrace.patient.Patient`, which is what
-``kneebrace simulate --profile``, a REST simulation and a dashboard session of that patient all
-run. Every run ends in a :class:`RunSummary` that names what determined it: each setting, the
-sources of the knee data and the gait with their content hashes, the scoring windows and the
-software version.
+(built by :func:`kneebrace.loop.build_closed_loop`, the same compiled loop a live dashboard
+session steps, here in one call over the whole gait); :func:`simulate_patient` does so for a
+:class:`~kneebrace.patient.Patient`, which is what ``kneebrace simulate --profile``, a REST
+simulation and a dashboard session of that patient all run. Every run ends in a
+:class:`RunSummary` that names what determined it: each setting, the sources of the knee data and
+the gait with their content hashes, the scoring windows and the software version.
 """
 
 from __future__ import annotations
@@ -23,7 +23,12 @@ import pandas as pd
 from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG
 from kneebrace.gait import CONTROL_RATE_HZ, GaitProfile, estimate_stride_time_s
 from kneebrace.geometry import BraceGeometry
-from kneebrace.loop import build_closed_loop, identify_patient_inverse_plant, patient_plant
+from kneebrace.loop import (
+    Sensor,
+    build_closed_loop,
+    identify_patient_inverse_plant,
+    patient_plant,
+)
 from kneebrace.metrics import CycleRecovery, RecoveryAccumulator, recovery_over_window
 from kneebrace.oracle import oracle_forces
 from kneebrace.patient import DataSource, Patient, sha256_hex
@@ -51,6 +56,24 @@ WINDOW_S = 2.0
 MIN_ORACLE_RECOVERY_PCT = 5.0
 #: Default duration of a batch run, s (thesis Ch. 5 runs 12 s).
 DEFAULT_DURATION_S = 12.0
+#: What a batch run records of the loop (the series keeps all but ``reachable``, which is
+#: counted).
+RECORDED = (
+    "braced_ap_mm",
+    "braced_ie_deg",
+    "requested_medial_n",
+    "requested_lateral_n",
+    "medial_n",
+    "lateral_n",
+    "pressure_medial_kpa",
+    "pressure_lateral_kpa",
+    "feedforward_ap_n",
+    "feedforward_ie_n",
+    "learned_ap_n",
+    "learned_ie_n",
+    "saturation_state",
+    "reachable",
+)
 
 
 @dataclass(frozen=True)
@@ -211,6 +234,7 @@ def simulate(
     reference: tuple[Array, Array, Array, Array] | None = None,
     sources: dict[str, DataSource] | None = None,
     patient: Patient | None = None,
+    sensor: Sensor | None = None,
 ) -> SimulationResult:
     """Run the braced knee through ``gait`` with the clinician's settings.
 
@@ -235,6 +259,9 @@ def simulate(
         deficient_ap_mm, deficient_ie_deg)`` if already known (default: solved here).
     sources, patient:
         What the summary records about the inputs (:func:`simulate_patient` passes them).
+    sensor:
+        What the sensors report (:data:`kneebrace.loop.Sensor`: noise, NaN, dropouts); default
+        the true pose, exactly.
     """
     settings = settings or BraceSettings()
     n = gait.n_samples
@@ -263,48 +290,17 @@ def simulate(
             unbraced.deficient_ie_deg,
         )
     reference_ap, reference_ie, deficient_ap, deficient_ie = (np.asarray(r) for r in reference)
-    columns = {
-        name: np.empty(n)
-        for name in (
-            "braced_ap_mm",
-            "braced_ie_deg",
-            "requested_medial_n",
-            "requested_lateral_n",
-            "medial_n",
-            "lateral_n",
-            "pressure_medial_kpa",
-            "pressure_lateral_kpa",
-            "feedforward_ap_n",
-            "feedforward_ie_n",
-            "learned_ap_n",
-            "learned_ie_n",
-        )
-    }
-    saturation_state = np.empty(n, dtype=np.int8)
-    unreachable = 0
-    for k in range(n):
-        result = loop.step(
-            flexion_deg=float(flexion_deg[k]),
-            ap_force_n=float(ap_force[k]),
-            ie_torque_nmm=float(ie_torque[k]),
-            reference_ap_mm=float(reference_ap[k]),
-            reference_ie_deg=float(reference_ie[k]),
-        )
-        req = result.request
-        columns["braced_ap_mm"][k] = result.braced_ap_mm
-        columns["braced_ie_deg"][k] = result.braced_ie_deg
-        columns["requested_medial_n"][k] = req.f_medial_n
-        columns["requested_lateral_n"][k] = req.f_lateral_n
-        columns["medial_n"][k] = result.delivered_medial_n
-        columns["lateral_n"][k] = result.delivered_lateral_n
-        columns["pressure_medial_kpa"][k] = result.pressure_medial_kpa
-        columns["pressure_lateral_kpa"][k] = result.pressure_lateral_kpa
-        columns["feedforward_ap_n"][k] = req.feedforward_ap_n
-        columns["feedforward_ie_n"][k] = req.feedforward_ie_n
-        columns["learned_ap_n"][k] = req.learned_ap_n
-        columns["learned_ie_n"][k] = req.learned_ie_n
-        saturation_state[k] = req.saturation_state
-        unreachable += not result.reachable
+    loop.sensor = sensor
+    inputs = loop.inputs(
+        flexion_deg=flexion_deg,
+        ap_force_n=ap_force,
+        ie_torque_nmm=ie_torque,
+        reference_ap_mm=reference_ap,
+        reference_ie_deg=reference_ie,
+    )
+    columns = loop.step(inputs, n, record=RECORDED)
+    unreachable = int(n - np.count_nonzero(columns.pop("reachable")))
+    saturation_state = columns.pop("saturation_state")
 
     series = pd.DataFrame(
         {

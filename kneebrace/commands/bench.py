@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     )
     print(
         f"closed loop, one 12 s gait run: kernel {loop.closed_loop_us_per_sample:.2f} us/sample, "
-        f"Python path {loop.closed_loop_python_us_per_sample:.1f} us/sample "
+        f"reference loop {loop.closed_loop_python_us_per_sample:.1f} us/sample "
         f"({loop.closed_loop_python_us_per_sample / loop.closed_loop_us_per_sample:.0f}x)"
     )
     for size, rate in loop.batch_runs_per_s.items():
@@ -67,6 +67,8 @@ def run(args: argparse.Namespace) -> int:
     if loop.first_call_s:
         print(
             f"  first call: {loop.first_call_s['cold']:.1f} s cold, "
-            f"{loop.first_call_s['cached']:.2f} s cached"
+            f"{loop.first_call_s['cached']:.2f} s cached; first simulation in a fresh process "
+            f"{loop.first_simulation_s['cold']:.1f} s cold, "
+            f"{loop.first_simulation_s['cached']:.2f} s cached"
         )
     return 0

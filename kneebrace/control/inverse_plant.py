@@ -196,6 +196,15 @@ def identify_inverse_plant(
     )
 
 
+def check_relaxation(relaxation: object) -> float:
+    """``relaxation`` as a float if it is a number in (0, 1], else ValueError."""
+    if isinstance(relaxation, bool) or not isinstance(relaxation, int | float):
+        raise ValueError(f"relaxation must be a number in (0, 1], got {relaxation!r}")
+    if not 0.0 < relaxation <= 1.0:
+        raise ValueError(f"relaxation must be in (0, 1], got {relaxation}")
+    return float(relaxation)
+
+
 @dataclass
 class InversePlantFeedforward:
     """Per-sample Eq. 4.1-4.2 with the relaxation described in the module docstring.
@@ -218,8 +227,7 @@ class InversePlantFeedforward:
     _ie_n: float = field(default=0.0, init=False)
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.relaxation <= 1.0:
-            raise ValueError(f"relaxation must be in (0, 1], got {self.relaxation}")
+        check_relaxation(self.relaxation)
 
     def reset(self) -> None:
         self._ap_n = 0.0

@@ -1,9 +1,12 @@
-""":func:`run_batch`: many complete closed-loop runs at once on the kernel.
+""":func:`run_batch`: many complete closed-loop runs at once on the kernel (a cohort).
 
-Every run has its own settings (:class:`~kneebrace.kernel.pack.RunConfig`) and model (patient);
-inputs are ``[R, N]`` arrays or ``[N]`` / ``[1, N]`` ones shared by every run (one gait for a
-cohort). Runs are independent, so Python threads spread them over the CPU cores (the compiled code
-releases the GIL).
+Every run has its own settings (:class:`~kneebrace.kernel.pack.RunConfig`, built from
+:class:`~kneebrace.settings.BraceSettings` by :func:`kneebrace.loop.run_config`) and model
+(patient); inputs are ``[R, L]`` arrays or ``[L]`` / ``[1, L]`` ones shared by every run (one gait
+cycle for a cohort, read cyclically for as many samples as asked). Runs are independent, so
+Python threads spread them over the CPU cores (the compiled code releases the GIL). Recording is
+optional: a cohort can keep only the mean absolute errors over a final window (Eq. 5.1's
+numerators), a few bytes per run instead of the time series.
 """
 
 from __future__ import annotations
@@ -15,51 +18,33 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
+from kneebrace.kernel._jit import DirectCall
 from kneebrace.kernel.events import KIND_NAMES, NO_FAULT, render_log
-from kneebrace.kernel.io import column_slots, loop_inputs, typed_column
-from kneebrace.kernel.loop import COLUMNS, LoopInputs, run_range
+from kneebrace.kernel.io import PERFECT_SENSOR, column_slots, typed_columns
+from kneebrace.kernel.loop import COLUMNS, LoopInputs, SensorArrays
+from kneebrace.kernel.loop import run_span as _run_span
 from kneebrace.kernel.pack import LoopModel, RunConfig, pack_models, pack_settings
-from kneebrace.kernel.state import RUNNING, StateArrays, bytes_per_run, new_state
-
-Array = npt.NDArray[np.float64]
-
-#: ``simulate()``'s time-series columns in its order (those the kernel records, and the inputs).
-SIMULATE_COLUMNS = (
-    "time_s",
-    "cycle",
-    "flexion_deg",
-    "ap_force_n",
-    "ie_torque_nmm",
-    "intact_ap_mm",
-    "intact_ie_deg",
-    "deficient_ap_mm",
-    "deficient_ie_deg",
-    "braced_ap_mm",
-    "braced_ie_deg",
-    "requested_medial_n",
-    "requested_lateral_n",
-    "medial_n",
-    "lateral_n",
-    "pressure_medial_kpa",
-    "pressure_lateral_kpa",
-    "feedforward_ap_n",
-    "feedforward_ie_n",
-    "learned_ap_n",
-    "learned_ie_n",
-    "saturation_state",
+from kneebrace.kernel.state import (
+    RUNNING,
+    StateArrays,
+    bytes_per_run,
+    new_state,
+    raise_for_status,
 )
+
+#: The loop's one compiled entry point, called without numba's per-call typing (live and batch).
+step_runs = DirectCall(_run_span)
 
 
 @dataclass(frozen=True)
 class BatchResult:
-    """The recorded columns of ``R`` runs and their supervisors' logs."""
+    """The recorded columns of ``R`` runs, their window errors and their supervisors' logs."""
 
     columns: dict[str, npt.NDArray[np.generic]]
-    """Column name -> ``[R, N]`` array (:data:`kneebrace.kernel.loop.COLUMNS`)."""
-    inputs: LoopInputs
-    """What the runs were given."""
+    """Column name -> ``[R, n]`` array (:data:`kneebrace.kernel.loop.COLUMNS`)."""
+    mean_abs_error: npt.NDArray[np.float64]
+    """[R, 2] mean ``|braced - reference|`` (AP mm, IE deg) over the error window."""
     state: StateArrays
     """The runs' final state."""
     dt_s: float
@@ -78,46 +63,21 @@ class BatchResult:
         kind = int(self.state.supervisor.fault_kind[run])
         return None if kind == NO_FAULT else KIND_NAMES[kind]
 
-    def series(self, run: int, *, time_s: npt.ArrayLike, cycle: npt.ArrayLike) -> pd.DataFrame:
-        """Run ``run`` as ``simulate()``'s time series (needs every column recorded)."""
-        missing = [c for c in SIMULATE_COLUMNS[7:] if c not in self.columns]
-        if missing:
-            raise ValueError(f"columns {missing} were not recorded")
-
-        def given(values: np.ndarray) -> Array:
-            return np.asarray(values[run if values.shape[0] > 1 else 0])
-
-        data = {
-            "time_s": np.asarray(time_s, dtype=float),
-            "cycle": np.asarray(cycle),
-            "flexion_deg": given(self.inputs.flexion_deg),
-            "ap_force_n": given(self.inputs.ap_force_n),
-            "ie_torque_nmm": given(self.inputs.ie_torque_nmm),
-            "intact_ap_mm": given(self.inputs.reference_ap_mm),
-            "intact_ie_deg": given(self.inputs.reference_ie_deg),
-        }
-        data.update({name: self.columns[name][run] for name in SIMULATE_COLUMNS[7:]})
-        return pd.DataFrame(data)
-
 
 def run_batch(
     models: Sequence[LoopModel],
     runs: Sequence[RunConfig],
+    inputs: LoopInputs,
     *,
-    flexion_deg: npt.ArrayLike,
-    ap_force_n: npt.ArrayLike,
-    ie_torque_nmm: npt.ArrayLike,
-    reference_ap_mm: npt.ArrayLike,
-    reference_ie_deg: npt.ArrayLike,
+    n_samples: int,
     dt_s: float,
-    sensor_ap_offset_mm: npt.ArrayLike | None = None,
-    sensor_ie_offset_deg: npt.ArrayLike | None = None,
-    sensor_missing: npt.ArrayLike | None = None,
+    sensor: SensorArrays = PERFECT_SENSOR,
     record: Sequence[str] = COLUMNS,
+    error_window_samples: int = 0,
     log_size: int = 1000,
     threads: int | None = None,
 ) -> BatchResult:
-    """Run ``len(runs)`` complete closed loops from an unactuated knee.
+    """Run ``len(runs)`` complete closed loops from an unactuated knee over ``n_samples``.
 
     Parameters
     ----------
@@ -125,16 +85,19 @@ def run_batch(
         The patient models the runs refer to (:attr:`RunConfig.model` indexes them).
     runs:
         One settings set per run.
-    flexion_deg, ap_force_n, ie_torque_nmm:
-        External conditions (deg, N, N*mm): ``[N]``/``[1, N]`` shared or ``[R, N]`` per run.
-    reference_ap_mm, reference_ie_deg:
-        Reference (ACL-intact) motion, mm and deg, same shapes.
+    inputs:
+        External conditions and reference (:func:`kneebrace.kernel.io.loop_inputs`), read
+        cyclically from column 0.
+    n_samples:
+        Samples per run, >= 1.
     dt_s:
         Sample period, s.
-    sensor_ap_offset_mm, sensor_ie_offset_deg, sensor_missing:
-        Sensor model per sample (see :meth:`kneebrace.kernel.live.KernelLoop.step`).
+    sensor:
+        Sensor model (:func:`kneebrace.kernel.io.sensor_arrays`; default perfect).
     record:
-        Columns to keep (each costs ``8 R N`` bytes).
+        Columns to keep (each costs ``8 R n`` bytes).
+    error_window_samples:
+        Length of the final window whose mean ``|braced - reference|`` is returned (0: none).
     log_size:
         Supervisor events kept per log and run.
     threads:
@@ -142,52 +105,54 @@ def run_batch(
 
     Raises
     ------
-    OperatingRangeError
-        If an input is outside the operating range.
     RuntimeError
-        If a run's plant equilibrium does not converge (naming the runs and samples).
+        If a run's plant equilibrium does not converge (naming the first such run's sample).
     """
     n_runs = len(runs)
-    inputs = loop_inputs(
-        n_runs,
-        flexion_deg=flexion_deg,
-        ap_force_n=ap_force_n,
-        ie_torque_nmm=ie_torque_nmm,
-        reference_ap_mm=reference_ap_mm,
-        reference_ie_deg=reference_ie_deg,
-        sensor_ap_offset_mm=sensor_ap_offset_mm,
-        sensor_ie_offset_deg=sensor_ie_offset_deg,
-        sensor_missing=sensor_missing,
-    )
-    n = inputs.flexion_deg.shape[1]
+    if n_samples < 1 or not 0 <= error_window_samples <= n_samples:
+        raise ValueError("need n_samples >= 1 and 0 <= error_window_samples <= n_samples")
     model_arrays = pack_models(models)
     settings = pack_settings(runs, dt_s=dt_s, n_models=model_arrays.n_models)
     state = new_state([run.period_samples for run in runs], log_size=log_size)
     record = tuple(record)
     slot = column_slots(record)
-    recorded = np.zeros((n_runs, len(record), n))
+    recorded = np.zeros((n_runs, len(record), n_samples))
+    error_sums = np.zeros((n_runs, 2))
+    window = n_samples - error_window_samples
     n_threads = min(n_runs, threads or os.cpu_count() or 1)
     if n_threads < 1:
         raise ValueError(f"threads must be >= 1, got {threads}")
-    args = (inputs, n, recorded, slot)
+
+    def task(first: int, last: int) -> None:
+        step_runs(
+            model_arrays, settings, state, first, last, inputs, 0, n_samples, sensor, recorded,
+            slot, error_sums, window,
+        )  # fmt: skip
+
     if n_threads == 1:
-        run_range(model_arrays, settings, state, 0, n_runs, *args)
+        task(0, n_runs)
     else:
         # A few tasks per thread, so a slow run does not leave the other cores idle.
         edges = np.linspace(0, n_runs, min(n_runs, 4 * n_threads) + 1).astype(int)
         with ThreadPoolExecutor(max_workers=n_threads) as pool:
-            tasks = [
-                pool.submit(run_range, model_arrays, settings, state, int(a), int(b), *args)
+            for future in [
+                pool.submit(task, int(a), int(b))
                 for a, b in zip(edges[:-1], edges[1:], strict=True)
-            ]
-            for task in tasks:
-                task.result()
-    failed = np.flatnonzero(state.plant.status != RUNNING)
-    if failed.size:
-        where = ", ".join(f"run {r} sample {state.plant.status_sample[r]}" for r in failed[:5])
-        raise RuntimeError(f"braced-knee equilibrium did not converge ({where})")
-    columns = {name: typed_column(name, recorded[:, i]) for i, name in enumerate(record)}
-    return BatchResult(columns=columns, inputs=inputs, state=state, dt_s=float(dt_s))
+            ]:
+                future.result()
+    for r in np.flatnonzero(state.plant.status != RUNNING)[:1]:
+        raise_for_status(
+            int(state.plant.status[r]),
+            int(state.plant.status_sample[r]),
+            max_iterations=int(model_arrays.newton.max_iterations[settings.model_index[r]]),
+        )
+    mean = error_sums / max(error_window_samples, 1)
+    return BatchResult(
+        columns=typed_columns(record, recorded),
+        mean_abs_error=mean,
+        state=state,
+        dt_s=float(dt_s),
+    )
 
 
 def batch_bytes_per_run(period_samples: int, *, log_size: int) -> int:

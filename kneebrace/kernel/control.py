@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import math
 
-from kneebrace.kernel._jit import bisect_right, kernel_function, py_max, py_min
+from kneebrace.kernel._jit import kernel_function, py_max, py_min
+from kneebrace.kernel.inverse_plant import force_difference
 
 AP = 0
 IE = 1
@@ -26,44 +27,7 @@ IE = 1
 ERROR_STATE = -1
 
 
-# -- inverse plant (Eq. 4.1-4.2) ---------------------------------------------------------------
-
-
-@kernel_function
-def interp_linear_extrapolate(x, xp, fp, n):
-    """``np.interp`` on ``xp[:n]``, continued linearly with the end slopes
-    (``inverse_plant._interp_scalar``)."""
-    k = py_min(py_max(bisect_right(xp, n, x) - 1, 0), n - 2)
-    return fp[k] + (fp[k + 1] - fp[k]) * (x - xp[k]) / (xp[k + 1] - xp[k])
-
-
-@kernel_function
-def force_difference(inverse, m, dof, reference, measured, flexion_deg):
-    """``f(reference) - f(measured)`` (Eq. 4.1, ``dof`` AP) or ``g(.) - g(.)`` (Eq. 4.2, IE), N.
-
-    Between identified flexion angles the inverse is linear in force at fixed displacement
-    (``InversePlantTables.force_differences_scalar``).
-    """
-    angles = inverse.flexion_deg[m]
-    n_angles = inverse.n_angles[m]
-    n = inverse.n_points[m, dof]
-    xs = inverse.displacement[m, dof]
-    ys = inverse.force_component_n[m, dof]
-    if n_angles == 1:
-        j = 0
-        w = 0.0
-    else:
-        j = py_min(py_max(bisect_right(angles, n_angles, flexion_deg) - 1, 0), n_angles - 2)
-        w = py_min(py_max((flexion_deg - angles[j]) / (angles[j + 1] - angles[j]), 0.0), 1.0)
-    total = 0.0
-    for i in range(1 if n_angles == 1 else 2):
-        weight = 1.0 if n_angles == 1 else (1.0 - w if i == 0 else w)
-        if weight == 0.0:
-            continue
-        value = interp_linear_extrapolate(reference, xs[j + i], ys[j + i], n)
-        value -= interp_linear_extrapolate(measured, xs[j + i], ys[j + i], n)
-        total += weight * value
-    return total
+# -- inverse-plant feedforward (Eq. 4.1-4.2) -------------------------------------------------
 
 
 @kernel_function

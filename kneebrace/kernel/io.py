@@ -3,24 +3,29 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import lru_cache
 
 import numpy as np
 import numpy.typing as npt
 
-from kneebrace.kernel.loop import COLUMNS, LoopInputs
+from kneebrace.kernel.loop import COLUMNS, LoopInputs, SensorArrays
 from kneebrace.plant import check_operating_range
 
 #: Columns kept as integers or booleans (the kernel records float64).
 _TYPED_COLUMNS = {"saturation_state": np.int8, "fault_kind": np.int8, "reachable": np.bool_}
 
 
-def _rows(name: str, values: npt.ArrayLike, n_runs: int, n: int, dtype: type) -> np.ndarray:
+def _rows(name: str, values: npt.ArrayLike, n_runs: int, n: int | None, dtype: type) -> np.ndarray:
+    """``values`` as a C-contiguous ``[1 or n_runs, n]`` array (one compiled type per dtype)."""
     array: np.ndarray = np.asarray(values, dtype=dtype)
-    if array.ndim == 1:
+    if array.ndim == 0:
+        array = array.reshape(1, 1)
+    elif array.ndim == 1:
         array = array[None, :]
-    if array.ndim != 2 or array.shape[0] not in (1, n_runs) or array.shape[1] != n:
-        raise ValueError(f"{name} must be [{n}], [1, {n}] or [{n_runs}, {n}], got {array.shape}")
-    return np.require(array, requirements=["C_CONTIGUOUS", "WRITEABLE"])  # one kernel type
+    width = array.shape[-1]
+    if array.ndim != 2 or array.shape[0] not in (1, n_runs) or (n is not None and width != n):
+        raise ValueError(f"{name} must be [L], [1, L] or [{n_runs}, L], got {array.shape}")
+    return np.require(array, requirements=["C_CONTIGUOUS", "WRITEABLE"])
 
 
 def loop_inputs(
@@ -31,11 +36,9 @@ def loop_inputs(
     ie_torque_nmm: npt.ArrayLike,
     reference_ap_mm: npt.ArrayLike,
     reference_ie_deg: npt.ArrayLike,
-    sensor_ap_offset_mm: npt.ArrayLike | None = None,
-    sensor_ie_offset_deg: npt.ArrayLike | None = None,
-    sensor_missing: npt.ArrayLike | None = None,
 ) -> LoopInputs:
-    """Checked :class:`LoopInputs`: each ``[N]``/``[1, N]`` (shared) or ``[n_runs, N]``.
+    """Checked :class:`LoopInputs`: each ``[L]``/``[1, L]`` (shared) or ``[n_runs, L]``, one
+    ``L`` for all (the kernel reads them cyclically).
 
     Raises
     ------
@@ -44,23 +47,17 @@ def loop_inputs(
     ValueError
         On mismatched shapes or non-finite references.
     """
-    n = np.asarray(flexion_deg).shape[-1]
+    length = np.asarray(flexion_deg).shape[-1]
     given = {
         "flexion_deg": flexion_deg,
         "ap_force_n": ap_force_n,
         "ie_torque_nmm": ie_torque_nmm,
         "reference_ap_mm": reference_ap_mm,
         "reference_ie_deg": reference_ie_deg,
-        "sensor_ap_offset_mm": np.zeros(n) if sensor_ap_offset_mm is None else sensor_ap_offset_mm,
-        "sensor_ie_offset_deg": np.zeros(n)
-        if sensor_ie_offset_deg is None
-        else sensor_ie_offset_deg,
     }
-    rows = {name: _rows(name, v, n_runs, n, np.float64) for name, v in given.items()}
-    missing = np.zeros(n, dtype=bool) if sensor_missing is None else sensor_missing
-    inputs = LoopInputs(
-        **rows, sensor_missing=_rows("sensor_missing", missing, n_runs, n, np.bool_)
-    )
+    inputs = LoopInputs(**{k: _rows(k, v, n_runs, length, np.float64) for k, v in given.items()})
+    if length < 1:
+        raise ValueError("the inputs need at least one sample")
     check_operating_range(
         inputs.flexion_deg, inputs.ap_force_n, inputs.ie_torque_nmm, what="loop inputs"
     )
@@ -70,8 +67,41 @@ def loop_inputs(
     return inputs
 
 
-def column_slots(record: Sequence[str]) -> npt.NDArray[np.int64]:
-    """Where each of :data:`COLUMNS` is recorded (-1: not), for the kernel."""
+#: The perfect sensor: no offset, nothing missing, for every run and sample.
+PERFECT_SENSOR = SensorArrays(
+    ap_offset_mm=np.zeros((1, 1)),
+    ie_offset_deg=np.zeros((1, 1)),
+    missing=np.zeros((1, 1), dtype=np.bool_),
+)
+
+
+def sensor_arrays(
+    n_runs: int,
+    n: int,
+    *,
+    ap_offset_mm: npt.ArrayLike = 0.0,
+    ie_offset_deg: npt.ArrayLike = 0.0,
+    missing: npt.ArrayLike = False,
+) -> SensorArrays:
+    """:class:`SensorArrays` for ``n_runs`` runs over ``n`` samples: each a scalar (every run and
+    sample), ``[n]``/``[1, n]`` (every run) or ``[n_runs, n]``, or ``[n_runs, 1]``."""
+
+    def checked(name: str, values: npt.ArrayLike, dtype: type) -> np.ndarray:
+        array = _rows(name, values, n_runs, None, dtype)
+        if array.shape[1] not in (1, n):
+            raise ValueError(f"{name} must have 1 or {n} samples, got {array.shape[1]}")
+        return array
+
+    return SensorArrays(
+        ap_offset_mm=checked("ap_offset_mm", ap_offset_mm, np.float64),
+        ie_offset_deg=checked("ie_offset_deg", ie_offset_deg, np.float64),
+        missing=checked("missing", missing, np.bool_),
+    )
+
+
+@lru_cache(maxsize=64)
+def column_slots(record: tuple[str, ...]) -> npt.NDArray[np.int64]:
+    """Where each of :data:`COLUMNS` is recorded (-1: not), for the kernel (read-only)."""
     unknown = sorted(set(record) - set(COLUMNS))
     if unknown or len(set(record)) != len(record):
         raise ValueError(f"record must name distinct columns of {COLUMNS}, got {list(record)}")
@@ -81,7 +111,14 @@ def column_slots(record: Sequence[str]) -> npt.NDArray[np.int64]:
     return slot
 
 
-def typed_column(name: str, values: npt.NDArray[np.float64]) -> npt.NDArray[np.generic]:
-    """A recorded column in its own dtype (states and faults int8, reachability bool)."""
-    dtype = _TYPED_COLUMNS.get(name)
-    return values if dtype is None else values.astype(dtype)
+def typed_columns(
+    record: Sequence[str], recorded: npt.NDArray[np.float64]
+) -> dict[str, npt.NDArray[np.generic]]:
+    """Recorded ``[R, C, n]`` (or ``[C, n]``) as column name -> array in its own dtype
+    (states and faults int8, reachability bool)."""
+    out: dict[str, npt.NDArray[np.generic]] = {}
+    for i, name in enumerate(record):
+        values = recorded[..., i, :]
+        dtype = _TYPED_COLUMNS.get(name)
+        out[name] = values if dtype is None else values.astype(dtype)
+    return out

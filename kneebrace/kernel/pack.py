@@ -20,14 +20,15 @@ import numpy as np
 import numpy.typing as npt
 
 from kneebrace.actuators import DEFAULT_PAM_MODEL, PamLimits, PamModel
-from kneebrace.control.controller import ControllerSettings
 from kneebrace.control.ilc import _check_period  # the ILC's own period validation
-from kneebrace.control.inverse_plant import InversePlantTables
+from kneebrace.control.inverse_plant import InversePlantTables, check_relaxation
 from kneebrace.conventions import AP_LOAD_LIMIT_N, IE_TORQUE_LIMIT_NMM
 from kneebrace.geometry import BraceGeometry, GeometricBrace
+from kneebrace.kernel.inverse_plant import InversePlantArrays, pack_inverse_plant
 from kneebrace.laxity import KneeLaxityModel
 from kneebrace.plant import _QUADRATIC_STEP, KneeBracePlant
 from kneebrace.safety import SafetyLimits
+from kneebrace.settings import BraceSettings
 
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -67,21 +68,6 @@ class BraceArrays(NamedTuple):
     tibia_anterior_mm: Array
     tibia_distal_mm: Array
     tibia_half_width_mm: Array
-
-
-class InversePlantArrays(NamedTuple):
-    """:class:`~kneebrace.control.inverse_plant.InversePlantTables` per model, zero-padded."""
-
-    flexion_deg: Array
-    """[M, A] identified flexion angles, deg."""
-    n_angles: IntArray
-    """[M] number of identified angles (>= 1)."""
-    displacement: Array
-    """[M, 2, A, P] AP displacement (mm) / IE rotation (deg) of the unloaded braced knee."""
-    force_component_n: Array
-    """[M, 2, A, P] matching AP / IE force components, N."""
-    n_points: IntArray
-    """[M, 2] points per table (AP sweep, IE sweep)."""
 
 
 class PamModelArrays(NamedTuple):
@@ -194,26 +180,7 @@ def pack_models(models: Sequence[LoopModel]) -> ModelArrays:
             laxity.displacement[m, d, :a, :k] = disp
             laxity.compliance[m, d, :a, :k] = comp
 
-    inv = [m.tables for m in models]
-    inv_angles = max(t.flexion_deg.size for t in inv)
-    inv_points = max(max(t.ap_displacement_mm.shape[1], t.ie_rotation_deg.shape[1]) for t in inv)
-    inverse = InversePlantArrays(
-        flexion_deg=_padded([t.flexion_deg for t in inv], inv_angles),
-        n_angles=np.array([t.flexion_deg.size for t in inv], dtype=np.int64),
-        displacement=np.zeros((n_models, 2, inv_angles, inv_points)),
-        force_component_n=np.zeros((n_models, 2, inv_angles, inv_points)),
-        n_points=np.zeros((n_models, 2), dtype=np.int64),
-    )
-    for m, t in enumerate(inv):
-        pairs = (
-            (t.ap_displacement_mm, t.ap_force_component_n),
-            (t.ie_rotation_deg, t.ie_force_component_n),
-        )
-        for d, (xs, ys) in enumerate(pairs):
-            a, p = xs.shape
-            inverse.displacement[m, d, :a, :p] = xs
-            inverse.force_component_n[m, d, :a, :p] = ys
-            inverse.n_points[m, d] = p
+    inverse = pack_inverse_plant([m.tables for m in models])
 
     geometries = [m.geometry for m in models]
     brace = BraceArrays(
@@ -246,7 +213,8 @@ def pack_models(models: Sequence[LoopModel]) -> ModelArrays:
 
 
 class ControllerSettingsArrays(NamedTuple):
-    """:class:`~kneebrace.control.controller.ControllerSettings` per run (same field names)."""
+    """The thesis controller's part of :class:`~kneebrace.settings.BraceSettings` per run (same
+    field names), and its research option ``relaxation`` (the inverse-plant relaxation alpha)."""
 
     priority_r: Array
     gamma_ap_n_per_mm: Array
@@ -312,26 +280,32 @@ class RunConfig:
 
     Attributes
     ----------
-    controller:
-        Thesis-controller settings (r, gains, inverse plant, f_max, anti-windup, relaxation).
+    settings:
+        The clinician's settings; the controller reads r, the gains, inverse plant on/off,
+        anti-windup and ``f_max_n`` from them.
     safety:
-        Supervisor limits (f_max, slew, fault ramp, watchdog, soft limits).
+        Supervisor limits (f_max, slew, fault ramp, watchdog, soft limits); what the settings
+        mean for the supervisor is :func:`kneebrace.loop.safety_limits_for`.
     pam_limits:
-        PAM force range and slew (N_max/s, ``None`` = ideal).
+        PAM force range and slew in N/s (:func:`kneebrace.loop.pam_limits_for`).
     period_samples:
         ILC iteration length (the gait cycle), samples, an int >= 1.
+    relaxation:
+        Inverse-plant relaxation alpha in (0, 1] (research option; 1 = literal Eq. 4.1).
     model:
         Index of the run's :class:`LoopModel` in the models packed with it, >= 0.
     """
 
-    controller: ControllerSettings = field(default_factory=ControllerSettings)
+    settings: BraceSettings
     safety: SafetyLimits
     pam_limits: PamLimits
     period_samples: int
+    relaxation: float = 0.5
     model: int = 0
 
     def __post_init__(self) -> None:
         _check_period(self.period_samples)
+        check_relaxation(self.relaxation)
         if isinstance(self.model, bool) or not isinstance(self.model, int) or self.model < 0:
             raise ValueError(f"model must be an index >= 0, got {self.model!r}")
 
@@ -373,13 +347,17 @@ def new_settings(n_runs: int, *, dt_s: float, soft_points: int = 1) -> SettingsA
 
 
 def write_controller_settings(
-    arrays: ControllerSettingsArrays, r: int, settings: ControllerSettings
+    arrays: ControllerSettingsArrays, r: int, settings: BraceSettings, relaxation: float
 ) -> None:
-    """Row ``r`` := ``settings`` (validated on their construction)."""
-    if not isinstance(settings, ControllerSettings):
-        raise TypeError("settings must be ControllerSettings")
-    for name in ControllerSettingsArrays._fields:
+    """Row ``r`` := the controller's part of ``settings`` (validated on their construction)
+    and ``relaxation``."""
+    if not isinstance(settings, BraceSettings):
+        raise TypeError("settings must be kneebrace.settings.BraceSettings")
+    if settings.controller != "thesis":
+        raise ValueError(f"the kernel has no controller {settings.controller!r}")
+    for name in ControllerSettingsArrays._fields[:-1]:
         getattr(arrays, name)[r] = getattr(settings, name)
+    arrays.relaxation[r] = check_relaxation(relaxation)
 
 
 def write_supervisor_settings(
@@ -445,7 +423,7 @@ def pack_settings(configs: Sequence[RunConfig], *, dt_s: float, n_models: int) -
     settings = new_settings(len(configs), dt_s=dt_s, soft_points=points)
     for r, config in enumerate(configs):
         settings.model_index[r] = config.model
-        write_controller_settings(settings.controller, r, config.controller)
+        write_controller_settings(settings.controller, r, config.settings, config.relaxation)
         write_supervisor_settings(settings.supervisor, r, config.safety)
         write_pam_settings(settings.pam, r, config.pam_limits)
     return settings

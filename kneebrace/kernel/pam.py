@@ -1,6 +1,6 @@
 """Compiled PAM actuators: force range, slew rate, and the Daerden-Lefeber pressure (Eq. 2.1-2.2).
 
-Per PAM and sample, as :meth:`kneebrace.actuators.PamActuators.step_pair`: clip the supervised
+Per PAM and sample, as :meth:`kneebrace.actuators.PamActuators.step`: clip the supervised
 command to ``[0, f_max]``, move the delivered force towards it by at most ``rise * dt`` up or
 ``fall * dt`` down (the rate limiter of thesis Sec. 3.4.1 / 5.5; infinite rates = the thesis's
 ideal actuator), then ask Eq. 2.2 for the pressure at the PAM's current length. A force the PAM
@@ -20,7 +20,7 @@ KPA_TO_N_PER_MM2 = 1e-3
 @kernel_function
 def pam_output_one(pam, m, command_n, length_mm):
     """Eq. 2.1-2.2 for one PAM: ``(force_n, pressure_kpa, contraction, reachable)``
-    (``actuators._pam_output_one``).
+    (:func:`kneebrace.actuators.pam_output`).
 
     ``epsilon = (l_0 - l) / l_0``; ``F = A p (a (1 - epsilon)^2 - b)`` with ``A = pi D_0^2 / 4``,
     ``a = 3 / tan^2(theta_0)``, ``b = 1 / sin^2(theta_0)``; a stretched PAM (``epsilon < 0``) is
@@ -43,7 +43,8 @@ def pam_output_one(pam, m, command_n, length_mm):
 
 @kernel_function
 def slew_one(settings, r, command_n, before_n, dt_s):
-    """The rate limiter for one PAM (``PamActuators.step_pair``): the slewed force, N."""
+    """The rate limiter for one PAM (:meth:`kneebrace.actuators.SlewLimiter.step`): the slewed
+    force, N."""
     f_max = settings.f_max_n[r]
     rise = settings.rise_rate_n_per_s[r] * dt_s
     fall = settings.fall_rate_n_per_s[r] * dt_s
@@ -56,15 +57,26 @@ def slew_one(settings, r, command_n, before_n, dt_s):
 
 
 @kernel_function
-def pam_step_pair(pam_model, m, settings, state, r, medial_n, lateral_n, length_m, length_l, dt_s):
-    """Both PAMs for one sample: ``(medial_n, lateral_n, medial_kpa, lateral_kpa, reachable)``.
+def pam_step_pair(pam_model, m, settings, state, supervisor, r, length_m, length_l, dt_s):
+    """Both PAMs for one sample, driven by the supervisor's output and nothing else:
+    ``(taken, medial_n, lateral_n, medial_kpa, lateral_kpa, reachable)``.
 
+    The command is ``supervisor.output_n[r]``, the force the supervisor issued for this sample
+    (there is no force parameter). It is taken only if the supervisor has issued exactly one
+    command since the PAMs last stepped (``supervisor.sample_index[r]`` is one more than
+    ``state.commands_taken[r]``); otherwise ``taken`` is False and nothing changes: a loop that
+    skips the supervisor, or steps the PAMs twice on one command, is refused (the kernel's form
+    of :class:`kneebrace.safety.SupervisedCommand` and ``ActuatorPath.accept``).
     ``state.delivered_n[r]`` is the slew state; it becomes the delivered forces.
     """
-    slewed_m = slew_one(settings, r, medial_n, state.delivered_n[r, 0], dt_s)
-    slewed_l = slew_one(settings, r, lateral_n, state.delivered_n[r, 1], dt_s)
+    issued = supervisor.sample_index[r]
+    if issued != state.commands_taken[r] + 1:
+        return False, 0.0, 0.0, 0.0, 0.0, False
+    state.commands_taken[r] = issued
+    slewed_m = slew_one(settings, r, supervisor.output_n[r, 0], state.delivered_n[r, 0], dt_s)
+    slewed_l = slew_one(settings, r, supervisor.output_n[r, 1], state.delivered_n[r, 1], dt_s)
     force_m, pressure_m, _, reach_m = pam_output_one(pam_model, m, slewed_m, length_m)
     force_l, pressure_l, _, reach_l = pam_output_one(pam_model, m, slewed_l, length_l)
     state.delivered_n[r, 0] = force_m
     state.delivered_n[r, 1] = force_l
-    return force_m, force_l, pressure_m, pressure_l, reach_m and reach_l
+    return True, force_m, force_l, pressure_m, pressure_l, reach_m and reach_l

@@ -16,6 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from kneebrace.kernel.events import N_ACTIVE, N_FAULTS, NO_FAULT, RECORD_SIZE
+from kneebrace.safety import UnsupervisedCommandError
 
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -24,6 +25,8 @@ BoolArray = npt.NDArray[np.bool_]
 #: Run status codes (0 = running).
 RUNNING = 0
 PLANT_NOT_CONVERGED = 1
+#: The PAMs were asked to step without a fresh supervised command (a supervisor bypass).
+UNSUPERVISED = 2
 
 
 class PlantStateArrays(NamedTuple):
@@ -103,10 +106,13 @@ class SupervisorStateArrays(NamedTuple):
 
 
 class PamStateArrays(NamedTuple):
-    """The PAMs' slew state."""
+    """The PAMs' slew state, and how many supervised commands they have taken."""
 
     delivered_n: Array
     """[R, 2] force delivered in the previous sample, N."""
+    commands_taken: IntArray
+    """[R] supervised commands the PAMs have taken: a PAM step takes the supervisor's output
+    only if the supervisor has issued exactly one command since (``docs/safety.md``)."""
 
 
 class StateArrays(NamedTuple):
@@ -186,7 +192,9 @@ def new_state(period_samples: npt.ArrayLike, *, log_size: int) -> StateArrays:
         ),
         controller=controller,
         supervisor=new_supervisor_state(n_runs, log_size=log_size),
-        pam=PamStateArrays(delivered_n=np.zeros((n_runs, 2))),
+        pam=PamStateArrays(
+            delivered_n=np.zeros((n_runs, 2)), commands_taken=np.zeros(n_runs, dtype=np.int64)
+        ),
     )
 
 
@@ -197,3 +205,17 @@ def bytes_per_run(state: StateArrays) -> int:
         for array in part:
             total += array.nbytes // max(1, array.shape[0])
     return total
+
+
+def raise_for_status(status: int, sample: int, *, max_iterations: int) -> None:
+    """The reference's exception for a run that stopped with ``status`` at ``sample``."""
+    if status == RUNNING:
+        return
+    if status == UNSUPERVISED:
+        raise UnsupervisedCommandError(
+            f"the PAMs were stepped without a fresh supervised command (sample {sample})"
+        )
+    raise RuntimeError(
+        f"braced-knee equilibrium did not converge in {max_iterations} iterations "
+        f"(sample {sample} of this step)"
+    )

@@ -1,51 +1,53 @@
 """Compile (or load from the cache) every compiled entry point of the kernel once.
 
 ``python -m kneebrace.kernel`` runs :func:`compile_kernel` on the default model and says where
-the machine code is cached; the Docker image does so at build time, so that a container's first
-closed-loop sample does not wait for the compiler.
+the machine code is cached; ``make test`` does so before the tests start (so that the test
+workers load it instead of compiling it side by side) and the Docker image at build time.
+
+The kernel has few entry points, each compiled for one set of argument types: the loop's
+:func:`~kneebrace.kernel.loop.run_span` (a live loop and a batch call it alike) and the
+supervisor's four (:mod:`kneebrace.kernel.supervision`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import numpy as np
 
 from kneebrace.actuators import PamLimits
-from kneebrace.control.controller import ControllerSettings
 from kneebrace.kernel.batch import run_batch
-from kneebrace.kernel.live import KernelLoop
+from kneebrace.kernel.io import loop_inputs
 from kneebrace.kernel.pack import LoopModel, RunConfig
 from kneebrace.kernel.supervision import KernelSupervisor
 from kneebrace.safety import Measurement, SafetyLimits
+from kneebrace.settings import BraceSettings
 
 
 def compile_kernel(model: LoopModel) -> float:
-    """Call each compiled entry point once (a batch, a live loop, the supervisor adapter) on a
+    """Call each compiled entry point once (a batch of one run, the supervisor adapter) on a
     few samples of an unloaded knee at 30 deg; returns the seconds it took."""
     start = time.perf_counter()
     n = 10
-    inputs = {
-        "flexion_deg": np.full(n, 30.0),
-        "ap_force_n": np.zeros(n),
-        "ie_torque_nmm": np.zeros(n),
-        "reference_ap_mm": np.zeros(n),
-        "reference_ie_deg": np.zeros(n),
-    }
-    limits = SafetyLimits()
-    config = RunConfig(safety=limits, pam_limits=PamLimits(), period_samples=n)
-    run_batch([model], [config], dt_s=0.001, **inputs)  # type: ignore[arg-type]
-    loop = KernelLoop(
-        model,
-        settings=ControllerSettings(),
-        safety_limits=limits,
-        pam_limits=PamLimits(),
-        period_samples=n,
-        dt_s=0.001,
+    zeros = np.zeros(n)
+    inputs = loop_inputs(
+        1,
+        flexion_deg=np.full(n, 30.0),
+        ap_force_n=zeros,
+        ie_torque_nmm=zeros,
+        reference_ap_mm=zeros,
+        reference_ie_deg=zeros,
     )
-    loop.step(*inputs.values())
+    limits = SafetyLimits()
+    config = RunConfig(
+        settings=BraceSettings(), safety=limits, pam_limits=PamLimits(), period_samples=n
+    )
+    run_batch([model], [config], inputs, n_samples=n, dt_s=0.001)
     supervisor = KernelSupervisor(limits, dt_s=0.001)
     supervisor.step(1.0, 1.0, Measurement(0, 0.0, 30.0, 1.0, 1.0))
     supervisor.reset()
     supervisor.update_limits({"f_max_n": 60.0})
+    with contextlib.suppress(ValueError):  # refused and latched: the latch entry point
+        supervisor.update_limits({"f_max_n": float("nan")})
     return time.perf_counter() - start

@@ -30,7 +30,7 @@ from app.dashboard.session import (
     SettingRefused,
 )
 from app.schemas import ProfileData, SettingsModel
-from kneebrace.loop import ClosedLoop
+from kneebrace.loop import ClosedLoop, SensorReadings
 from kneebrace.patient import sha256_hex
 from tests.utils import assert_close
 
@@ -74,8 +74,9 @@ class FakeStore:
         return changes
 
 
-def _controller(session: DashboardSession) -> Any:
-    return session.run.loop.controller
+def _learned_ap(session: DashboardSession) -> np.ndarray:
+    """The learned AP signal the session's loop plays (ILC memory, N)."""
+    return session.run.loop.learned_signal_n()[0]
 
 
 # ------------------------------------------------------------------------- settings
@@ -99,7 +100,7 @@ def test_browser_values_are_clamped_and_validated() -> None:
 
 def test_stored_settings_are_what_runs() -> None:
     session = _session(gamma_ap_n_per_mm=20.0, priority_r=0.25, inverse_plant=False)
-    assert _controller(session).settings == session.run.settings
+    assert session.run.loop.settings == session.run.settings
     assert session.run.settings.gamma_ap_n_per_mm == 20.0
     assert session.run.settings.priority_r == 0.25
     assert session.run.settings.inverse_plant is False
@@ -148,17 +149,18 @@ def test_gain_controls_learning_and_reset_learning_forgets() -> None:
     assert frozen.latest is not None
     assert_close(frozen.latest.f_medial_n, 0.0)
     assert_close(frozen.latest.braced_ap_mm, frozen.latest.deficient_ap_mm, atol=1e-6)
-    assert_close(_controller(frozen).ilc_ap.learned_signal, 0.0)
-    controller = _controller(learning)
-    assert np.abs(controller.ilc_ap.learned_signal).max() > 1.0
-    learned = controller.ilc_ap.learned_signal.copy()
+    assert_close(_learned_ap(frozen), 0.0)
+    loop = learning.run.loop
+    assert np.abs(_learned_ap(learning)).max() > 1.0
+    learned = _learned_ap(learning)
     learning.set_value("gamma_ap_n_per_mm", 2.0)  # a setting change keeps the learned signal
-    assert _controller(learning) is controller and controller.ilc_ap.gamma == 2.0
-    assert_close(controller.ilc_ap.learned_signal, learned)
+    assert learning.run.loop is loop and loop.settings.gamma_ap_n_per_mm == 2.0
+    assert_close(_learned_ap(learning), learned)
     learning.reset_learning()
-    assert_close(controller.ilc_ap.learned_signal, 0.0)
+    assert_close(_learned_ap(learning), 0.0)
     # The ILC's iteration stays one gait cycle: its phase follows the gait after the reset.
-    assert controller.ilc_ap.phase == controller.ilc_ie.phase == learning.run.phase != 0
+    phases = loop.controller_state.ilc_phase[0]
+    assert phases[0] == phases[1] == learning.run.phase != 0
 
 
 def test_session_steps_exactly_like_the_batch_run_of_its_patient() -> None:
@@ -205,34 +207,31 @@ def test_learning_raises_ap_recovery_over_cycles() -> None:
 
 
 # --------------------------------------------------------------------------- safety
-def test_every_force_of_the_session_passes_the_supervisor(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_every_force_of_the_session_passes_the_supervisor() -> None:
+    """The session steps the compiled loop, whose PAMs take the supervisor's command of each
+    sample and nothing else (docs/safety.md): one command per sample, the delivered force is
+    the supervised one (same slew, the 80 N rating above f_max), and a command the PAMs did
+    not take (issued outside the loop) stops the loop before any PAM moves."""
     from kneebrace.safety import UnsupervisedCommandError
 
     session = _session(slew_rate_n_per_s=5120.0)
     supervisor = session.run.loop.supervisor
-    sealed: list[tuple[float, float]] = []
-    original = supervisor.step
-
-    def recording(medial: object, lateral: object, measurement: object) -> object:
-        command = original(medial, lateral, measurement)  # type: ignore[arg-type]
-        sealed.append((command.medial_n, command.lateral_n))
-        return command
-
-    monkeypatch.setattr(supervisor, "step", recording)
-    batch = session.advance(300)
-    assert supervisor.sample_count == 300 == len(sealed)
-    # The PAM model delivers the supervised force (same slew, the 80 N rating above f_max).
-    assert_close(np.array(sealed), np.column_stack([batch.f_medial_n, batch.f_lateral_n]))
+    batch = session.advance(250)
+    for _ in range(50):
+        one = session.advance(1)
+        status = supervisor.status()
+        assert (status["medial_n"], status["lateral_n"]) == (one.f_medial_n[0], one.f_lateral_n[0])
+    assert supervisor.sample_count == 300
     assert batch.f_medial_n.max() > 1.0  # the controller is actually pulling
-
-    # A supervisor that hands raw numbers on (a bypass) is refused before any PAM moves.
-    monkeypatch.setattr(supervisor, "step", lambda m, lat, meas: (m, lat))
+    delivered = session.run.loop.delivered_n
+    supervisor.step(80.0, 80.0, None)  # a command that did not come through the loop
     with pytest.raises(UnsupervisedCommandError):
         session.advance(1)
+    assert session.run.loop.delivered_n == delivered
 
 
-def _nan_sensor(sequence: int, ap_mm: float, ie_deg: float) -> tuple[float, float]:
-    return float("nan"), ie_deg
+def _nan_sensor(first_sample: int, n: int) -> SensorReadings:
+    return SensorReadings(ap_offset_mm=float("nan"))  # the AP sensor returns garbage
 
 
 def test_nan_sensor_latches_a_fault_ramps_to_zero_and_needs_a_valid_reset() -> None:
@@ -368,12 +367,12 @@ def test_valid_laxity_upload_is_stored_runs_keeps_learning_and_saves_exactly_tha
     session = DashboardSession(PatientContext("P-1", ProfileData(), stored=True), store=store)
     for _ in range(40):
         session.advance(33)
-    learned = _controller(session).ilc_ap.learned_signal.copy()
+    learned = _learned_ap(session)
     assert session.upload_laxity("mine.csv", GOOD_LAXITY) == []
     assert sha256_hex(GOOD_LAXITY) in store.files  # stored by the service, not only in the tab
     source = session.state_dict()["sources"]["deficient_ap"]
     assert source["name"] == "mine.csv" and source["shown_as"] == "mine.csv, uploaded 2026-12-18"
-    assert_close(_controller(session).ilc_ap.learned_signal, learned)
+    assert_close(_learned_ap(session), learned)
     assert session.run.loop.plant is session.run.plant  # the loop runs the new knee
     # The refitted curve is what the plant now uses; the upload says 100 N -> 9 mm at 0 deg,
     # the cadaver deficient knee 6.6 mm at 72.7 N (data README).

@@ -361,9 +361,9 @@ def test_every_browser_value_is_validated_and_clamped_on_the_server(live: Live) 
         await settle("gamma_ie_n_per_deg", 3.0)
         # The GUI control reaches the thesis controller itself (Eq. 4.3 gain), loop running.
         session = live.manager._entries[int(sid)].session
-        controller = session.run.loop.controller
-        assert controller.ilc_ie.gamma == 3.0 and controller.ilc_ap.gamma == 2.0
-        assert controller.settings.priority_r == 0.0
+        loop_settings = session.run.loop.settings  # what the compiled loop runs
+        assert loop_settings.gamma_ie_n_per_deg == 3.0 and loop_settings.gamma_ap_n_per_mm == 2.0
+        assert loop_settings.priority_r == 0.0
         now = settings()
         assert now["gamma_ap_n_per_mm"] == 2.0  # the profile's value, untouched
         assert now["f_max_n"] == 80.0

@@ -180,6 +180,7 @@ def test_rest_cli_and_dashboard_run_the_same_patient_the_same_way(
     print(
         f"\n{name}: REST vs CLI recovery max |diff| {np.nanmax(np.abs(rest_rec - cli_rec)):.1e} pp;"
         f" REST vs dashboard forces max |diff| {force_gap:.1e} N, per-cycle recovery"
-        f" {cycle_gap:.1e} pp; AP recovery last 2 s {rest_summary['last_window']['recovery_ap_pct']:.2f} %"
+        f" {cycle_gap:.1e} pp; AP recovery last 2 s"
+        f" {rest_summary['last_window']['recovery_ap_pct']:.2f} %"
     )
     assert live["f_medial_n"].max() > 1.0  # the brace pulls: no trivial agreement of zeros

@@ -290,22 +290,3 @@ def test_actuator_step_rejects_bad_input() -> None:
     with pytest.raises(ValueError):
         slewed.step((80.0, 80.0), (140.0, np.nan), 0.1)
     assert_close(slewed.step((80.0, 80.0), (140.0, 140.0), 0.1).force_n, [8.0, 8.0])
-
-
-@settings(max_examples=60, deadline=None)
-@given(
-    commands=st.lists(
-        st.tuples(st.floats(-20.0, 120.0), st.floats(-20.0, 120.0)), min_size=1, max_size=8
-    ),
-    lengths_mm=st.tuples(st.floats(60.0, 130.0), st.floats(60.0, 130.0)),
-    rate=st.one_of(st.just(math.inf), st.floats(1.0, 64.0)),
-)
-def test_step_pair_agrees_with_step(commands, lengths_mm, rate) -> None:
-    limits = PamLimits(rise_rate_n_per_s=80.0 * rate, fall_rate_n_per_s=80.0 * rate)
-    a, b = PamActuators(limits), PamActuators(limits)
-    for medial, lateral in commands:
-        out = a.step((medial, lateral), lengths_mm, 0.001)
-        pair = b.step_pair(medial, lateral, *lengths_mm, 0.001)
-        assert_close(pair[:2], out.force_n, rtol=0, atol=0)
-        assert_close(pair[2:4], out.pressure_kpa, rtol=0, atol=0)
-        assert pair[4] == bool(out.reachable.all())

@@ -1,9 +1,10 @@
-"""The compiled kernel against today's Python path, sample by sample.
+"""The compiled kernel against the reference loop, sample by sample, to the last bit.
 
-The reference is :func:`kneebrace.simulation.simulate` (and :class:`ClosedLoop` where a sensor
-model or a live operation is needed); the kernel must agree to 1e-9 (mm, deg, N) in every recorded
-column and produce the same supervisor log. Its pieces are checked against the Python functions
-they transcribe, with hypothesis where an input space is worth sweeping.
+Every run steps the kernel (:class:`kneebrace.loop.ClosedLoop`, :func:`kneebrace.kernel.run_batch`);
+the oracle is :mod:`kneebrace.reference` (the loop in plain Python on the reference controller,
+supervisor, PAMs and a scalar Newton solve). Every recorded column must be bit-identical and the
+supervisor log the same. The kernel's pieces are checked against the functions they transcribe,
+with hypothesis where an input space is worth sweeping.
 """
 
 from __future__ import annotations
@@ -18,78 +19,99 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from kneebrace.actuators import DEFAULT_PAM_MODEL, PamActuators, PamLimits, _pam_output_one
-from kneebrace.control.controller import ControllerSettings, ThesisController
-from kneebrace.control.inverse_plant import InversePlantTables, identify_inverse_plant
+from kneebrace.actuators import DEFAULT_PAM_MODEL, pam_output
+from kneebrace.control.inverse_plant import InversePlantTables
 from kneebrace.control.saturation import actuator_saturation_handler
-from kneebrace.gait import GaitProfile, normative_gait
+from kneebrace.gait import normative_gait
 from kneebrace.geometry import BraceGeometry, brace_loads_with_derivatives, pam_lengths_mm
 from kneebrace.kernel import (
     COLUMNS,
-    KernelLoop,
     KernelSupervisor,
+    LoopInputs,
     LoopModel,
-    RunConfig,
     batch_bytes_per_run,
+    loop_inputs,
     run_batch,
+    sensor_arrays,
 )
 from kneebrace.kernel import _jit as jit
 from kneebrace.kernel import brace as kbrace
 from kneebrace.kernel import control as kcontrol
+from kneebrace.kernel import inverse_plant as kinverse
 from kneebrace.kernel import laxity as klaxity
 from kneebrace.kernel import pam as kpam
 from kneebrace.kernel.events import KIND_NAMES
 from kneebrace.kernel.pack import pack_models
 from kneebrace.laxity import default_knee_models
+from kneebrace.loop import (
+    ClosedLoop,
+    SensorReadings,
+    build_closed_loop,
+    identify_patient_inverse_plant,
+    run_config,
+)
 from kneebrace.model import build_plant, default_plant
 from kneebrace.plant import KneeBracePlant
+from kneebrace.reference import ReferenceLoop, ReferencePlant, run_reference
 from kneebrace.safety import Measurement, SafetyLimits, SafetySupervisor, SoftLimits
-from kneebrace.simulation import ClosedLoop, simulate, simulation_safety_limits
+from kneebrace.settings import BraceSettings
 from tests.kneebrace.test_safety import CI_SETTINGS, _random_stream
 from tests.utils import assert_close
 
-pytestmark = pytest.mark.xdist_group("kernel")  # one worker compiles the kernel, once
+pytestmark = pytest.mark.xdist_group("kernel")
 
 DT_S = 0.001
 STRIDE = 1100  # samples per normative gait cycle (1.1 s at 1 kHz)
-TOLERANCE = 1e-9  # mm, deg, N (the issue's equivalence bound)
-#: Columns compared with the reference, and the reference's name for the supervisor output.
-MOTION_AND_FORCES = (
-    "braced_ap_mm",
-    "braced_ie_deg",
-    "requested_medial_n",
-    "requested_lateral_n",
-    "medial_n",
-    "lateral_n",
-    "feedforward_ap_n",
-    "feedforward_ie_n",
-    "learned_ap_n",
-    "learned_ie_n",
-    "deficient_ap_mm",
-    "deficient_ie_deg",
-)
-#: The kernel squares with ``y * y`` (as the numpy twin ``pam_output`` does), the scalar twin
-#: ``_pam_output_one`` with C ``pow(y, 2)``: the two differ in the last bit now and then.
-PRESSURE_TOLERANCE_KPA = 1e-9
+#: The columns both loops record (the reference names the fault, the kernel codes it).
+NUMERIC = tuple(c for c in COLUMNS if c != "fault_kind")
 
 
 @dataclasses.dataclass(frozen=True)
 class Conditions:
     plant: KneeBracePlant
     geometry: BraceGeometry
-    gait: GaitProfile
-    flexion_deg: np.ndarray
-    reference_ap_mm: np.ndarray
-    reference_ie_deg: np.ndarray
     tables: InversePlantTables
+    inputs: dict[str, np.ndarray]
+
+    @property
+    def n(self) -> int:
+        return len(self.inputs["flexion_deg"])
+
+    def loop_inputs(self) -> LoopInputs:
+        return ClosedLoop.inputs(**self.inputs)
+
+    def kernel(self, settings: BraceSettings, **options: float) -> ClosedLoop:
+        return build_closed_loop(
+            plant=self.plant,
+            geometry=self.geometry,
+            settings=settings,
+            period_samples=STRIDE,
+            dt_s=DT_S,
+            tables=self.tables,
+            **options,  # type: ignore[arg-type]
+        )
+
+    def reference(self, settings: BraceSettings, relaxation: float = 0.5) -> ReferenceLoop:
+        return ReferenceLoop(
+            plant=self.plant,
+            geometry=self.geometry,
+            tables=self.tables,
+            settings=settings,
+            period_samples=STRIDE,
+            dt_s=DT_S,
+            relaxation=relaxation,
+        )
+
+    def span(self, a: int, b: int) -> dict[str, np.ndarray]:
+        return {k: v[a:b] for k, v in self.inputs.items()}
 
 
-def _conditions(flexion: float | str, *, f_max_n: float = 80.0) -> Conditions:
+def _conditions(flexion: float | str, *, duration_s: float = 6.0) -> Conditions:
     plant, geometry = default_plant()
-    gait = normative_gait(duration_s=12.0)
+    gait = normative_gait(duration_s=duration_s)
     if flexion == "gait":
         flexion_deg = np.asarray(gait.flexion_deg, dtype=float)
-        grid = tuple(plant.deficient.fitted_flexion_deg)  # type: ignore[attr-defined]
+        grid = None
     else:
         flexion_deg = np.full(gait.n_samples, float(flexion))
         grid = (float(flexion),)
@@ -97,11 +119,14 @@ def _conditions(flexion: float | str, *, f_max_n: float = 80.0) -> Conditions:
     return Conditions(
         plant=plant,
         geometry=geometry,
-        gait=gait,
-        flexion_deg=flexion_deg,
-        reference_ap_mm=np.asarray(unbraced.intact_ap_mm),
-        reference_ie_deg=np.asarray(unbraced.intact_ie_deg),
-        tables=identify_inverse_plant(plant, flexion_deg=grid, f_max_n=f_max_n),
+        tables=identify_patient_inverse_plant(plant, flexion_deg=grid),
+        inputs={
+            "flexion_deg": flexion_deg,
+            "ap_force_n": np.asarray(gait.ap_force_n, dtype=float),
+            "ie_torque_nmm": np.asarray(gait.ie_torque_nmm, dtype=float),
+            "reference_ap_mm": np.asarray(unbraced.intact_ap_mm),
+            "reference_ie_deg": np.asarray(unbraced.intact_ie_deg),
+        },
     )
 
 
@@ -115,206 +140,75 @@ def fixed_conditions() -> Conditions:
     return _conditions(30.0)
 
 
-def _model(c: Conditions) -> LoopModel:
-    return LoopModel(plant=c.plant, geometry=c.geometry, tables=c.tables)
+def _assert_identical(kernel: dict[str, np.ndarray], reference: pd.DataFrame) -> None:
+    """Every numeric column bit for bit (NaN where both are NaN), and the faults."""
+    for name in NUMERIC:
+        np.testing.assert_array_equal(kernel[name], reference[name].to_numpy(), err_msg=name)
+    kinds = [None if f < 0 else KIND_NAMES[f] for f in kernel["fault_kind"]]
+    assert kinds == [f if isinstance(f, str) else None for f in reference["fault"]]
 
 
-def _kernel(c: Conditions, config: RunConfig, **sensor: np.ndarray):
-    return run_batch(
-        [_model(c)],
-        [config],
-        flexion_deg=c.flexion_deg,
-        ap_force_n=c.gait.ap_force_n,
-        ie_torque_nmm=c.gait.ie_torque_nmm,
-        reference_ap_mm=c.reference_ap_mm,
-        reference_ie_deg=c.reference_ie_deg,
-        dt_s=DT_S,
-        **sensor,
-    )
+# -- whole runs against the reference loop -----------------------------------------------------
 
-
-def _config(
-    controller: ControllerSettings | None = None,
-    *,
-    safety: SafetyLimits | None = None,
-    pam: PamLimits | None = None,
-) -> RunConfig:
-    controller = controller or ControllerSettings()
-    return RunConfig(
-        controller=controller,
-        safety=safety or simulation_safety_limits(controller.f_max_n),
-        pam_limits=pam or PamLimits(f_max_n=controller.f_max_n),
-        period_samples=STRIDE,
-    )
-
-
-def _differences(kernel_columns: dict[str, np.ndarray], reference: pd.DataFrame) -> dict:
-    """Max |kernel - reference| per compared column (NaN where exactly one side is NaN)."""
-    out = {}
-    for name in (*MOTION_AND_FORCES, "pressure_medial_kpa", "pressure_lateral_kpa"):
-        k = np.asarray(kernel_columns[name], dtype=float)
-        r = reference[name].to_numpy(dtype=float)
-        both_nan = np.isnan(k) & np.isnan(r)
-        out[name] = float(np.max(np.where(both_nan, 0.0, np.abs(k - r)), initial=0.0))
-    return out
-
-
-def _assert_equivalent(kernel_columns: dict[str, np.ndarray], reference: pd.DataFrame) -> None:
-    diff = _differences(kernel_columns, reference)
-    worst = {k: v for k, v in diff.items() if not v <= TOLERANCE and "pressure" not in k}
-    assert not worst, f"kernel differs from the Python path: {worst}"
-    for name in ("pressure_medial_kpa", "pressure_lateral_kpa"):
-        assert diff[name] <= PRESSURE_TOLERANCE_KPA, (name, diff[name])
-    states = reference["saturation_state"].to_numpy()
-    np.testing.assert_array_equal(kernel_columns["saturation_state"], states)
-
-
-# -- 12 s runs against simulate() --------------------------------------------------------------
-
-SIMULATE_CASES = {
-    "gait r=1": ("gait", ControllerSettings(priority_r=1.0), None, None),
-    "gait r=0.5": ("gait", ControllerSettings(priority_r=0.5), None, None),
-    "gait r=0": ("gait", ControllerSettings(priority_r=0.0), None, None),
-    "30 deg": (30.0, ControllerSettings(), None, None),
-    "inverse plant off": ("gait", ControllerSettings(inverse_plant=False), None, None),
-    "anti-windup": ("gait", ControllerSettings(anti_windup=True, priority_r=0.0), None, None),
-    "literal Eq. 4.1": (30.0, ControllerSettings(relaxation=1.0), None, None),
-    "slew 2 N_max/s": (
-        "gait",
-        ControllerSettings(),
-        PamLimits(rise_rate_nmax_per_s=2.0, fall_rate_nmax_per_s=2.0),
-        None,
-    ),
-    "slew 16 N_max/s": (
-        "gait",
-        ControllerSettings(priority_r=0.5),
-        PamLimits(rise_rate_nmax_per_s=16.0, fall_rate_nmax_per_s=16.0),
-        None,
-    ),
+RUN_CASES = {
+    "gait r=1": ("gait", BraceSettings(priority_r=1.0), {}),
+    "gait r=0.5": ("gait", BraceSettings(priority_r=0.5), {}),
+    "gait r=0, 12 s": ("gait", BraceSettings(priority_r=0.0), {"duration_s": 12.0}),
+    "30 deg": (30.0, BraceSettings(), {}),
+    "inverse plant off": ("gait", BraceSettings(inverse_plant=False), {}),
+    "no anti-windup": ("gait", BraceSettings(anti_windup=False, priority_r=0.0), {}),
+    "literal Eq. 4.1": (30.0, BraceSettings(), {"relaxation": 1.0}),
+    "slew 2 N_max/s": ("gait", BraceSettings(slew_rate_n_per_s=160.0), {}),
+    "ideal 5120 N/s": ("gait", BraceSettings(slew_rate_n_per_s=5120.0, priority_r=0.5), {}),
     "soft limits": (
         "gait",
-        ControllerSettings(gamma_ap_n_per_mm=1.0),
-        None,
-        dataclasses.replace(
-            simulation_safety_limits(80.0),
+        BraceSettings(
+            gamma_ap_n_per_mm=1.0,
             soft_limits=SoftLimits.from_points([(0, 3.0, 2.0), (60, 5.0, 4.0)]),
         ),
+        {},
     ),
-    "f_max 50 N": ("gait", ControllerSettings(f_max_n=50.0, gamma_ie_n_per_deg=3.0), None, None),
+    "f_max 50 N": ("gait", BraceSettings(f_max_n=50.0, gamma_ie_n_per_deg=3.0), {}),
 }
 
 
-@pytest.mark.parametrize("case", list(SIMULATE_CASES))
-def test_kernel_reproduces_simulate(case, gait_conditions, fixed_conditions) -> None:
-    flexion, controller, pam, safety = SIMULATE_CASES[case]
-    c = gait_conditions if flexion == "gait" else fixed_conditions
-    if controller.f_max_n != 80.0:
-        c = dataclasses.replace(
-            c,
-            tables=identify_inverse_plant(
-                c.plant, flexion_deg=tuple(c.tables.flexion_deg), f_max_n=controller.f_max_n
-            ),
-        )
-    reference = simulate(
-        plant=c.plant,
-        geometry=c.geometry,
-        gait=c.gait,
-        flexion=flexion,
-        settings=controller,
-        pam_limits=pam,
-        safety_limits=safety,
-        tables=c.tables,
-        with_oracle=False,
-    )
-    result = _kernel(c, _config(controller, safety=safety, pam=pam))
-    columns = {name: values[0] for name, values in result.columns.items()}
-    _assert_equivalent(columns, reference.series)
-    assert result.fault_log(0) == reference.fault_log
-    series = result.series(0, time_s=c.gait.time_s, cycle=reference.series["cycle"])
-    pd.testing.assert_index_equal(series.columns, reference.series.columns)
+@pytest.mark.parametrize("case", list(RUN_CASES))
+def test_kernel_is_the_reference_loop_bit_for_bit(case, gait_conditions, fixed_conditions) -> None:
+    flexion, brace_settings, options = RUN_CASES[case]
+    if "duration_s" in options:
+        c = _conditions(flexion, duration_s=options["duration_s"])
+    else:
+        c = gait_conditions if flexion == "gait" else fixed_conditions
+    relaxation = options.get("relaxation", 0.5)
+    loop = c.kernel(brace_settings, inverse_plant_relaxation=relaxation)
+    kernel = loop.step(c.loop_inputs(), c.n)
+    reference = c.reference(brace_settings, relaxation)
+    _assert_identical(kernel, run_reference(reference, **c.inputs))
+    assert loop.fault_log() == reference.supervisor.fault_log()
     if case == "soft limits":  # the case exercises what it names
-        assert {e["kind"] for e in reference.fault_log} >= {"soft_limit_ap", "soft_limit_ie"}
+        kinds = {e["kind"] for e in reference.supervisor.fault_log()}
+        assert kinds >= {"soft_limit_ap", "soft_limit_ie"}
     if case.startswith("slew"):
-        assert any(e["kind"] == "slew_limited" for e in reference.fault_log) or np.any(
-            np.abs(np.diff(columns["medial_n"])) > 0
-        )
+        assert any(e["kind"] == "slew_limited" for e in loop.fault_log())
 
 
-# -- sensor faults and noise against ClosedLoop ------------------------------------------------
+# -- sensor faults and noise -------------------------------------------------------------------
 
 
-def _reference_loop(c: Conditions, config: RunConfig) -> ClosedLoop:
-    return ClosedLoop(
-        plant=c.plant,
-        geometry=c.geometry,
-        controller=ThesisController(
-            c.tables, period_samples=config.period_samples, settings=config.controller
-        ),
-        supervisor=SafetySupervisor(config.safety, dt_s=DT_S),
-        actuators=PamActuators(config.pam_limits),
-        dt_s=DT_S,
-    )
+def _trace(offset_ap: np.ndarray, offset_ie: np.ndarray, missing: np.ndarray):
+    """A recorded sensor model: per-sample offsets and dropouts from sample 0 on."""
 
-
-def _step_reference(loop: ClosedLoop, c: Conditions, samples: range) -> pd.DataFrame:
-    rows = []
-    for k in samples:
-        out = loop.step(
-            flexion_deg=float(c.flexion_deg[k]),
-            ap_force_n=float(c.gait.ap_force_n[k]),
-            ie_torque_nmm=float(c.gait.ie_torque_nmm[k]),
-            reference_ap_mm=float(c.reference_ap_mm[k]),
-            reference_ie_deg=float(c.reference_ie_deg[k]),
-        )
-        req = out.request
-        rows.append(
-            {
-                "braced_ap_mm": out.braced_ap_mm,
-                "braced_ie_deg": out.braced_ie_deg,
-                "requested_medial_n": req.f_medial_n,
-                "requested_lateral_n": req.f_lateral_n,
-                "medial_n": out.delivered_medial_n,
-                "lateral_n": out.delivered_lateral_n,
-                "feedforward_ap_n": req.feedforward_ap_n,
-                "feedforward_ie_n": req.feedforward_ie_n,
-                "learned_ap_n": req.learned_ap_n,
-                "learned_ie_n": req.learned_ie_n,
-                "pressure_medial_kpa": out.pressure_medial_kpa,
-                "pressure_lateral_kpa": out.pressure_lateral_kpa,
-                "saturation_state": req.saturation_state,
-                "commanded_medial_n": out.commanded_medial_n,
-                "fault": out.fault,
-            }
-        )
-    frame = pd.DataFrame(rows)
-    unbraced = c.plant.solve(
-        c.flexion_deg[samples.start : samples.stop],
-        c.gait.ap_force_n[samples.start : samples.stop],
-        c.gait.ie_torque_nmm[samples.start : samples.stop],
-        0.0,
-        0.0,
-    )
-    frame["deficient_ap_mm"] = unbraced.deficient_ap_mm
-    frame["deficient_ie_deg"] = unbraced.deficient_ie_deg
-    return frame
-
-
-def _sensor(offset_ap: np.ndarray, offset_ie: np.ndarray, missing: np.ndarray):
-    def sensor(k: int, ap: float, ie: float) -> tuple[float | None, float | None]:
-        if missing[k]:
-            return None, None
-        return ap + float(offset_ap[k]), ie + float(offset_ie[k])
+    def sensor(first: int, n: int) -> SensorReadings:
+        at = slice(first, first + n)
+        return SensorReadings(offset_ap[at], offset_ie[at], missing[at])
 
     return sensor
 
 
-SENSOR_CASES = ("nan sample", "dropout", "noise")
-
-
-@pytest.mark.parametrize("case", SENSOR_CASES)
-def test_kernel_reproduces_the_sensor_fault_paths(case, gait_conditions) -> None:
+@pytest.mark.parametrize("case", ["nan sample", "dropout", "noise"])
+def test_the_sensor_model_is_the_reference_s(case, gait_conditions) -> None:
     c = gait_conditions
-    n = c.gait.n_samples
+    n = c.n
     rng = np.random.default_rng(7)
     offset_ap, offset_ie, missing = np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool)
     if case == "nan sample":
@@ -324,170 +218,154 @@ def test_kernel_reproduces_the_sensor_fault_paths(case, gait_conditions) -> None
     else:
         offset_ap[:] = rng.normal(0.0, 0.2, n)
         offset_ie[:] = rng.normal(0.0, 0.3, n)
-    config = _config(ControllerSettings(priority_r=0.5))
-    loop = _reference_loop(c, config)
-    loop.sensor = _sensor(offset_ap, offset_ie, missing)
-    reference = _step_reference(loop, c, range(n))
-    result = _kernel(
-        c,
-        config,
-        sensor_ap_offset_mm=offset_ap,
-        sensor_ie_offset_deg=offset_ie,
-        sensor_missing=missing,
-    )
-    columns = {name: values[0] for name, values in result.columns.items()}
-    _assert_equivalent(columns, reference)
-    assert result.fault_log(0) == loop.supervisor.fault_log()
-    kinds = [None if f < 0 else KIND_NAMES[f] for f in columns["fault_kind"]]
-    assert kinds == [f if isinstance(f, str) else None for f in reference["fault"]]
+    settings_ = BraceSettings(priority_r=0.5)
+    sensor = _trace(offset_ap, offset_ie, missing)
+    reference = c.reference(settings_)
+    reference.sensor = sensor
+    expected = run_reference(reference, **c.inputs)
+    loop = c.kernel(settings_)
+    loop.sensor = sensor
+    inputs = c.loop_inputs()
+    chunks = [loop.step(inputs, b - a, start=a) for a, b in ((0, 2999), (2999, 3050), (3050, n))]
+    kernel = {k: np.concatenate([chunk[k] for chunk in chunks]) for k in COLUMNS}
+    _assert_identical(kernel, expected)
+    assert loop.fault_log() == reference.supervisor.fault_log()
     if case != "noise":
-        expected = "non_finite_measurement" if case == "nan sample" else "watchdog_missing"
-        assert result.fault_kind(0) == expected == loop.supervisor.fault.kind  # type: ignore[union-attr]
-        assert columns["medial_n"][-1] == 0.0 and columns["lateral_n"][-1] == 0.0
+        kind = "non_finite_measurement" if case == "nan sample" else "watchdog_missing"
+        assert loop.fault is not None and loop.fault.kind == kind
+        assert kernel["medial_n"][-1] == 0.0 and kernel["lateral_n"][-1] == 0.0
 
 
 # -- many runs at once ---------------------------------------------------------------------------
 
 
-def _second_patient(c: Conditions) -> LoopModel:
+def _second_patient() -> LoopModel:
     """Another patient: the uncalibrated default geometry (its own plant and inverse plant)."""
     geometry = BraceGeometry()
     knees = default_knee_models()
     plant = build_plant(intact=knees["intact"], deficient=knees["deficient"], geometry=geometry)
-    grid = tuple(plant.deficient.fitted_flexion_deg)  # type: ignore[attr-defined]
-    return LoopModel(
-        plant=plant, geometry=geometry, tables=identify_inverse_plant(plant, flexion_deg=grid)
-    )
+    return LoopModel(plant=plant, geometry=geometry, tables=identify_patient_inverse_plant(plant))
 
 
-def test_a_batch_of_16_differing_runs_equals_16_single_runs(gait_conditions) -> None:
+def test_a_batch_of_16_differing_runs_is_16_single_loops(gait_conditions) -> None:
     c = gait_conditions
-    models = [_model(c), _second_patient(c)]
-    n = c.gait.n_samples
+    models = [LoopModel(plant=c.plant, geometry=c.geometry, tables=c.tables), _second_patient()]
+    n = 4000
     rng = np.random.default_rng(3)
     configs, offsets, missing = [], np.zeros((16, n)), np.zeros((16, n), dtype=bool)
     for r in range(16):
-        controller = ControllerSettings(
+        brace_settings = BraceSettings(
             priority_r=float(rng.choice([0.0, 0.5, 1.0])),
             gamma_ap_n_per_mm=float(rng.uniform(1.0, 8.0)),
             gamma_ie_n_per_deg=float(rng.uniform(0.5, 3.0)),
             inverse_plant=bool(r % 3),
             anti_windup=bool(r % 2),
+            slew_rate_n_per_s=float(rng.choice([160.0, 640.0, 1280.0, 5120.0])),
         )
-        slew = None if r % 4 == 0 else float(rng.choice([2.0, 8.0, 16.0]))
-        configs.append(
-            RunConfig(
-                controller=controller,
-                safety=simulation_safety_limits(80.0),
-                pam_limits=PamLimits(rise_rate_nmax_per_s=slew, fall_rate_nmax_per_s=slew),
-                period_samples=STRIDE if r % 5 else 1000,
-                model=r % 2,
-            )
-        )
-        if r == 6:
-            offsets[r, 5000] = math.inf
-        if r == 9:
-            missing[r, 2000:2200] = True
-    reference = np.vstack([c.reference_ap_mm] * 16)  # rows differ only in settings and patient
-    common = {
-        "flexion_deg": c.flexion_deg,
-        "ap_force_n": c.gait.ap_force_n,
-        "ie_torque_nmm": c.gait.ie_torque_nmm,
-        "reference_ie_deg": c.reference_ie_deg,
-        "dt_s": DT_S,
-    }
+        period = STRIDE if r % 5 else 1000
+        configs.append(run_config(brace_settings, period_samples=period, model=r % 2))
+    offsets[6, 2500] = math.inf
+    missing[9, 2000:2200] = True
+    reference_ap = np.vstack([c.inputs["reference_ap_mm"][:n] + 0.01 * r for r in range(16)])
+    shared = {k: v[:n] for k, v in c.inputs.items() if k != "reference_ap_mm"}
     batch = run_batch(
         models,
         configs,
-        reference_ap_mm=reference,
-        sensor_ap_offset_mm=offsets,
-        sensor_missing=missing,
+        loop_inputs(16, reference_ap_mm=reference_ap, **shared),
+        n_samples=n,
+        dt_s=DT_S,
+        sensor=sensor_arrays(16, n, ap_offset_mm=offsets, missing=missing),
+        error_window_samples=1000,
         threads=2,
-        **common,  # type: ignore[arg-type]
     )
     for r in range(16):
-        single = run_batch(
-            [models[configs[r].model]],
-            [dataclasses.replace(configs[r], model=0)],
-            reference_ap_mm=reference[r],
-            sensor_ap_offset_mm=offsets[r],
-            sensor_missing=missing[r],
-            **common,  # type: ignore[arg-type]
+        model = models[configs[r].model]
+        loop = ClosedLoop(
+            plant=model.plant,
+            geometry=model.geometry,
+            tables=model.tables,
+            settings=configs[r].settings,
+            period_samples=configs[r].period_samples,
+            dt_s=DT_S,
         )
+        loop.sensor = _trace(offsets[r], np.zeros(n), missing[r])
+        single = loop.step(ClosedLoop.inputs(reference_ap_mm=reference_ap[r], **shared), n)
         for name in COLUMNS:
-            np.testing.assert_array_equal(batch.columns[name][r], single.columns[name][0], name)
-        assert batch.fault_log(r) == single.fault_log(0)
+            np.testing.assert_array_equal(batch.columns[name][r], single[name], name)
+        assert batch.fault_log(r) == loop.fault_log()
+        window = slice(n - 1000, n)
+        errors = [
+            np.abs(single["braced_ap_mm"][window] - reference_ap[r][window]).mean(),
+            np.abs(single["braced_ie_deg"][window] - shared["reference_ie_deg"][window]).mean(),
+        ]
+        assert_close(batch.mean_abs_error[r], errors, atol=1e-12, rtol=1e-12)
     assert batch.fault_kind(6) == "non_finite_measurement"
     assert batch.fault_kind(9) == "watchdog_missing"
     ap = batch.columns["braced_ap_mm"]
     assert len({ap[r].tobytes() for r in range(16)}) == 16  # the runs really differ
 
 
-# -- one live run, stepped in chunks, with the dashboard's live operations ---------------------
-
-
-def test_a_live_run_with_settings_changes_and_resets_matches_closed_loop(gait_conditions) -> None:
-    """KernelLoop stepped in uneven chunks, with every live operation the dashboard uses,
-    against ClosedLoop given the same operations at the same samples."""
+def test_one_gait_cycle_read_cyclically_is_the_repeated_gait(gait_conditions) -> None:
     c = gait_conditions
-    config = _config(ControllerSettings())
-    safety = dataclasses.replace(config.safety, watchdog_samples=20)
-    config = dataclasses.replace(config, safety=safety)
-    python = _reference_loop(c, config)
-    n = 9000
+    cycle = {k: v[:STRIDE] for k, v in c.inputs.items()}
+    loop_a = c.kernel(BraceSettings())
+    loop_b = c.kernel(BraceSettings())
+    tiled = {k: np.tile(v, 3) for k, v in cycle.items()}
+    repeated = loop_a.step(ClosedLoop.inputs(**tiled), 3 * STRIDE)
+    cyclic = loop_b.step(ClosedLoop.inputs(**cycle), 3 * STRIDE, start=0)
+    for name in COLUMNS:
+        np.testing.assert_array_equal(repeated[name], cyclic[name], name)
+
+
+# -- one live loop, stepped in chunks, with the dashboard's live operations --------------------
+
+
+def test_a_live_loop_with_every_live_operation_is_the_reference(gait_conditions) -> None:
+    """ClosedLoop stepped in uneven chunks, with every operation a LiveRun uses, against the
+    reference loop given the same operations at the same samples."""
+    c = gait_conditions
+    first = BraceSettings()
+    python = c.reference(first)
+    kernel = c.kernel(first)
+    n = c.n
     offset = np.zeros(n)
-    offset[7000] = math.nan  # a fault near the end, then a clinician reset
-    python.sensor = _sensor(offset, np.zeros(n), np.zeros(n, dtype=bool))
-    kernel = KernelLoop(
-        _model(c),
-        settings=config.controller,
-        safety_limits=safety,
-        pam_limits=config.pam_limits,
-        period_samples=STRIDE,
-        dt_s=DT_S,
-    )
-    new_settings = ControllerSettings(priority_r=0.0, gamma_ap_n_per_mm=6.0, anti_windup=True)
-    slow = PamLimits(rise_rate_nmax_per_s=8.0, fall_rate_nmax_per_s=8.0)
+    offset[5000] = math.nan  # a fault near the end, then a clinician reset
+    python.sensor = kernel.sensor = _trace(offset, np.zeros(n), np.zeros(n, dtype=bool))
+    other = _second_patient()
     operations = {
-        1500: ("update", new_settings),
-        2600: ("update_limits", {"f_max_n": 40.0}),
-        3300: ("update_pam_limits", slow),
-        4100: ("reset_learning", None),
-        5200: ("set_period", 1000),
-        6000: ("update", ControllerSettings(inverse_plant=False, relaxation=1.0)),
-        7500: ("reset_fault", None),
+        1500: ("settings", first.replace(priority_r=0.0, gamma_ap_n_per_mm=6.0)),
+        2200: ("settings", first.replace(f_max_n=40.0, slew_rate_n_per_s=640.0)),
+        2900: ("reset_learning", 2900 % STRIDE),
+        3500: ("set_period", 1000),
+        4100: ("knee", other),
+        4600: ("settings", first.replace(inverse_plant=False, anti_windup=False)),
+        5500: ("reset_fault", None),
     }
     edges = sorted({0, n, *operations, *range(0, n, 777)})
+    inputs = c.loop_inputs()
     for a, b in zip(edges[:-1], edges[1:], strict=True):
         if a in operations:
             kind, value = operations[a]
-            if kind == "update":
-                python.controller.update(value)
-                kernel.update(value)
-            elif kind == "update_limits":
-                assert python.supervisor.update_limits(value) == kernel.update_limits(value)
-            elif kind == "update_pam_limits":
-                delivered = kernel.delivered_n
-                python.actuators = PamActuators(value, initial_n=delivered)
-                kernel.update_pam_limits(value)
+            if kind == "settings":
+                python.apply_settings(value)
+                kernel.apply_settings(value)
             elif kind == "reset_learning":
                 python.controller.reset_learning()
+                for ilc in (python.controller.ilc_ap, python.controller.ilc_ie):
+                    while ilc.phase != value:
+                        ilc.step(None)
                 kernel.reset_learning()
+                kernel.play_back_to_phase(value)
             elif kind == "set_period":
                 python.controller.set_period(value)
                 kernel.set_period(value)
+            elif kind == "knee":
+                python.set_plant(value.plant, value.geometry, value.tables)
+                kernel.set_plant(value.plant, value.geometry, value.tables)
             else:
                 assert python.supervisor.reset() is kernel.reset_fault() is True
-        reference = _step_reference(python, c, range(a, b))
-        out = kernel.step(
-            c.flexion_deg[a:b],
-            c.gait.ap_force_n[a:b],
-            c.gait.ie_torque_nmm[a:b],
-            c.reference_ap_mm[a:b],
-            c.reference_ie_deg[a:b],
-            sensor_ap_offset_mm=offset[a:b],
-        )
-        _assert_equivalent(out, reference)
+        expected = run_reference(python, **c.span(a, b))
+        _assert_identical(kernel.step(inputs, b - a, start=a), expected)
     assert kernel.fault_log() == python.supervisor.fault_log()
     ap, ie = kernel.learned_signal_n()
     np.testing.assert_array_equal(ap, python.controller.ilc_ap.learned_signal)
@@ -495,26 +373,37 @@ def test_a_live_run_with_settings_changes_and_resets_matches_closed_loop(gait_co
     assert kernel.ilc_phase == python.controller.ilc_ap.phase
 
 
-def test_a_live_run_has_a_fixed_memory_and_stops_on_a_plant_failure(fixed_conditions) -> None:
+def test_a_stride_hook_sees_every_stride_and_what_it_changes_is_learned_on(
+    gait_conditions,
+) -> None:
+    """The second-controller seam: stepping stops at each stride boundary and Python may
+    rewrite the controller's memory there. Halving the learned AP signal at every boundary
+    equals the reference loop with the same change at the same samples."""
+    c = gait_conditions
+    python, kernel = c.reference(BraceSettings()), c.kernel(BraceSettings())
+    boundaries: list[int] = []
+
+    def halve(loop: ClosedLoop) -> None:
+        boundaries.append(loop.sample_count)
+        loop.controller_state.ilc_signal[0, 0] *= 0.5
+
+    kernel.stride_hook = halve
+    inputs = c.loop_inputs()
+    parts = [kernel.step(inputs, b - a, start=a) for a, b in ((0, 1700), (1700, 4000))]
+    assert boundaries == [1100, 2200, 3300]
+    frames = []
+    for a, b in ((0, 1100), (1100, 2200), (2200, 3300), (3300, 4000)):
+        frames.append(run_reference(python, **c.span(a, b)))
+        python.controller.ilc_ap._signal *= 0.5
+    got = {k: np.concatenate([p[k] for p in parts]) for k in COLUMNS}
+    _assert_identical(got, pd.concat(frames, ignore_index=True))
+
+
+def test_a_loop_has_a_fixed_memory_and_stops_on_a_plant_failure(fixed_conditions) -> None:
     c = fixed_conditions
-    config = _config()
-    loop = KernelLoop(
-        _model(c),
-        settings=config.controller,
-        safety_limits=config.safety,
-        pam_limits=config.pam_limits,
-        period_samples=STRIDE,
-        dt_s=DT_S,
-        record=("braced_ap_mm",),
-    )
+    loop = c.kernel(BraceSettings())
     before = loop.state_bytes
-    out = loop.step(
-        c.flexion_deg[:500],
-        c.gait.ap_force_n[:500],
-        c.gait.ie_torque_nmm[:500],
-        c.reference_ap_mm[:500],
-        c.reference_ie_deg[:500],
-    )
+    out = loop.step(c.loop_inputs(), 500, record=("braced_ap_mm",))
     assert set(out) == {"braced_ap_mm"} and out["braced_ap_mm"].shape == (500,)
     assert loop.state_bytes == before  # nothing grows while stepping
     # two ILC signals of one period plus two supervisor rings of 1000 events, and a little else
@@ -523,9 +412,18 @@ def test_a_live_run_has_a_fixed_memory_and_stops_on_a_plant_failure(fixed_condit
     failing = KneeBracePlant(
         intact=c.plant.intact, deficient=c.plant.deficient, brace=c.plant.brace, max_iterations=1
     )
+    loop.set_plant(failing, c.geometry, c.tables)
+    hard = ClosedLoop.inputs(
+        flexion_deg=[30.0],
+        ap_force_n=[300.0],
+        ie_torque_nmm=[5000.0],
+        reference_ap_mm=[1.0],
+        reference_ie_deg=[0.0],
+    )
     with pytest.raises(RuntimeError, match="did not converge"):
-        loop.set_model(LoopModel(plant=failing, geometry=c.geometry, tables=c.tables))
-        loop.step([30.0], [300.0], [5000.0], [1.0], [0.0])
+        loop.step(hard, 1)
+    with pytest.raises(RuntimeError, match="did not converge"):
+        loop.step(hard, 1)  # a failed loop does not step again
 
 
 # -- the pieces against the functions they transcribe -------------------------------------------
@@ -533,7 +431,13 @@ def test_a_live_run_has_a_fixed_memory_and_stops_on_a_plant_failure(fixed_condit
 
 @pytest.fixture(scope="module")
 def packed(gait_conditions):
-    return pack_models([_model(gait_conditions)])
+    c = gait_conditions
+    return pack_models([LoopModel(plant=c.plant, geometry=c.geometry, tables=c.tables)])
+
+
+@pytest.fixture(scope="module")
+def reference_plant(gait_conditions) -> ReferencePlant:
+    return ReferencePlant(gait_conditions.plant, gait_conditions.geometry)
 
 
 @settings(max_examples=300, **CI_SETTINGS)
@@ -544,53 +448,46 @@ def packed(gait_conditions):
     medial=st.floats(0.0, 80.0),
     lateral=st.floats(0.0, 80.0),
 )
-def test_brace_loads_and_lengths_are_the_geometry_module_s(
-    packed, gait_conditions, flexion, ap, ie, medial, lateral
+def test_brace_loads_and_lengths_are_the_geometry_s(
+    packed, gait_conditions, reference_plant, flexion, ap, ie, medial, lateral
 ) -> None:
-    geometry = gait_conditions.geometry
-    expected = brace_loads_with_derivatives(geometry, flexion, ap, ie, medial, lateral)
     c, s = kbrace.cos_sin_deg(flexion)
     got = kbrace.brace_loads_with_derivatives(packed.brace, 0, c, s, ap, ie, medial, lateral)
-    fields = (
-        "ap_force_n",
-        "ie_torque_nmm",
-        "dap_dap_n_per_mm",
-        "dap_die_n_per_deg",
-        "die_dap_nmm_per_mm",
-        "die_die_nmm_per_deg",
+    assert list(got) == reference_plant.loads_with_derivatives(flexion, ap, ie, medial, lateral)
+    lengths = kbrace.pam_lengths_mm(packed.brace, 0, c, s, ap, ie)
+    assert lengths == reference_plant.pam_lengths_mm(flexion, ap, ie)
+    # ... and the vectorised geometry module's, to rounding (it uses a half-angle tangent)
+    vector = brace_loads_with_derivatives(
+        gait_conditions.geometry, flexion, ap, ie, medial, lateral
     )
-    assert got == tuple(float(getattr(expected, f)) for f in fields)
-    lengths = pam_lengths_mm(geometry, flexion, ap, ie)
-    assert kbrace.pam_lengths_mm(packed.brace, 0, c, s, ap, ie) == tuple(map(float, lengths))
+    expected = [float(getattr(vector, f.name)) for f in dataclasses.fields(vector)]
+    assert_close(got, expected, atol=1e-9, rtol=1e-12)
+    assert_close(lengths, pam_lengths_mm(gait_conditions.geometry, flexion, ap, ie), rtol=1e-14)
 
 
 @settings(max_examples=300, **CI_SETTINGS)
 @given(
-    dof=st.sampled_from(["ap", "ie"]),
-    flexion=st.floats(0.0, 90.0),
-    fraction=st.floats(-1.3, 1.3),
+    dof=st.sampled_from(["ap", "ie"]), flexion=st.floats(0.0, 90.0), fraction=st.floats(-1.3, 1.3)
 )
 def test_laxity_curves_and_inverse_are_the_fitted_knee_s(
-    packed, gait_conditions, dof, flexion, fraction
+    packed, gait_conditions, reference_plant, dof, flexion, fraction
 ) -> None:
     knee = gait_conditions.plant.deficient
-    limit = float(packed.deficient.load_limit[0 if dof == "ap" else 1])
     d = 0 if dof == "ap" else 1
+    limit = float(packed.deficient.load_limit[d])
     load = fraction * limit
     a, w = klaxity.weights(packed.deficient, 0, d, flexion)
-    x, c, outside = klaxity.extended_forward(packed.deficient, 0, d, load, a, w)
-    assert outside == (abs(load) > limit)
-    inside = min(max(load, -limit), limit)
-    expected = knee.displacement_and_compliance_scalar(dof, inside, flexion)
-    if not outside:
-        assert (x, c) == expected
+    got = klaxity.extended_forward(packed.deficient, 0, d, load, a, w)
+    assert got == reference_plant.curve(dof, load, flexion)
+    assert got[2] == (abs(load) > limit)
+    if not got[2]:
         vector = knee.displacement_and_compliance(dof, np.array([load]), np.array([flexion]))
-        assert_close([x, c], [vector[0][0], vector[1][0]], atol=0.0, rtol=1e-15)
-        inverse = knee.ap_force_n(x, flexion) if dof == "ap" else knee.ie_torque_nmm(x, flexion)
-        assert klaxity.disp_inverse(packed.deficient, 0, d, x, flexion) == float(inverse)
+        assert_close(got[:2], [vector[0][0], vector[1][0]], atol=0.0, rtol=1e-15)
+        inverse = (
+            knee.ap_force_n(got[0], flexion) if dof == "ap" else knee.ie_torque_nmm(got[0], flexion)
+        )
+        assert klaxity.disp_inverse(packed.deficient, 0, d, got[0], flexion) == float(inverse)
         assert_close(float(inverse), load, atol=1e-6 * limit)
-    else:
-        assert_close(x, expected[0] + expected[1] * (load - inside), atol=0.0, rtol=1e-15)
     lo, hi = klaxity.displacement_range(packed.deficient, 0, d, flexion)
     assert_close([lo, hi], [v.item() for v in knee.displacement_range(dof, flexion)], atol=0.0)
 
@@ -610,10 +507,10 @@ def test_saturation_handler_is_appendix_e(medial, lateral, r, f_max) -> None:
 @settings(max_examples=300, **CI_SETTINGS)
 @given(command=st.floats(0.0, 80.0), length=st.floats(40.0, 160.0))
 def test_pam_output_is_daerden_lefeber(packed, command, length) -> None:
-    force, pressure, eps, reachable = kpam.pam_output_one(packed.pam, 0, command, length)
-    ref = _pam_output_one(command, length, DEFAULT_PAM_MODEL)
-    assert (eps, reachable) == (ref[2], ref[3])
-    assert_close([force, pressure], [ref[0], ref[1]], atol=0.0, rtol=1e-15)
+    got = kpam.pam_output_one(packed.pam, 0, command, length)
+    ref = pam_output(command, length, DEFAULT_PAM_MODEL)
+    expected = (ref.force_n, ref.pressure_kpa, ref.contraction, ref.reachable)
+    assert got == tuple(v.item() for v in expected)
 
 
 @settings(max_examples=300, **CI_SETTINGS)
@@ -627,7 +524,7 @@ def test_inverse_plant_is_eq_4_1_and_4_2(
     packed, gait_conditions, dof, flexion, reference, measured
 ):
     tables = gait_conditions.tables
-    got = kcontrol.force_difference(packed.inverse, 0, dof, reference, measured, flexion)
+    got = kinverse.force_difference(packed.inverse, 0, dof, reference, measured, flexion)
     name = "ap" if dof == 0 else "ie"
     assert got == tables.force_differences_scalar(name, reference, measured, flexion)
 

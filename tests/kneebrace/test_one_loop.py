@@ -228,9 +228,12 @@ def test_live_history_and_recovery_stay_bounded() -> None:
 def test_live_settings_change_keeps_learning_and_is_recorded() -> None:
     run = LiveRun(Patient(), BraceSettings())
     run.step(2_300)
-    learned = run.loop.controller.ilc_ap.learned_signal.copy()
+    learned = run.loop.learned_signal_n()
     run.apply_settings(run.settings.replace(priority_r=0.5))
-    assert np.array_equal(run.loop.controller.ilc_ap.learned_signal, learned)
+    assert run.loop.settings.priority_r == 0.5
+    assert all(
+        np.array_equal(a, b) for a, b in zip(run.loop.learned_signal_n(), learned, strict=True)
+    )
     change = run.changes[-1]
     assert (change.what, change.old, change.new, change.cycle) == ("priority_r", 1.0, 0.5, 2)
 

@@ -84,10 +84,6 @@ def test_pose_dependent_brace_matches_a_general_root_finder() -> None:
 
         expected = fsolve(residual, [0.0, 0.0], xtol=1e-12)
         assert_close([float(state.braced_ap_mm), float(state.braced_ie_deg)], expected, atol=1e-6)
-        assert_close(plant.step_braced(flexion, ap, ie, fm, fl), expected, atol=1e-6)
-        assert_close(
-            plant.step_braced(flexion, ap, ie, fm, fl, start=(3.0, -2.0)), expected, atol=1e-6
-        )
 
 
 def test_external_load_outside_the_operating_range_raises() -> None:
@@ -115,15 +111,23 @@ def test_negative_or_nan_pam_force_is_refused() -> None:
         plant.solve(30.0, 0.0, 0.0, np.inf, 0.0)
 
 
-def test_scalar_step_matches_the_vectorized_solve_on_the_real_knee() -> None:
+def test_the_per_sample_solve_matches_the_vectorized_solve_on_the_real_knee() -> None:
+    """The compiled per-sample Newton solve (:mod:`kneebrace.kernel.plant`, what the closed
+    loop runs) and the vectorized one reach the same equilibrium, from either start."""
     from kneebrace.geometry import BraceGeometry, as_brace_model
+    from kneebrace.kernel import LoopModel
+    from kneebrace.kernel.pack import pack_models
+    from kneebrace.kernel.plant import CONVERGED, step_braced, unbraced_pose
     from kneebrace.laxity import default_knee_models
+    from kneebrace.loop import identify_patient_inverse_plant
 
     models = default_knee_models()
+    geometry = BraceGeometry()
     plant = KneeBracePlant(
-        intact=models["intact"],
-        deficient=models["deficient"],
-        brace=as_brace_model(BraceGeometry()),
+        intact=models["intact"], deficient=models["deficient"], brace=as_brace_model(geometry)
+    )
+    packed = pack_models(
+        [LoopModel(plant=plant, geometry=geometry, tables=identify_patient_inverse_plant(plant))]
     )
     rng = np.random.default_rng(11)
     n = 200
@@ -132,11 +136,13 @@ def test_scalar_step_matches_the_vectorized_solve_on_the_real_knee() -> None:
     ie = rng.uniform(-4500, 9000, n)
     fm, fl = rng.uniform(0, 80, n), rng.uniform(0, 80, n)
     ap_vec, ie_vec = plant.solve_braced(flexion, ap, ie, fm, fl)
-    scalar = np.array(
-        [plant.step_braced(*args) for args in zip(flexion, ap, ie, fm, fl, strict=True)]
-    )
-    assert_close(scalar[:, 0], ap_vec, atol=1e-6)
-    assert_close(scalar[:, 1], ie_vec, atol=1e-6)
+    for k in range(n):
+        args = (packed, 0, flexion[k], ap[k], ie[k], fm[k], fl[k])
+        start = unbraced_pose(packed, 0, flexion[k], ap[k], ie[k])
+        for x0, phi0 in (start, (3.0, -2.0)):
+            x, phi, status = step_braced(*args, x0, phi0)
+            assert status == CONVERGED
+            assert_close([x, phi], [ap_vec[k], ie_vec[k]], atol=1e-6)
 
 
 def test_zero_brace_force_gives_the_bare_laxity_model() -> None:

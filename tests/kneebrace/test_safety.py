@@ -18,6 +18,7 @@ from scipy.optimize import brentq
 from kneebrace.control.ilc import ArimotoILC
 from kneebrace.conventions import PAM_MAX_FORCE_N
 from kneebrace.model import default_plant
+from kneebrace.reference import ReferencePlant
 from kneebrace.safety import (
     MAX_SLEW_RATE_N_PER_S,
     ActuatorPath,
@@ -675,7 +676,7 @@ def test_unlagged_soft_limit_chatter_is_bounded_by_the_slew_limit(supervisor_typ
 
 def test_soft_limit_holds_the_thesis_plant_near_13_mm_at_90_deg(supervisor_type) -> None:
     """The Sec. 2.4.2 example on the fitted cadaver knee with the calibrated brace."""
-    plant, _ = default_plant()
+    plant = ReferencePlant(*default_plant())  # the per-sample solve of the braced knee
     soft = SoftLimits.from_points([(90, 13.0, None)])
     lim = SafetyLimits(soft_limits=soft, watchdog_identical_values=False)
     sup = supervisor_type(lim, dt_s=DT_S)

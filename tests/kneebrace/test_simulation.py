@@ -7,14 +7,13 @@ import json
 import numpy as np
 import pytest
 
-from kneebrace.actuators import PamActuators
 from kneebrace.cli import main
-from kneebrace.control.controller import ThesisController
 from kneebrace.control.inverse_plant import identify_inverse_plant
 from kneebrace.gait import normative_gait
-from kneebrace.loop import ClosedLoop, safety_limits_for
+from kneebrace.kernel.pam import pam_step_pair
+from kneebrace.loop import ClosedLoop, SensorReadings, build_closed_loop, safety_limits_for
 from kneebrace.model import default_plant
-from kneebrace.safety import SafetySupervisor, UnsupervisedCommandError
+from kneebrace.safety import UnsupervisedCommandError
 from kneebrace.settings import BraceSettings
 from kneebrace.simulation import simulate
 
@@ -22,17 +21,26 @@ from kneebrace.simulation import simulate
 IDEAL = BraceSettings(slew_rate_n_per_s=5120.0)
 
 
-def _loop(supervisor) -> ClosedLoop:
+def _loop() -> ClosedLoop:
     plant, geometry = default_plant()
-    tables = identify_inverse_plant(plant, flexion_deg=(30.0,))
-    return ClosedLoop(
+    return build_closed_loop(
         plant=plant,
         geometry=geometry,
-        controller=ThesisController(tables, period_samples=1100),
-        supervisor=supervisor,
-        actuators=PamActuators(),
+        settings=IDEAL,
+        period_samples=1100,
         dt_s=0.001,
+        tables=identify_inverse_plant(plant, flexion_deg=(30.0,)),
     )
+
+
+#: A steady anterior load at 30 deg, the brace asked to hold 2 mm.
+HOLD = ClosedLoop.inputs(
+    flexion_deg=[30.0],
+    ap_force_n=[80.0],
+    ie_torque_nmm=[0.0],
+    reference_ap_mm=[2.0],
+    reference_ie_deg=[0.0],
+)
 
 
 def test_simulate_json_has_the_documented_keys(capsys) -> None:
@@ -89,22 +97,26 @@ def test_simulate_refuses_bad_options(capsys) -> None:
         main(["simulate", "--flexion", "120"])
 
 
-def test_forces_reach_the_plant_only_through_the_supervisor() -> None:
-    class Bypass:
-        """A 'supervisor' that passes the controller's request straight on."""
-
-        def step(self, medial, lateral, measurement):
-            return (medial, lateral)
-
-    loop = _loop(Bypass())
+def test_the_pams_take_nothing_but_a_fresh_supervised_command() -> None:
+    """The kernel's sealed command (docs/safety.md): the PAM stage has no force parameter, it
+    reads the supervisor's output and takes each command once. PAMs stepped without a
+    supervisor step in between (a loop that skips or replays the supervisor) are refused and
+    nothing moves; so is a loop whose supervisor issued a command the PAMs never took."""
+    loop = _loop()
+    pulling = loop.step(HOLD, 200)
+    assert pulling["medial_n"][-1] > 0.0
+    state, settings = loop._state_arrays(), loop._settings_arrays()
+    before = state.pam.delivered_n.copy()
+    refused = pam_step_pair(
+        loop._model.pam, 0, settings.pam, state.pam, state.supervisor, 0, 90.0, 90.0, 0.001
+    )
+    assert refused == (False, 0.0, 0.0, 0.0, 0.0, False)
+    assert np.array_equal(state.pam.delivered_n, before)
+    loop.step(HOLD, 1)  # the chain is intact: supervise, then the PAMs take it
+    loop.supervisor.step(80.0, 80.0, None)  # a command issued outside the loop
     with pytest.raises(UnsupervisedCommandError):
-        loop.step(
-            flexion_deg=30.0,
-            ap_force_n=50.0,
-            ie_torque_nmm=0.0,
-            reference_ap_mm=1.0,
-            reference_ie_deg=0.0,
-        )
+        loop.step(HOLD, 1)
+    assert loop.delivered_n == tuple(state.pam.delivered_n[0])
 
 
 def test_every_delivered_force_is_within_limits_and_slew() -> None:
@@ -125,46 +137,25 @@ def test_every_delivered_force_is_within_limits_and_slew() -> None:
     assert steps.max() <= limits.rise_rate_n_per_s * 0.001 + 1e-9
 
 
-def _hold(loop: ClosedLoop):
-    """One sample of a steady anterior load at 30 deg, the brace asked to hold 2 mm."""
-    return loop.step(
-        flexion_deg=30.0,
-        ap_force_n=80.0,
-        ie_torque_nmm=0.0,
-        reference_ap_mm=2.0,
-        reference_ie_deg=0.0,
-    )
-
-
 def test_nan_sensor_data_ramps_the_brace_to_zero_and_latches() -> None:
-    supervisor = SafetySupervisor(safety_limits_for(IDEAL), dt_s=0.001)
-    loop = _loop(supervisor)
-    for _ in range(200):
-        step = _hold(loop)
-    assert max(step.delivered_medial_n, step.delivered_lateral_n) > 0.0
-    loop.sensor = lambda k, ap, ie: (float("nan"), ie)  # the sensor returns garbage
-    faults = []
-    for _ in range(100):
-        step = _hold(loop)
-        faults.append(step.fault)
-        assert np.isfinite(step.delivered_medial_n) and np.isfinite(step.delivered_lateral_n)
-    assert faults[0] is not None and faults[-1] is not None
-    assert step.delivered_medial_n == 0.0 and step.delivered_lateral_n == 0.0
-    loop.sensor = lambda k, ap, ie: (ap, ie)  # fresh data again: still latched until reset
-    step = _hold(loop)
-    assert step.fault is not None and step.delivered_medial_n == 0.0
-    assert supervisor.reset()
+    loop = _loop()
+    step = loop.step(HOLD, 200)
+    assert max(step["medial_n"][-1], step["lateral_n"][-1]) > 0.0
+    loop.sensor = lambda first, n: SensorReadings(ap_offset_mm=float("nan"))  # garbage
+    step = loop.step(HOLD, 100)
+    assert np.all(np.isfinite(step["medial_n"])) and np.all(np.isfinite(step["lateral_n"]))
+    assert np.all(step["fault_kind"] >= 0)
+    assert step["medial_n"][-1] == 0.0 and step["lateral_n"][-1] == 0.0
+    loop.sensor = None  # fresh data again: still latched until reset
+    step = loop.step(HOLD, 1)
+    assert step["fault_kind"][0] >= 0 and step["medial_n"][0] == 0.0
+    assert loop.reset_fault()
 
 
 def test_sensor_dropout_trips_the_watchdog() -> None:
-    supervisor = SafetySupervisor(safety_limits_for(IDEAL), dt_s=0.001)
-    loop = _loop(supervisor)
-    for _ in range(100):
-        _hold(loop)
-    loop.sensor = lambda k, ap, ie: (None, None)
-    kinds = set()
-    for _ in range(200):
-        step = _hold(loop)
-        kinds.add(step.fault)
-    assert "watchdog_missing" in kinds
-    assert step.delivered_medial_n == 0.0 and step.delivered_lateral_n == 0.0
+    loop = _loop()
+    loop.step(HOLD, 100)
+    loop.sensor = lambda first, n: SensorReadings(missing=True)
+    step = loop.step(HOLD, 200)
+    assert loop.fault is not None and loop.fault.kind == "watchdog_missing"
+    assert step["medial_n"][-1] == 0.0 and step["lateral_n"][-1] == 0.0

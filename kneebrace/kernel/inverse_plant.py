@@ -1,0 +1,105 @@
+"""Compiled inverse plant (thesis Sec. 4.4.1, Eq. 4.1-4.2): its tables as arrays, their evaluation.
+
+An identified :class:`~kneebrace.control.inverse_plant.InversePlantTables` holds, per flexion
+angle, the unloaded braced knee's displacement against the force component that holds it there.
+The kernel reads them here only: :func:`pack_inverse_plant` copies the tables into
+:class:`InversePlantArrays`, and :func:`force_difference` evaluates Eq. 4.1's
+``f(x_ref) - f(x_meas)`` (or Eq. 4.2's ``g(.) - g(.)``): linear in the tables, continued linearly
+with the end slopes, and between identified angles linear in force at fixed displacement (the
+thesis's linear-interpolant surface, Sec. 5.6), exactly as
+:meth:`InversePlantTables.force_differences_scalar` does it.
+
+A change of how the inverse plant is identified or interpolated (another flexion grid, another
+interpolation between angles, another extension beyond the sweep) is made in
+:mod:`kneebrace.control.inverse_plant` (identification and the Python evaluation) and here (the
+packing and the compiled evaluation); nothing else in the kernel reads the tables.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from kneebrace.control.inverse_plant import InversePlantTables
+from kneebrace.kernel._jit import bisect_right, kernel_function, py_max, py_min
+
+Array = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+
+class InversePlantArrays(NamedTuple):
+    """:class:`~kneebrace.control.inverse_plant.InversePlantTables` per model, zero-padded."""
+
+    flexion_deg: Array
+    """[M, A] identified flexion angles, deg (the first ``n_angles`` are used)."""
+    n_angles: IntArray
+    """[M] number of identified angles (>= 1)."""
+    displacement: Array
+    """[M, 2, A, P] AP displacement (mm) / IE rotation (deg) of the unloaded braced knee."""
+    force_component_n: Array
+    """[M, 2, A, P] matching AP / IE force components, N."""
+    n_points: IntArray
+    """[M, 2] points per table (AP sweep, IE sweep)."""
+
+
+def pack_inverse_plant(tables: Sequence[InversePlantTables]) -> InversePlantArrays:
+    """The tables of ``M`` models as :class:`InversePlantArrays` (model ``m`` is ``tables[m]``)."""
+    n_models = len(tables)
+    n_angles = max(t.flexion_deg.size for t in tables)
+    n_points = max(max(t.ap_displacement_mm.shape[1], t.ie_rotation_deg.shape[1]) for t in tables)
+    out = InversePlantArrays(
+        flexion_deg=np.zeros((n_models, n_angles)),
+        n_angles=np.array([t.flexion_deg.size for t in tables], dtype=np.int64),
+        displacement=np.zeros((n_models, 2, n_angles, n_points)),
+        force_component_n=np.zeros((n_models, 2, n_angles, n_points)),
+        n_points=np.zeros((n_models, 2), dtype=np.int64),
+    )
+    for m, t in enumerate(tables):
+        out.flexion_deg[m, : t.flexion_deg.size] = t.flexion_deg
+        pairs = (
+            (t.ap_displacement_mm, t.ap_force_component_n),
+            (t.ie_rotation_deg, t.ie_force_component_n),
+        )
+        for d, (xs, ys) in enumerate(pairs):
+            a, p = xs.shape
+            out.displacement[m, d, :a, :p] = xs
+            out.force_component_n[m, d, :a, :p] = ys
+            out.n_points[m, d] = p
+    return out
+
+
+@kernel_function
+def interp_linear_extrapolate(x, xp, fp, n):
+    """``np.interp`` on ``xp[:n]``, continued linearly with the end slopes
+    (``inverse_plant._interp_scalar``)."""
+    k = py_min(py_max(bisect_right(xp, n, x) - 1, 0), n - 2)
+    return fp[k] + (fp[k + 1] - fp[k]) * (x - xp[k]) / (xp[k + 1] - xp[k])
+
+
+@kernel_function
+def force_difference(inverse, m, dof, reference, measured, flexion_deg):
+    """``f(reference) - f(measured)`` (Eq. 4.1, ``dof`` 0 = AP) or ``g(.) - g(.)`` (Eq. 4.2,
+    ``dof`` 1 = IE), N, at this flexion (``InversePlantTables.force_differences_scalar``)."""
+    angles = inverse.flexion_deg[m]
+    n_angles = inverse.n_angles[m]
+    n = inverse.n_points[m, dof]
+    xs = inverse.displacement[m, dof]
+    ys = inverse.force_component_n[m, dof]
+    if n_angles == 1:
+        j = 0
+        w = 0.0
+    else:
+        j = py_min(py_max(bisect_right(angles, n_angles, flexion_deg) - 1, 0), n_angles - 2)
+        w = py_min(py_max((flexion_deg - angles[j]) / (angles[j + 1] - angles[j]), 0.0), 1.0)
+    total = 0.0
+    for i in range(1 if n_angles == 1 else 2):
+        weight = 1.0 if n_angles == 1 else (1.0 - w if i == 0 else w)
+        if weight == 0.0:
+            continue
+        value = interp_linear_extrapolate(reference, xs[j + i], ys[j + i], n)
+        value -= interp_linear_extrapolate(measured, xs[j + i], ys[j + i], n)
+        total += weight * value
+    return total
