@@ -22,7 +22,10 @@ venv: $(STAMP)
 run: $(STAMP)
 	$(BIN)/kneebrace serve --host 127.0.0.1 --port 8000
 
+# The compiled kernel first (once, ~20 CPU-s on a clean clone, then loaded from its cache in
+# about 0.3 s): the two test workers load it instead of each compiling it side by side.
 test: $(STAMP)
+	$(BIN)/python -m kneebrace.kernel
 	$(BIN)/python -m pytest -q -n 2 --dist loadgroup kneebrace tests
 
 lint: $(STAMP)

@@ -362,20 +362,9 @@ def brace_loads(
 ) -> tuple[Array, Array]:
     """AP force and IE torque that the PAM pulls put on the tibia (thesis Sec. 3.4.2).
 
-    All arguments broadcast against each other.
-
-    Parameters
-    ----------
-    geometry:
-        Attachment points.
-    flexion_deg:
-        Knee flexion, deg, in [0, 90].
-    ap_displacement_mm:
-        Tibial AP translation, mm, positive anterior.
-    ie_rotation_deg:
-        Tibial IE rotation, deg, positive internal.
-    f_medial_n, f_lateral_n:
-        PAM tensions, N, >= 0.
+    All arguments broadcast against each other; the pose arguments, their units and the errors
+    are those of :func:`pam_lengths_mm`, and ``f_medial_n``, ``f_lateral_n`` are the PAM
+    tensions, N, >= 0 (ValueError if negative).
 
     Returns
     -------
@@ -384,13 +373,6 @@ def brace_loads(
     ie_torque_nmm:
         Moment about the tibia's long axis, N*mm; positive (internal) when the medial PAM pulls
         harder than the lateral one.
-
-    Raises
-    ------
-    ValueError
-        On non-finite inputs or negative PAM forces.
-    OperatingRangeError
-        If flexion is outside 0-90 deg.
     """
     shape, (flexion, ap, ie, medial, lateral) = _prepare(
         flexion_deg, ap_displacement_mm, ie_rotation_deg, f_medial_n, f_lateral_n

@@ -28,7 +28,7 @@ from kneebrace.control.controller import ControllerOutput, ThesisController
 from kneebrace.control.inverse_plant import InversePlantTables
 from kneebrace.conventions import LOAD_LIMIT
 from kneebrace.geometry import BraceGeometry
-from kneebrace.loop import Sensor, pam_limits_for, safety_limits_for
+from kneebrace.loop import COLUMNS, Sensor, pam_limits_for, safety_limits_for
 from kneebrace.plant import _QUADRATIC_STEP, KneeBracePlant
 from kneebrace.safety import Measurement, SafetySupervisor, forces_from_supervised
 from kneebrace.settings import BraceSettings
@@ -339,23 +339,5 @@ def run_reference(
                 out.fault,
             )
         )
-    names = (
-        "braced_ap_mm",
-        "braced_ie_deg",
-        "requested_medial_n",
-        "requested_lateral_n",
-        "saturation_state",
-        "feedforward_ap_n",
-        "feedforward_ie_n",
-        "learned_ap_n",
-        "learned_ie_n",
-        "commanded_medial_n",
-        "commanded_lateral_n",
-        "medial_n",
-        "lateral_n",
-        "pressure_medial_kpa",
-        "pressure_lateral_kpa",
-        "reachable",
-        "fault",
-    )
-    return pd.DataFrame(rows, columns=list(names))
+    names = [name if name != "fault_kind" else "fault" for name in COLUMNS]
+    return pd.DataFrame(rows, columns=names)

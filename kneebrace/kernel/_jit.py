@@ -32,10 +32,11 @@ import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Final, TypeVar
 
 import llvmlite
 import numba
+import numpy as np
 
 #: numba's run-time configuration (``NUMBA_CACHE_DIR`` is ``CACHE_DIR``), set by environment.
 numba_config: Any = numba.config
@@ -123,6 +124,18 @@ class DirectCall:
             signature = tuple(numba.typeof(arg) for arg in args)
             self._entry = self._function.compile(signature)
         return self._entry(*args)
+
+
+def code(value: int) -> np.int64:
+    """An integer constant the kernel passes as an argument (a kind, a column, a DoF), as an
+    ``int64``: numba compiles a function once per *literal* int argument value, which for the
+    kernel's event kinds and columns meant dozens of extra specialisations to compile."""
+    return np.int64(value)
+
+
+#: Boolean constants passed as arguments, for the same reason.
+TRUE: Final = np.bool_(True)
+FALSE: Final = np.bool_(False)
 
 
 @kernel_function

@@ -24,7 +24,8 @@ LATERAL = -1.0
 
 @kernel_function
 def pam_line(brace, m, c, s, cp, sp, ap_mm, side):
-    """One PAM line ``(u_x, u_y, length_mm, w_x, w_y)`` (``geometry._scalar_lines``).
+    """One PAM line ``(u_x, u_y, length_mm, w_x, w_y)``
+    (:meth:`kneebrace.reference.ReferencePlant.lines`).
 
     ``c, s`` are cos/sin of flexion, ``cp, sp`` of IE rotation; ``side`` is :data:`MEDIAL` or
     :data:`LATERAL`. The length is NaN if the line has (numerically) zero length.
@@ -71,8 +72,8 @@ def brace_loads_with_derivatives(brace, m, c, s, ap_mm, ie_deg, f_medial_n, f_la
 
     Returns ``(ap_force_n, ie_torque_nmm, dap_dap_n_per_mm, dap_die_n_per_deg,
     die_dap_nmm_per_mm, die_die_nmm_per_deg)``, term by term as
-    ``geometry._scalar_derivatives``: ``dF/dap = -f (1 - u_x^2) / l``,
-    ``dF/dpsi = dT/dap = -f (w_x - u_x u.w) / l`` and
+    :meth:`kneebrace.reference.ReferencePlant.loads_with_derivatives`:
+    ``dF/dap = -f (1 - u_x^2) / l``, ``dF/dpsi = dT/dap = -f (w_x - u_x u.w) / l`` and
     ``dT/dpsi = -f (|w|^2 - (u.w)^2) / l + f u.(e_z x w)``, summed over both PAMs.
     """
     cp = math.cos(ie_deg * DEG)

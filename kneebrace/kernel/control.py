@@ -18,11 +18,11 @@ from __future__ import annotations
 
 import math
 
-from kneebrace.kernel._jit import kernel_function, py_max, py_min
+from kneebrace.kernel._jit import code, kernel_function, py_max, py_min
 from kneebrace.kernel.inverse_plant import force_difference
 
-AP = 0
-IE = 1
+AP = code(0)
+IE = code(1)
 #: Appendix E's error branch (only NaN reaches it) and the state of a failed request.
 ERROR_STATE = -1
 

@@ -17,32 +17,33 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
+from kneebrace.kernel._jit import code
 from kneebrace.safety import FAULT_KINDS, SafetyEvent
 
 # -- kinds -------------------------------------------------------------------------------------
 #: Fault kinds 0-5, in the order of :data:`kneebrace.safety.FAULT_KINDS`.
-NON_FINITE_COMMAND = 0
-INVALID_COMMAND = 1
-NON_FINITE_MEASUREMENT = 2
-NON_FINITE_SETTINGS = 3
-WATCHDOG_MISSING = 4
-WATCHDOG_FROZEN = 5
-N_FAULTS = 6
+NON_FINITE_COMMAND = code(0)
+INVALID_COMMAND = code(1)
+NON_FINITE_MEASUREMENT = code(2)
+NON_FINITE_SETTINGS = code(3)
+WATCHDOG_MISSING = code(4)
+WATCHDOG_FROZEN = code(5)
+N_FAULTS = code(6)
 #: Limit conditions 6-11 (severity "limit" when they start); ``kind + N_ACTIVE`` is their end.
-COMMAND_CLIPPED = 6
-SLEW_LIMITED = 7
-F_MAX_RAMP = 8
-SENSOR_STALE = 9
-SOFT_LIMIT_AP = 10
-SOFT_LIMIT_IE = 11
-FIRST_ACTIVE = 6
-N_ACTIVE = 6
+COMMAND_CLIPPED = code(6)
+SLEW_LIMITED = code(7)
+F_MAX_RAMP = code(8)
+SENSOR_STALE = code(9)
+SOFT_LIMIT_AP = code(10)
+SOFT_LIMIT_IE = code(11)
+FIRST_ACTIVE = code(6)
+N_ACTIVE = code(6)
 #: Info events the Python side raises (settings, resets).
-SETTINGS_REJECTED = 18
-LIMITS_UPDATED = 19
-RESET_REFUSED = 20
-RESET = 21
-NO_FAULT = -1
+SETTINGS_REJECTED = code(18)
+LIMITS_UPDATED = code(19)
+RESET_REFUSED = code(20)
+RESET = code(21)
+NO_FAULT = code(-1)
 
 ACTIVE_NAMES: Final = (
     "command_clipped",
@@ -64,13 +65,13 @@ KIND_NAMES: Final = (
 assert KIND_NAMES[RESET] == "reset" and KIND_NAMES[NON_FINITE_SETTINGS] == "non_finite_settings"
 
 # -- reasons (which detail text) ---------------------------------------------------------------
-NO_REASON = 0
-WHY_NO_MEASUREMENT = 1
-WHY_NOT_A_MEASUREMENT = 2
-WHY_CHANNEL_MISSING = 3
-WHY_REPEATS = 4
-BAD_VALUES = 5
-BAD_SEQUENCE = 6
+NO_REASON = code(0)
+WHY_NO_MEASUREMENT = code(1)
+WHY_NOT_A_MEASUREMENT = code(2)
+WHY_CHANNEL_MISSING = code(3)
+WHY_REPEATS = code(4)
+BAD_VALUES = code(5)
+BAD_SEQUENCE = code(6)
 WHY_TEXT: Final = {
     WHY_NO_MEASUREMENT: "no measurement arrived",
     WHY_NOT_A_MEASUREMENT: "not a Measurement",
@@ -80,18 +81,20 @@ WHY_TEXT: Final = {
 
 # -- records -----------------------------------------------------------------------------------
 #: Fields of one log record: ordinal, sample index, time (s), kind, reason, value count, values.
-REC_ORDINAL = 0
-REC_SAMPLE = 1
-REC_TIME = 2
-REC_KIND = 3
-REC_REASON = 4
-REC_N_VALUES = 5
-REC_VALUES = 6
-N_VALUES = 6
+REC_ORDINAL = code(0)
+REC_SAMPLE = code(1)
+REC_TIME = code(2)
+REC_KIND = code(3)
+REC_REASON = code(4)
+REC_N_VALUES = code(5)
+REC_VALUES = code(6)
+N_VALUES = code(6)
 RECORD_SIZE = REC_VALUES + N_VALUES
 #: Ring 0 holds faults and info events, ring 1 limit events and their ends.
-FAULT_LOG = 0
-LIMIT_LOG = 1
+FAULT_LOG = code(0)
+LIMIT_LOG = code(1)
+#: How many values an event carries (the values count is an argument of the event log).
+NO_VALUES, ONE_VALUE, TWO_VALUES, FIVE_VALUES = (code(n) for n in (0, 1, 2, 5))
 
 _VALUE_NAMES: Final[dict[int, tuple[str, ...]]] = {
     NON_FINITE_COMMAND: ("command_medial_n", "command_lateral_n"),

@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import math
 
-from kneebrace.kernel._jit import bisect_right, kernel_function, py_max, py_min
+from kneebrace.kernel._jit import bisect_right, code, kernel_function, py_max, py_min
 
-AP = 0
-IE = 1
+AP = code(0)
+IE = code(1)
 
 
 @kernel_function
@@ -42,7 +42,8 @@ def weights(tables, m, dof, flexion_deg):
 def disp_forward(tables, m, dof, load, a, w):
     """Displacement x (mm or deg) and compliance dx/dF at ``load`` inside the operating range,
     between fitted angles ``a`` and ``a + 1`` with weight ``w`` (:func:`weights`)
-    (``laxity._Tables.disp_forward_scalar``): the blended knot row's quadratic segment."""
+    (``laxity._Tables.disp_forward``, :meth:`kneebrace.reference.ReferencePlant.curve`): the
+    blended knot row's quadratic segment."""
     knots = tables.knots_load[m, dof]
     n_knots = tables.n_knots[m, dof]
     k = py_min(py_max(bisect_right(knots, n_knots, load) - 1, 0), n_knots - 2)
@@ -61,7 +62,7 @@ def disp_forward(tables, m, dof, load, a, w):
 @kernel_function
 def extended_forward(tables, m, dof, load, a, w):
     """:func:`disp_forward` continued linearly (C1) beyond the operating load range
-    (``plant._ExtendedKnee.evaluate_scalar``): ``(x, compliance, outside_range)``."""
+    (``plant._ExtendedKnee.evaluate``): ``(x, compliance, outside_range)``."""
     limit = tables.load_limit[dof]
     clipped = py_min(py_max(load, -limit), limit)
     x, c = disp_forward(tables, m, dof, clipped, a, w)

@@ -36,7 +36,7 @@ from typing import Final, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from kneebrace.kernel._jit import kernel_function
+from kneebrace.kernel._jit import TRUE, code, kernel_function
 from kneebrace.kernel.brace import cos_sin_deg, pam_lengths_mm
 from kneebrace.kernel.control import controller_step
 from kneebrace.kernel.laxity import AP, IE
@@ -69,7 +69,7 @@ COLUMNS: Final = (
     BRACED_AP, BRACED_IE, REQUESTED_M, REQUESTED_L, SATURATION, FEEDFORWARD_AP, FEEDFORWARD_IE,
     LEARNED_AP, LEARNED_IE, COMMANDED_M, COMMANDED_L, MEDIAL, LATERAL, PRESSURE_M, PRESSURE_L,
     REACHABLE, FAULT_KIND,
-) = range(len(COLUMNS))  # fmt: skip
+) = (code(i) for i in range(len(COLUMNS)))  # fmt: skip
 
 
 class LoopInputs(NamedTuple):
@@ -156,7 +156,7 @@ def loop_sample(
     sequence = plant.sequence[r]
     plant.sequence[r] = sequence + 1
     supervise(
-        settings.supervisor, state.supervisor, r, dt_s, req_m, req_l, True, how,
+        settings.supervisor, state.supervisor, r, dt_s, req_m, req_l, TRUE, how,
         float(sequence), sequence * dt_s, flexion, measured_ap, measured_ie, missing,
     )  # fmt: skip
 

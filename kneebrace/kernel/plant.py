@@ -4,7 +4,8 @@ For every sample the tibia sits where the knee's laxity balances the external lo
 load, ``x = X(F_ext + F_brace(x, phi))`` and ``phi = PHI(T_ext + T_brace(x, phi))``. The 2x2
 system is solved by Newton's method on ``r = (x - X(.), phi - PHI(.))`` with the Jacobian from the
 laxity compliances and the brace's analytic pose derivatives, warm-started from the previous
-sample's pose, exactly as :meth:`kneebrace.plant.KneeBracePlant.step_braced`.
+sample's pose, exactly as :meth:`kneebrace.reference.ReferencePlant.step_braced` (the
+vectorised :meth:`kneebrace.plant.KneeBracePlant.solve_braced` reaches the same equilibrium).
 """
 
 from __future__ import annotations

@@ -235,7 +235,7 @@ class KernelSupervisor:
                 "limits": self._limits.as_dict(),
             }
 
-    # -- for KernelLoop ---------------------------------------------------------------------
+    # -- for ClosedLoop ---------------------------------------------------------------------
     @property
     def settings_arrays(self) -> SupervisorSettingsArrays:
         """The compiled supervisor's settings (row 0)."""

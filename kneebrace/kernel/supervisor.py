@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 
-from kneebrace.kernel._jit import bisect_right, kernel_function, py_max, py_min
+from kneebrace.kernel._jit import FALSE, TRUE, bisect_right, code, kernel_function, py_max, py_min
 from kneebrace.kernel.events import (
     BAD_SEQUENCE,
     BAD_VALUES,
@@ -31,14 +31,17 @@ from kneebrace.kernel.events import (
     F_MAX_RAMP,
     FAULT_LOG,
     FIRST_ACTIVE,
+    FIVE_VALUES,
     INVALID_COMMAND,
     LIMIT_LOG,
     N_ACTIVE,
     N_FAULTS,
     NO_FAULT,
     NO_REASON,
+    NO_VALUES,
     NON_FINITE_COMMAND,
     NON_FINITE_MEASUREMENT,
+    ONE_VALUE,
     REC_KIND,
     REC_N_VALUES,
     REC_ORDINAL,
@@ -52,6 +55,7 @@ from kneebrace.kernel.events import (
     SETTINGS_REJECTED,
     SLEW_LIMITED,
     SOFT_LIMIT_AP,
+    TWO_VALUES,
     WATCHDOG_FROZEN,
     WATCHDOG_MISSING,
     WHY_CHANNEL_MISSING,
@@ -61,14 +65,14 @@ from kneebrace.kernel.events import (
 )
 
 #: How a measurement arrived (the adapter classifies Python objects; the loop its sensor model).
-PRESENT = 0
-ABSENT = 1
-NOT_A_MEASUREMENT = 2
-NON_FINITE = 3
-NON_INTEGER_SEQUENCE = 4
+PRESENT = code(0)
+ABSENT = code(1)
+NOT_A_MEASUREMENT = code(2)
+NON_FINITE = code(3)
+NON_INTEGER_SEQUENCE = code(4)
 
-AP = 0
-IE = 1
+AP = code(0)
+IE = code(1)
 
 
 # -- the event log -----------------------------------------------------------------------------
@@ -139,10 +143,34 @@ def set_active(state, r, dt_s, kind, on, reason, n_values, v0, v1, v2):
 def check_commands(state, r, dt_s, medial_n, lateral_n, real):
     """``SafetySupervisor._check_commands``: ``real`` says both commands are real numbers."""
     if not real:
-        latch(state, r, dt_s, INVALID_COMMAND, NO_REASON, 2, medial_n, lateral_n, 0.0, 0.0, 0.0)
+        latch(
+            state,
+            r,
+            dt_s,
+            INVALID_COMMAND,
+            NO_REASON,
+            TWO_VALUES,
+            medial_n,
+            lateral_n,
+            0.0,
+            0.0,
+            0.0,
+        )
         return False
     if not (math.isfinite(medial_n) and math.isfinite(lateral_n)):
-        latch(state, r, dt_s, NON_FINITE_COMMAND, NO_REASON, 2, medial_n, lateral_n, 0.0, 0.0, 0.0)
+        latch(
+            state,
+            r,
+            dt_s,
+            NON_FINITE_COMMAND,
+            NO_REASON,
+            TWO_VALUES,
+            medial_n,
+            lateral_n,
+            0.0,
+            0.0,
+            0.0,
+        )
         return False
     return True
 
@@ -155,11 +183,23 @@ def check_measurement(settings, state, r, dt_s, how, sequence, time_s, flexion, 
     """
     if how == NON_FINITE:
         latch(
-            state, r, dt_s, NON_FINITE_MEASUREMENT, BAD_VALUES, 5, sequence, time_s, flexion, ap, ie
+            state,
+            r,
+            dt_s,
+            NON_FINITE_MEASUREMENT,
+            BAD_VALUES,
+            FIVE_VALUES,
+            sequence,
+            time_s,
+            flexion,
+            ap,
+            ie,
         )
         return False
     if how == NON_INTEGER_SEQUENCE:
-        latch(state, r, dt_s, NON_FINITE_MEASUREMENT, BAD_SEQUENCE, 0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        latch(
+            state, r, dt_s, NON_FINITE_MEASUREMENT, BAD_SEQUENCE, NO_VALUES, 0.0, 0.0, 0.0, 0.0, 0.0
+        )
         return False
     fresh = False
     kind = WATCHDOG_MISSING
@@ -198,13 +238,13 @@ def check_measurement(settings, state, r, dt_s, how, sequence, time_s, flexion, 
         held[3] = ap
         held[4] = ie
         state.has_held[r] = True
-        set_active(state, r, dt_s, SENSOR_STALE, False, NO_REASON, 0, 0.0, 0.0, 0.0)
+        set_active(state, r, dt_s, SENSOR_STALE, FALSE, NO_REASON, NO_VALUES, 0.0, 0.0, 0.0)
         return True
     if state.stale_samples[r] == 0 or kind == WATCHDOG_FROZEN:
         state.stale_kind[r] = kind
     stale = state.stale_samples[r] + 1
     state.stale_samples[r] = stale
-    set_active(state, r, dt_s, SENSOR_STALE, True, why, 1, float(stale), 0.0, 0.0)
+    set_active(state, r, dt_s, SENSOR_STALE, TRUE, why, ONE_VALUE, float(stale), 0.0, 0.0)
     watchdog = settings.watchdog_samples[r]
     if stale >= watchdog and state.fault_kind[r] == NO_FAULT:
         latch(
@@ -213,7 +253,7 @@ def check_measurement(settings, state, r, dt_s, how, sequence, time_s, flexion, 
             dt_s,
             state.stale_kind[r],
             why,
-            1,
+            ONE_VALUE,
             float(stale),
             float(watchdog),
             0.0,
@@ -259,7 +299,7 @@ def restraint(settings, state, r, dt_s, dof, cap_n):
     on = on and (settings.soft_ap_on[r] if dof == AP else settings.soft_ie_on[r])
     if not on:
         state.restraint_n[r, dof] = 0.0
-        set_active(state, r, dt_s, kind, False, NO_REASON, 0, 0.0, 0.0, 0.0)
+        set_active(state, r, dt_s, kind, FALSE, NO_REASON, NO_VALUES, 0.0, 0.0, 0.0)
         return 0.0
     held = state.held[r]
     if dof == AP:
@@ -278,7 +318,7 @@ def restraint(settings, state, r, dt_s, dof, cap_n):
     if raw == 0.0 and lagged < 1e-6:  # snap a decayed lag to zero so the event can end
         lagged = 0.0
     state.restraint_n[r, dof] = lagged
-    set_active(state, r, dt_s, kind, lagged > 0.0, NO_REASON, 2, excess, lagged, limit)
+    set_active(state, r, dt_s, kind, lagged > 0.0, NO_REASON, TWO_VALUES, excess, lagged, limit)
     return lagged
 
 
@@ -288,7 +328,9 @@ def targets(settings, state, r, dt_s, medial_n, lateral_n):
     restraint pulls both PAMs equally, an IE restraint is an external IE component."""
     cap = settings.f_max_n[r]
     inside = 0.0 <= medial_n <= cap and 0.0 <= lateral_n <= cap
-    set_active(state, r, dt_s, COMMAND_CLIPPED, not inside, NO_REASON, 2, medial_n, lateral_n, cap)
+    set_active(
+        state, r, dt_s, COMMAND_CLIPPED, not inside, NO_REASON, TWO_VALUES, medial_n, lateral_n, cap
+    )
     r_ap = restraint(settings, state, r, dt_s, AP, cap)
     r_ie = restraint(settings, state, r, dt_s, IE, 2.0 * cap)
     m = py_max(medial_n, 0.0) + r_ap - 0.5 * r_ie
@@ -329,7 +371,7 @@ def supervise(
     upper_m = py_max(f_max, prev_m - fall)  # a lowered f_max is reached at the fall rate
     upper_l = py_max(f_max, prev_l - fall)
     ramping = py_max(prev_m, prev_l) > f_max
-    set_active(state, r, dt_s, F_MAX_RAMP, ramping, NO_REASON, 2, prev_m, prev_l, f_max)
+    set_active(state, r, dt_s, F_MAX_RAMP, ramping, NO_REASON, TWO_VALUES, prev_m, prev_l, f_max)
     if state.fault_kind[r] != NO_FAULT:
         ramp = settings.fault_ramp_rate_n_per_s[r] * dt_s
         out_m = py_max(0.0, prev_m - ramp)
@@ -340,7 +382,9 @@ def supervise(
         out_m = prev_m + py_min(rise, py_max(-fall, target_m - prev_m))
         out_l = prev_l + py_min(rise, py_max(-fall, target_l - prev_l))
         limited = out_m != target_m or out_l != target_l
-        set_active(state, r, dt_s, SLEW_LIMITED, limited, NO_REASON, 2, target_m, target_l, 0.0)
+        set_active(
+            state, r, dt_s, SLEW_LIMITED, limited, NO_REASON, TWO_VALUES, target_m, target_l, 0.0
+        )
     out_m = py_min(py_max(out_m, 0.0), upper_m)
     out_l = py_min(py_max(out_l, 0.0), upper_l)
     state.output_n[r, 0] = out_m
@@ -362,9 +406,20 @@ def reset_fault(state, r, dt_s):
     if not state.inputs_valid[r]:
         stale = state.stale_samples[r]
         log_event(
-            state, r, dt_s, RESET_REFUSED, NO_REASON, 1, float(stale), 0.0, 0.0, 0.0, 0.0, 0.0
+            state,
+            r,
+            dt_s,
+            RESET_REFUSED,
+            NO_REASON,
+            ONE_VALUE,
+            float(stale),
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
         )
         return False
-    log_event(state, r, dt_s, RESET, NO_REASON, 0, float(kind), 0.0, 0.0, 0.0, 0.0, 0.0)
+    log_event(state, r, dt_s, RESET, NO_REASON, NO_VALUES, float(kind), 0.0, 0.0, 0.0, 0.0, 0.0)
     state.fault_kind[r] = NO_FAULT
     return True

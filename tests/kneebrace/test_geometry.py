@@ -313,7 +313,7 @@ def test_broadcasting_shapes() -> None:
 
 @pytest.mark.parametrize("wrap", [float, lambda v: np.array([v, v])], ids=["scalar", "array"])
 def test_rejects_bad_inputs(wrap: Callable[[float], npt.ArrayLike]) -> None:
-    # scalar calls take a plain-Python path and arrays a numpy one: both must check the same
+    # scalars and arrays are checked alike (scalars come back as 0-d arrays)
     good = wrap(10.0)
     with pytest.raises(ValueError, match="non-finite"):
         brace_loads(GEOMETRY, 30.0, wrap(np.nan), 0.0, good, good)

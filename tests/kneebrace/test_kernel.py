@@ -58,8 +58,6 @@ from kneebrace.settings import BraceSettings
 from tests.kneebrace.test_safety import CI_SETTINGS, _random_stream
 from tests.utils import assert_close
 
-pytestmark = pytest.mark.xdist_group("kernel")
-
 DT_S = 0.001
 STRIDE = 1100  # samples per normative gait cycle (1.1 s at 1 kHz)
 #: The columns both loops record (the reference names the fault, the kernel codes it).
