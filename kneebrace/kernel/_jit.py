@@ -126,11 +126,12 @@ class DirectCall:
         return self._entry(*args)
 
 
-def code(value: int) -> np.int64:
+def code(value: int) -> int:
     """An integer constant the kernel passes as an argument (a kind, a column, a DoF), as an
     ``int64``: numba compiles a function once per *literal* int argument value, which for the
-    kernel's event kinds and columns meant dozens of extra specialisations to compile."""
-    return np.int64(value)
+    kernel's event kinds and columns meant dozens of extra specialisations to compile. (Python
+    code uses it as the int it is.)"""
+    return np.int64(value)  # type: ignore[return-value]
 
 
 #: Boolean constants passed as arguments, for the same reason.
