@@ -7,12 +7,13 @@ tune to: where one does not hold on our model, the report says so and why.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,7 @@ from kneebrace.model import default_plant
 from kneebrace.plots import plot_forces, plot_motion, plot_sweep, save_figure
 from kneebrace.safety import MAX_SLEW_RATE_N_PER_S
 from kneebrace.settings import BraceSettings
-from kneebrace.simulation import simulate
+from kneebrace.simulation import oracle_solution, simulate, with_oracle_bound
 
 GAMMAS = (1.0, 2.0, 4.0, 6.0, 8.0)
 PRIORITIES = (0.0, 0.25, 0.5, 0.75, 1.0)
@@ -180,31 +181,54 @@ def _worker_init() -> None:
     _WORKER_PLANT = default_plant()
 
 
-def _execute(run: Run, duration_s: float) -> RunResult:
+def _oracle_key(run: Run) -> tuple[object, ...]:
+    """What the oracle of a run depends on: the conditions (flexion, loads) and r, f_max."""
+    return (run.flexion, run.perturbation_seed, run.settings.priority_r, run.settings.f_max_n)
+
+
+def _execute_group(runs: list[Run], duration_s: float) -> list[RunResult]:
+    """Runs of one :func:`_oracle_key`: each closed loop, and their one oracle."""
     plant, geometry = _WORKER_PLANT or default_plant()
-    start = time.perf_counter()
+    first = runs[0]
     gait = normative_gait(duration_s=duration_s)
-    if run.perturbation_seed is not None:
-        noise = np.random.default_rng(run.perturbation_seed).standard_normal(gait.n_samples)
+    if first.perturbation_seed is not None:
+        noise = np.random.default_rng(first.perturbation_seed).standard_normal(gait.n_samples)
         gait = replace(gait, ap_force_n=gait.ap_force_n * (1.0 + PERTURBATION * noise))
-    settings = run.settings
-    if run.slew_rate_nmax_per_s is not None:
-        settings = settings.replace(slew_rate_n_per_s=run.slew_rate_nmax_per_s * PAM_MAX_FORCE_N)
-    result = simulate(
-        plant=plant,
-        geometry=geometry,
-        gait=gait,
-        flexion=run.flexion,  # type: ignore[arg-type]
-        settings=settings,
-        inverse_plant_relaxation=run.relaxation,
-    )
-    return RunResult(
-        key=run.key,
-        summary=result.summary.to_dict(),
-        seconds=time.perf_counter() - start,
-        chatter=_chatter(result.series, duration_s - 2.0, result.summary.stride_samples),
-        series=result.series if run.keep_series else None,
-    )
+    solution = None
+    out = []
+    for run in runs:
+        start = time.perf_counter()
+        settings = run.settings
+        if run.slew_rate_nmax_per_s is not None:
+            rate = run.slew_rate_nmax_per_s * PAM_MAX_FORCE_N
+            settings = settings.replace(slew_rate_n_per_s=rate)
+        result = simulate(
+            plant=plant,
+            geometry=geometry,
+            gait=gait,
+            flexion=run.flexion,  # type: ignore[arg-type]
+            settings=settings,
+            inverse_plant_relaxation=run.relaxation,
+            with_oracle=False,
+        )
+        if solution is None:
+            solution = oracle_solution(
+                plant,
+                result.series,
+                priority_r=settings.priority_r,
+                f_max_n=settings.f_max_n,
+            )
+        summary = with_oracle_bound(result.summary, plant, result.series, solution=solution)
+        out.append(
+            RunResult(
+                key=run.key,
+                summary=summary.to_dict(),
+                seconds=time.perf_counter() - start,
+                chatter=_chatter(result.series, duration_s - 2.0, summary.stride_samples),
+                series=result.series if run.keep_series else None,
+            )
+        )
+    return out
 
 
 def _progress(done: int, total: int, started: float, stream=sys.stderr) -> None:
@@ -223,24 +247,39 @@ def run_plan(
     duration_s: float = 12.0,
     workers: int | None = None,
     progress: Callable[[int, int, float], None] | None = _progress,
+    pool: Executor | None = None,
 ) -> dict[str, RunResult]:
-    """Run every :class:`Run` (in ``workers`` processes; default: all cores)."""
-    workers = workers or min(len(plan), os.cpu_count() or 1)
+    """Run every :class:`Run`, in ``pool`` or ``workers`` processes (default: all cores).
+
+    Runs that share an oracle (:func:`_oracle_key`: same conditions, r and f_max) go to one
+    worker together, so each oracle is computed once.
+    """
+    groups: dict[tuple[object, ...], list[Run]] = {}
+    for run in plan:
+        groups.setdefault(_oracle_key(run), []).append(run)
+    tasks = sorted(groups.values(), key=len, reverse=True)
+    workers = workers or min(len(tasks), os.cpu_count() or 1)
     started = time.perf_counter()
     results: dict[str, RunResult] = {}
-    if workers <= 1:
-        for i, run in enumerate(plan):
-            results[run.key] = _execute(run, duration_s)
-            if progress:
-                progress(i + 1, len(plan), started)
-        return results
-    with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
-        futures = [pool.submit(_execute, run, duration_s) for run in plan]
-        for i, future in enumerate(as_completed(futures)):
-            result = future.result()
+
+    def collect(group: list[RunResult]) -> None:
+        for result in group:
             results[result.key] = result
-            if progress:
-                progress(i + 1, len(plan), started)
+        if progress:
+            progress(len(results), len(plan), started)
+
+    if pool is None and workers <= 1:
+        for runs in tasks:
+            collect(_execute_group(runs, duration_s))
+        return results
+    with contextlib.ExitStack() as stack:
+        if pool is None:
+            pool = stack.enter_context(
+                ProcessPoolExecutor(max_workers=workers, initializer=_worker_init)
+            )
+        futures = [pool.submit(_execute_group, runs, duration_s) for runs in tasks]
+        for future in as_completed(futures):
+            collect(future.result())
     return results
 
 
@@ -342,10 +381,19 @@ def _prioritized(result: RunResult, dof: str) -> bool:
     return r >= 0.5 if dof == "ap" else r <= 0.5
 
 
-def write_report(results: dict[str, RunResult], out: Path, *, duration_s: float) -> Path:
-    """``report.md`` with tables, figures and the claim checks."""
+def _save_series_figures(series: pd.DataFrame, title: str, motion: Path, forces: Path) -> None:
+    save_figure(plot_motion(series, title=title), motion)
+    save_figure(plot_forces(series, title=title), forces)
+
+
+def write_report(
+    results: dict[str, RunResult], out: Path, *, duration_s: float, pool: Executor | None = None
+) -> Path:
+    """``report.md`` with tables, figures and the claim checks (the time-series figures drawn
+    in ``pool`` if given)."""
     out.mkdir(parents=True, exist_ok=True)
     figures: list[str] = []
+    drawn = []
     for key, title in (
         ("ilc_only_r1", "ILC only, 30 deg, r = 1 (thesis Fig. 5.1/5.2)"),
         ("ilc_only_r0", "ILC only, 30 deg, r = 0 (thesis Fig. 5.4/5.5)"),
@@ -357,8 +405,11 @@ def write_report(results: dict[str, RunResult], out: Path, *, duration_s: float)
         series = _get(results, key).series
         if series is None:
             continue
-        save_figure(plot_motion(series, title=title), out / f"{key}_motion.png")
-        save_figure(plot_forces(series, title=title), out / f"{key}_forces.png")
+        paths = (out / f"{key}_motion.png", out / f"{key}_forces.png")
+        if pool is None:
+            _save_series_figures(series, title, *paths)
+        else:
+            drawn.append(pool.submit(_save_series_figures, series, title, *paths))
         figures.append(f"![{title}]({key}_motion.png)\n![{title}: forces]({key}_forces.png)")
     sweeps = (
         ("gamma_ap", GAMMAS, "gamma_AP [N/mm] (r = 1, ILC only)", "fig_5_3_gamma_ap.png"),
@@ -385,6 +436,8 @@ def write_report(results: dict[str, RunResult], out: Path, *, duration_s: float)
         )
         save_figure(figure, out / name)
         figures.append(f"![{xlabel}]({name})")
+    for task in drawn:
+        task.result()
 
     lines = [
         "# Thesis Chapter 5 reproduced",
@@ -589,10 +642,17 @@ def run_experiments(
 ) -> dict[str, object]:
     """Run the whole of Chapter 5 and write ``results.json`` and ``report.md`` into ``out``."""
     plan = experiment_plan()
-    results = run_plan(
-        plan, duration_s=duration_s, workers=workers, progress=_progress if progress else None
-    )
-    write_report(results, out, duration_s=duration_s)
+    workers = workers or os.cpu_count() or 1
+    with contextlib.ExitStack() as stack:
+        pool = None
+        if workers > 1:
+            pool = stack.enter_context(
+                ProcessPoolExecutor(max_workers=workers, initializer=_worker_init)
+            )
+        results = run_plan(
+            plan, duration_s=duration_s, pool=pool, progress=_progress if progress else None
+        )
+        write_report(results, out, duration_s=duration_s, pool=pool)
     payload = {
         "duration_s": duration_s,
         "thesis": THESIS,

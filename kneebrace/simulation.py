@@ -30,7 +30,7 @@ from kneebrace.loop import (
     patient_plant,
 )
 from kneebrace.metrics import CycleRecovery, RecoveryAccumulator, recovery_over_window
-from kneebrace.oracle import oracle_forces
+from kneebrace.oracle import OracleSolution, oracle_forces
 from kneebrace.patient import DataSource, Patient, sha256_hex
 from kneebrace.plant import KneeBracePlant, check_operating_range
 from kneebrace.settings import BraceSettings
@@ -471,16 +471,17 @@ def summarize(
     )
 
 
-def with_oracle_bound(
-    summary: RunSummary, plant: KneeBracePlant, series: pd.DataFrame
-) -> RunSummary:
-    """``summary`` with the oracle's recovery over the same windows and the run's % of it."""
+def oracle_solution(
+    plant: KneeBracePlant, series: pd.DataFrame, *, priority_r: float, f_max_n: float
+) -> OracleSolution:
+    """The oracle (:func:`kneebrace.oracle.oracle_forces`) for a run's external conditions and
+    reference (the ``series`` of :func:`simulate`): it depends on nothing the controller does, so
+    runs of the same conditions, r and f_max share it."""
     intact_ap = series["intact_ap_mm"].to_numpy()
     intact_ie = series["intact_ie_deg"].to_numpy()
     scale_ap = float(np.mean(np.abs(series["deficient_ap_mm"].to_numpy() - intact_ap)))
     scale_ie = float(np.mean(np.abs(series["deficient_ie_deg"].to_numpy() - intact_ie)))
-    settings = summary.settings
-    solution = oracle_forces(
+    return oracle_forces(
         plant,
         flexion_deg=series["flexion_deg"].to_numpy(),
         ap_force_n=series["ap_force_n"].to_numpy(),
@@ -489,9 +490,28 @@ def with_oracle_bound(
         reference_ie_deg=intact_ie,
         ap_scale_mm=max(scale_ap, 1e-9),
         ie_scale_deg=max(scale_ie, 1e-9),
-        priority_r=float(settings["priority_r"]),
-        f_max_n=float(settings["f_max_n"]),
+        priority_r=priority_r,
+        f_max_n=f_max_n,
     )
+
+
+def with_oracle_bound(
+    summary: RunSummary,
+    plant: KneeBracePlant,
+    series: pd.DataFrame,
+    *,
+    solution: OracleSolution | None = None,
+) -> RunSummary:
+    """``summary`` with the oracle's recovery over the same windows and the run's % of it
+    (``solution``: the oracle of these conditions if already known, :func:`oracle_solution`)."""
+    if solution is None:
+        settings = summary.settings
+        solution = oracle_solution(
+            plant,
+            series,
+            priority_r=float(settings["priority_r"]),
+            f_max_n=float(settings["f_max_n"]),
+        )
     bound = series.assign(
         oracle_braced_ap_mm=solution.braced_ap_mm, oracle_braced_ie_deg=solution.braced_ie_deg
     )
