@@ -614,6 +614,14 @@ def pam_endpoints_mm(
     move with the tibia pose.
     """
     pose = tibia_pose(geometry, flexion_deg, ap_displacement_mm, ie_rotation_deg, frame=frame)
+    return pam_endpoints_on(geometry, pose, frame=frame)
+
+
+def pam_endpoints_on(
+    geometry: BraceGeometry, pose: TibiaPose, *, frame: Frame = "knee"
+) -> PamEndpoints:
+    """:func:`pam_endpoints_mm` at a :class:`TibiaPose` already computed in ``frame`` (a
+    drawing that needs the pose too computes it once)."""
     mirror = _mirror(geometry, frame)
     shape = pose.origin_mm.shape
     femur_m, femur_l = geometry.femur_attachments_mm()
@@ -641,6 +649,7 @@ __all__ = [
     "brace_loads",
     "brace_loads_with_derivatives",
     "pam_endpoints_mm",
+    "pam_endpoints_on",
     "pam_lengths_mm",
     "tibia_pose",
 ]

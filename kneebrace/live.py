@@ -31,7 +31,13 @@ import numpy.typing as npt
 
 from kneebrace.control.inverse_plant import InversePlantTables
 from kneebrace.gait import CONTROL_RATE_HZ, GaitCycle
-from kneebrace.geometry import BraceGeometry, pam_endpoints_mm, tibia_pose
+from kneebrace.geometry import (
+    BraceGeometry,
+    TibiaPose,
+    pam_endpoints_mm,
+    pam_endpoints_on,
+    tibia_pose,
+)
 from kneebrace.loop import (
     ClosedLoop,
     build_closed_loop,
@@ -43,7 +49,14 @@ from kneebrace.patient import DataSource, Patient
 from kneebrace.plant import KneeBracePlant, check_operating_range
 from kneebrace.settings import BraceSettings
 
-__all__ = ["HISTORY_SAMPLES", "KEEP_CYCLES", "LiveRun", "SettingsChange", "StepBatch"]
+__all__ = [
+    "HISTORY_SAMPLES",
+    "KEEP_CYCLES",
+    "Drawing",
+    "LiveRun",
+    "SettingsChange",
+    "StepBatch",
+]
 
 Array = npt.NDArray[np.float64]
 
@@ -434,6 +447,45 @@ class LiveRun:
             self.geometry, flexion_deg, ap_displacement_mm, ie_rotation_deg, frame="body"
         )
         return pose.rotation, pose.origin_mm
+
+    def drawing(self, *, magnification: float) -> Drawing | None:
+        """The latest sample as a 3D drawing (body frame, mm): the braced and the intact tibia
+        (AP and IE times ``magnification``) and the PAM lines at the drawn braced pose; one
+        geometry evaluation for all of it. None before the first sample."""
+        with self.lock:
+            batch = self.latest
+            if batch is None:
+                return None
+            flexion = float(batch.flexion_deg[-1])
+            ap = np.array([batch.braced_ap_mm[-1], batch.intact_ap_mm[-1]]) * magnification
+            ie = np.array([batch.braced_ie_deg[-1], batch.intact_ie_deg[-1]]) * magnification
+            forces = (float(batch.f_medial_n[-1]), float(batch.f_lateral_n[-1]))
+        pose = tibia_pose(self.geometry, flexion, ap, ie, frame="body")
+        braced = TibiaPose(rotation=pose.rotation[0], origin_mm=pose.origin_mm[0])
+        ends = pam_endpoints_on(self.geometry, braced, frame="body")
+        return Drawing(
+            rotation=pose.rotation,
+            origin_mm=pose.origin_mm,
+            medial_mm=np.stack([ends.medial_femur_mm, ends.medial_tibia_mm]),
+            lateral_mm=np.stack([ends.lateral_femur_mm, ends.lateral_tibia_mm]),
+            forces_n=forces,
+        )
+
+
+@dataclass(frozen=True)
+class Drawing:
+    """One sample drawn (:meth:`LiveRun.drawing`): body frame, mm, AP and IE magnified."""
+
+    rotation: Array
+    """[2, 3, 3] tibia rotation of the braced (0) and the intact (1) knee."""
+    origin_mm: Array
+    """[2, 3] tibia origin of the braced (0) and the intact (1) knee, mm."""
+    medial_mm: Array
+    """[2, 3] femur and tibia end of the medial PAM line, mm."""
+    lateral_mm: Array
+    """[2, 3] femur and tibia end of the lateral PAM line, mm."""
+    forces_n: tuple[float, float]
+    """Medial and lateral PAM force delivered, N."""
 
 
 def _patient_view(patient: Patient) -> dict[str, Any]:

@@ -395,37 +395,23 @@ class DashboardView:
     # ------------------------------------------------------------------ render
     def render(self) -> None:
         s = self.session
-        batch = s.latest
-        if batch is None:
+        drawing = s.run.drawing(magnification=s.magnification)
+        if drawing is None:
             return
-        flexion = float(batch.flexion_deg[-1])
-        mag = s.magnification
+        # Both tibiae in one quaternion conversion; PAMs from the geometry the physics uses, at
+        # the drawn (magnified) braced pose.
+        wxyz = vtf.SO3.from_matrix(drawing.rotation).wxyz
+        position = drawing.origin_mm * MM
+        f_max = s.run.settings.f_max_n
         with self.client.atomic():
-            self.tibia.wxyz, self.tibia.position = pose_for_scene(
-                s.run,
-                flexion,
-                float(batch.braced_ap_mm[-1]),
-                float(batch.braced_ie_deg[-1]),
-                mag,
-            )
-            self.ghost.wxyz, self.ghost.position = pose_for_scene(
-                s.run,
-                flexion,
-                float(batch.intact_ap_mm[-1]),
-                float(batch.intact_ie_deg[-1]),
-                mag,
-            )
-            # PAMs from the geometry the physics uses, at the drawn (magnified) pose.
-            medial, lateral = s.run.pam_endpoints_mm(
-                flexion, float(batch.braced_ap_mm[-1]) * mag, float(batch.braced_ie_deg[-1]) * mag
-            )
-            f_max = s.run.settings.f_max_n
+            self.tibia.wxyz, self.tibia.position = wxyz[0], position[0]
+            self.ghost.wxyz, self.ghost.position = wxyz[1], position[1]
             for side, ends, force in (
-                ("medial", medial, batch.f_medial_n[-1]),
-                ("lateral", lateral, batch.f_lateral_n[-1]),
+                ("medial", drawing.medial_mm, drawing.forces_n[0]),
+                ("lateral", drawing.lateral_mm, drawing.forces_n[1]),
             ):
                 self.pams[side].points = (ends[None] * MM).astype(np.float32)
-                colour = force_colour(float(force), f_max)
+                colour = force_colour(force, f_max)
                 if self._pam_colours.get(side) != colour:  # one message fewer when unchanged
                     self._pam_colours[side] = colour
                     self.pams[side].colors = np.array([colour] * 2, np.uint8)[None]
