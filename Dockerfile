@@ -18,8 +18,9 @@ RUN useradd --system --create-home --uid 10001 kneebrace \
 WORKDIR /srv/kneebrace
 COPY . .
 # Editable, as `make venv` installs it: assets/meshes and patient_profiles/examples (the demo
-# patient) resolve from the source tree exactly as in a checkout.
-RUN pip install --no-cache-dir -c constraints.txt -e .
+# patient) resolve from the source tree exactly as in a checkout. The science library plus the
+# product (the app extra); the tests and docs tools stay out of the image.
+RUN pip install --no-cache-dir -c constraints.txt -e '.[app]'
 # Compile the closed-loop kernel into the image as the user that runs it (numba needs its cache
 # directory writable even to load from it), so the first sample does not wait for the compiler;
 # a host with another CPU model than the build machine's compiles once into the same directory.

@@ -9,7 +9,7 @@ function of displacement), the braced knee by alternating AP and IE brentq solve
 stops moving.
 
 Closed loop (issue 12): the compiled kernel (:mod:`kneebrace.kernel`, what every run steps)
-against the reference loop (:mod:`kneebrace.reference`) on the same 12 s gait run, batches of
+against the reference loop (:mod:`kneebrace.reference_loop`) on the same 12 s gait run, batches of
 independent runs, the first call in a fresh process (cold and cached compile) and the memory of
 a live run. Benchmarks measure; they are never timed assertions in tests.
 """
@@ -39,9 +39,19 @@ from kneebrace.loop import ClosedLoop, build_closed_loop, identify_patient_inver
 from kneebrace.model import default_plant
 from kneebrace.patient import Patient
 from kneebrace.plant import KneeBracePlant
-from kneebrace.reference import ReferenceLoop, run_reference
+from kneebrace.reference_loop import ReferenceLoop, run_reference
 from kneebrace.settings import BraceSettings
 from kneebrace.simulation import simulate
+
+__all__ = [
+    "BenchResult",
+    "ClosedLoopBench",
+    "ClosedLoopCase",
+    "brace_force_profile",
+    "closed_loop_case",
+    "run_benchmark",
+    "run_closed_loop_benchmark",
+]
 
 
 @dataclass(frozen=True)
@@ -306,7 +316,7 @@ class ClosedLoopBench:
         out["closed_loop_note"] = (
             "one 12 s normative-gait run at 1 kHz, gait flexion, default settings: kernel = "
             "ClosedLoop.step over the run (best of the repeats), reference = "
-            "kneebrace.reference.ReferenceLoop on the same run, interleaved; simulate_s = the "
+            "kneebrace.reference_loop.ReferenceLoop on the same run, interleaved; simulate_s = the "
             "whole simulate() call (identification, reference knee, loop, summary, no oracle); "
             "batches: 12 s runs of differing settings on one gait cycle read cyclically, "
             "nothing recorded but the last 2 s mean errors, in run_batch calls of <= 1024 runs "
@@ -335,7 +345,9 @@ def run_closed_loop_benchmark(
     first_call: bool = True,
     threads: int | None = None,
 ) -> ClosedLoopBench:
-    """Time the compiled closed loop against the reference loop (:mod:`kneebrace.reference`)."""
+    """Time the compiled closed loop against the reference loop (:mod:`kneebrace.reference_loop`).
+
+    The same 12 s gait run through both, interleaved."""
     case = closed_loop_case()
     n = len(case.inputs["flexion_deg"])
     inputs = ClosedLoop.inputs(**case.inputs)

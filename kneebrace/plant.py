@@ -49,8 +49,20 @@ from kneebrace.conventions import (
     FLEXION_MIN_DEG,
     IE_TORQUE_LIMIT_NMM,
     LOAD_LIMIT,
+    Dof,
 )
 from kneebrace.errors import OperatingRangeError
+
+__all__ = [
+    "BraceModel",
+    "KneeBracePlant",
+    "LaxityModel",
+    "LinearBrace",
+    "LinearKnee",
+    "LoadDerivatives",
+    "PlantState",
+    "check_operating_range",
+]
 
 ArrayLike = npt.ArrayLike
 Array = npt.NDArray[np.float64]
@@ -156,7 +168,7 @@ class LinearKnee:
         load_arr, _ = np.broadcast_arrays(np.asarray(load, dtype=float), np.asarray(flexion_deg))
         return offset + load_arr / stiffness, np.full(load_arr.shape, 1.0 / stiffness)
 
-    def _constants(self, dof: str) -> tuple[float, float]:
+    def _constants(self, dof: Dof) -> tuple[float, float]:
         if dof == "ap":
             return self.ap_stiffness_n_per_mm, self.ap_offset_mm
         return self.ie_stiffness_nmm_per_deg, self.ie_offset_deg

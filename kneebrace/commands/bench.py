@@ -8,6 +8,11 @@ import json
 from kneebrace.benchmark import run_benchmark, run_closed_loop_benchmark
 from kneebrace.model import default_plant
 
+__all__ = [
+    "add_arguments",
+    "run",
+]
+
 
 def _sizes(text: str) -> tuple[int, ...]:
     try:

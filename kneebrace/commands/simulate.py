@@ -26,6 +26,12 @@ from kneebrace.profile import read_profile_export
 from kneebrace.settings import BODY_WEIGHT, CONTROLLER_KINDS, BraceSettings, number_specs
 from kneebrace.simulation import DEFAULT_DURATION_S, SimulationResult, simulate_patient
 
+__all__ = [
+    "add_arguments",
+    "run",
+    "write_outputs",
+]
+
 
 def _flexion(text: str) -> float | str:
     if text == "gait":
@@ -78,7 +84,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="folder with any of " + ", ".join(LAXITY_FILES.values()) + " (others: built-in)",
     )
     patient.add_argument(
-        "--gait", type=Path, default=None, help="gait CSV or OpenSim .mot/.sto (default: normative)"
+        "--gait",
+        type=Path,
+        default=None,
+        help="gait CSV, OpenSim .mot/.sto or C3D (default: normative)",
     )
     patient.add_argument(
         "--side",

@@ -38,6 +38,19 @@ import llvmlite
 import numba
 import numpy as np
 
+__all__ = [
+    "CACHE_DIR",
+    "FALSE",
+    "TRUE",
+    "DirectCall",
+    "bisect_right",
+    "code",
+    "kernel_function",
+    "numba_config",
+    "py_max",
+    "py_min",
+]
+
 #: numba's run-time configuration (``NUMBA_CACHE_DIR`` is ``CACHE_DIR``), set by environment.
 numba_config: Any = numba.config
 

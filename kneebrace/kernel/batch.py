@@ -33,6 +33,13 @@ from kneebrace.kernel.state import (
     raise_for_status,
 )
 
+__all__ = [
+    "BatchResult",
+    "batch_bytes_per_run",
+    "run_batch",
+    "step_runs",
+]
+
 #: The loop's one compiled entry point, called without numba's per-call typing (live and batch).
 step_runs = DirectCall(_run_span)
 

@@ -16,6 +16,16 @@ import math
 
 from kneebrace.kernel._jit import kernel_function
 
+__all__ = [
+    "DEG",
+    "LATERAL",
+    "MEDIAL",
+    "brace_loads_with_derivatives",
+    "cos_sin_deg",
+    "pam_lengths_mm",
+    "pam_line",
+]
+
 #: Degrees to radians, the same float as ``kneebrace.geometry._DEG``.
 DEG = math.pi / 180.0
 MEDIAL = 1.0
@@ -25,7 +35,7 @@ LATERAL = -1.0
 @kernel_function
 def pam_line(brace, m, c, s, cp, sp, ap_mm, side):
     """One PAM line ``(u_x, u_y, length_mm, w_x, w_y)``
-    (:meth:`kneebrace.reference.ReferencePlant.lines`).
+    (:meth:`kneebrace.reference_loop.ReferencePlant.lines`).
 
     ``c, s`` are cos/sin of flexion, ``cp, sp`` of IE rotation; ``side`` is :data:`MEDIAL` or
     :data:`LATERAL`. The length is NaN if the line has (numerically) zero length.
@@ -72,7 +82,7 @@ def brace_loads_with_derivatives(brace, m, c, s, ap_mm, ie_deg, f_medial_n, f_la
 
     Returns ``(ap_force_n, ie_torque_nmm, dap_dap_n_per_mm, dap_die_n_per_deg,
     die_dap_nmm_per_mm, die_die_nmm_per_deg)``, term by term as
-    :meth:`kneebrace.reference.ReferencePlant.loads_with_derivatives`:
+    :meth:`kneebrace.reference_loop.ReferencePlant.loads_with_derivatives`:
     ``dF/dap = -f (1 - u_x^2) / l``, ``dF/dpsi = dT/dap = -f (w_x - u_x u.w) / l`` and
     ``dT/dpsi = -f (|w|^2 - (u.w)^2) / l + f u.(e_z x w)``, summed over both PAMs.
     """

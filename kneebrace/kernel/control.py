@@ -21,6 +21,17 @@ import math
 from kneebrace.kernel._jit import code, kernel_function, py_max, py_min
 from kneebrace.kernel.inverse_plant import force_difference
 
+__all__ = [
+    "AP",
+    "ERROR_STATE",
+    "IE",
+    "controller_step",
+    "feedforward_step",
+    "ilc_bounds",
+    "ilc_step",
+    "saturation_handler",
+]
+
 AP = code(0)
 IE = code(1)
 #: Appendix E's error branch (only NaN reaches it) and the state of a failed request.

@@ -18,7 +18,65 @@ import numpy as np
 import numpy.typing as npt
 
 from kneebrace.kernel._jit import code
-from kneebrace.safety import FAULT_KINDS, SafetyEvent
+from kneebrace.safety import (
+    FAULT_KINDS,
+    LIMIT_END,
+    EventKind,
+    LimitKind,
+    SafetyEvent,
+    Severity,
+)
+
+__all__ = [
+    "ACTIVE_NAMES",
+    "BAD_SEQUENCE",
+    "BAD_VALUES",
+    "COMMAND_CLIPPED",
+    "FAULT_LOG",
+    "FIRST_ACTIVE",
+    "F_MAX_RAMP",
+    "INVALID_COMMAND",
+    "KIND_NAMES",
+    "LIMITS_UPDATED",
+    "LIMIT_LOG",
+    "NON_FINITE_COMMAND",
+    "NON_FINITE_MEASUREMENT",
+    "NON_FINITE_SETTINGS",
+    "NO_FAULT",
+    "NO_REASON",
+    "N_ACTIVE",
+    "N_FAULTS",
+    "N_VALUES",
+    "RECORD_SIZE",
+    "REC_KIND",
+    "REC_N_VALUES",
+    "REC_ORDINAL",
+    "REC_REASON",
+    "REC_SAMPLE",
+    "REC_TIME",
+    "REC_VALUES",
+    "RESET",
+    "RESET_REFUSED",
+    "SENSOR_STALE",
+    "SETTINGS_REJECTED",
+    "SLEW_LIMITED",
+    "SOFT_LIMIT_AP",
+    "SOFT_LIMIT_IE",
+    "WATCHDOG_FROZEN",
+    "WATCHDOG_MISSING",
+    "WHY_CHANNEL_MISSING",
+    "WHY_NOT_A_MEASUREMENT",
+    "WHY_NO_MEASUREMENT",
+    "WHY_REPEATS",
+    "WHY_TEXT",
+    "event_detail",
+    "event_values",
+    "log_records",
+    "render",
+    "render_log",
+    "severity",
+    "why_text",
+]
 
 # -- kinds -------------------------------------------------------------------------------------
 #: Fault kinds 0-5, in the order of :data:`kneebrace.safety.FAULT_KINDS`.
@@ -45,7 +103,7 @@ RESET_REFUSED = code(20)
 RESET = code(21)
 NO_FAULT = code(-1)
 
-ACTIVE_NAMES: Final = (
+ACTIVE_NAMES: Final[tuple[LimitKind, ...]] = (
     "command_clipped",
     "slew_limited",
     "f_max_ramp",
@@ -53,10 +111,10 @@ ACTIVE_NAMES: Final = (
     "soft_limit_ap",
     "soft_limit_ie",
 )
-KIND_NAMES: Final = (
+KIND_NAMES: Final[tuple[EventKind, ...]] = (
     *FAULT_KINDS,
     *ACTIVE_NAMES,
-    *(f"{name}_end" for name in ACTIVE_NAMES),
+    *(LIMIT_END[name] for name in ACTIVE_NAMES),
     "settings_rejected",
     "limits_updated",
     "reset_refused",
@@ -120,7 +178,7 @@ _VALUE_NAMES: Final[dict[int, tuple[str, ...]]] = {
 _INTEGER_VALUES: Final = frozenset({"stale_samples", "sequence"})
 
 
-def severity(kind: int) -> str:
+def severity(kind: int) -> Severity:
     """``fault``, ``limit`` or ``info``, as the reference assigns them."""
     if kind < N_FAULTS:
         return "fault"

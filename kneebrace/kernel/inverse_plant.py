@@ -26,6 +26,13 @@ import numpy.typing as npt
 from kneebrace.control.inverse_plant import InversePlantTables
 from kneebrace.kernel._jit import bisect_right, kernel_function, py_max, py_min
 
+__all__ = [
+    "InversePlantArrays",
+    "force_difference",
+    "interp_linear_extrapolate",
+    "pack_inverse_plant",
+]
+
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 

@@ -11,6 +11,14 @@ import numpy.typing as npt
 from kneebrace.kernel.loop import COLUMNS, LoopInputs, SensorArrays
 from kneebrace.plant import check_operating_range
 
+__all__ = [
+    "PERFECT_SENSOR",
+    "column_slots",
+    "loop_inputs",
+    "sensor_arrays",
+    "typed_columns",
+]
+
 #: Columns kept as integers or booleans (the kernel records float64).
 _TYPED_COLUMNS = {"saturation_state": np.int8, "fault_kind": np.int8, "reachable": np.bool_}
 

@@ -19,6 +19,17 @@ import math
 
 from kneebrace.kernel._jit import bisect_right, code, kernel_function, py_max, py_min
 
+__all__ = [
+    "AP",
+    "IE",
+    "disp_forward",
+    "disp_inverse",
+    "displacement_range",
+    "extended_forward",
+    "flexion_weights",
+    "weights",
+]
+
 AP = code(0)
 IE = code(1)
 
@@ -42,7 +53,7 @@ def weights(tables, m, dof, flexion_deg):
 def disp_forward(tables, m, dof, load, a, w):
     """Displacement x (mm or deg) and compliance dx/dF at ``load`` inside the operating range,
     between fitted angles ``a`` and ``a + 1`` with weight ``w`` (:func:`weights`)
-    (``laxity._Tables.disp_forward``, :meth:`kneebrace.reference.ReferencePlant.curve`): the
+    (``laxity._Tables.disp_forward``, :meth:`kneebrace.reference_loop.ReferencePlant.curve`): the
     blended knot row's quadratic segment."""
     knots = tables.knots_load[m, dof]
     n_knots = tables.n_knots[m, dof]

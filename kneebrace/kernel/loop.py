@@ -1,6 +1,6 @@
 """The compiled closed loop: one sample of controller -> supervisor -> PAMs -> plant.
 
-Per run and sample, as the reference loop (:class:`kneebrace.reference.ReferenceLoop`, thesis
+Per run and sample, as the reference loop (:class:`kneebrace.reference_loop.ReferenceLoop`, thesis
 Sec. 4.2-4.5):
 
 1. the sensors report the braced knee as it was at the end of the previous sample (plus the
@@ -44,6 +44,14 @@ from kneebrace.kernel.pam import pam_step_pair
 from kneebrace.kernel.plant import CONVERGED, step_braced, unbraced_pose
 from kneebrace.kernel.state import PLANT_NOT_CONVERGED, RUNNING, UNSUPERVISED
 from kneebrace.kernel.supervisor import NON_FINITE, PRESENT, supervise
+
+__all__ = [
+    "COLUMNS",
+    "LoopInputs",
+    "SensorArrays",
+    "loop_sample",
+    "run_span",
+]
 
 #: Recordable columns per sample (``simulate()``'s names where it records them).
 COLUMNS: Final = (

@@ -30,6 +30,28 @@ from kneebrace.plant import _QUADRATIC_STEP, KneeBracePlant
 from kneebrace.safety import SafetyLimits
 from kneebrace.settings import BraceSettings
 
+__all__ = [
+    "DOFS",
+    "BraceArrays",
+    "ControllerSettingsArrays",
+    "LaxityArrays",
+    "LoopModel",
+    "ModelArrays",
+    "NewtonArrays",
+    "PamModelArrays",
+    "PamSettingsArrays",
+    "RunConfig",
+    "SettingsArrays",
+    "SupervisorSettingsArrays",
+    "new_settings",
+    "pack_models",
+    "pack_settings",
+    "soft_limit_points",
+    "write_controller_settings",
+    "write_pam_settings",
+    "write_supervisor_settings",
+]
+
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]

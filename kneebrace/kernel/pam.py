@@ -13,6 +13,13 @@ from __future__ import annotations
 
 from kneebrace.kernel._jit import kernel_function, py_max, py_min
 
+__all__ = [
+    "KPA_TO_N_PER_MM2",
+    "pam_output_one",
+    "pam_step_pair",
+    "slew_one",
+]
+
 #: kPa * mm^2 to N (``actuators._KPA_TO_N_PER_MM2``).
 KPA_TO_N_PER_MM2 = 1e-3
 

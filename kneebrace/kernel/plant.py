@@ -4,7 +4,7 @@ For every sample the tibia sits where the knee's laxity balances the external lo
 load, ``x = X(F_ext + F_brace(x, phi))`` and ``phi = PHI(T_ext + T_brace(x, phi))``. The 2x2
 system is solved by Newton's method on ``r = (x - X(.), phi - PHI(.))`` with the Jacobian from the
 laxity compliances and the brace's analytic pose derivatives, warm-started from the previous
-sample's pose, exactly as :meth:`kneebrace.reference.ReferencePlant.step_braced` (the
+sample's pose, exactly as :meth:`kneebrace.reference_loop.ReferencePlant.step_braced` (the
 vectorised :meth:`kneebrace.plant.KneeBracePlant.solve_braced` reaches the same equilibrium).
 """
 
@@ -13,6 +13,13 @@ from __future__ import annotations
 from kneebrace.kernel._jit import kernel_function
 from kneebrace.kernel.brace import brace_loads_with_derivatives, cos_sin_deg
 from kneebrace.kernel.laxity import AP, IE, extended_forward, weights
+
+__all__ = [
+    "CONVERGED",
+    "NOT_CONVERGED",
+    "step_braced",
+    "unbraced_pose",
+]
 
 #: Status codes of a plant solve (0 = converged).
 CONVERGED = 0

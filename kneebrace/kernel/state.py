@@ -18,6 +18,22 @@ import numpy.typing as npt
 from kneebrace.kernel.events import N_ACTIVE, N_FAULTS, NO_FAULT, RECORD_SIZE
 from kneebrace.safety import UnsupervisedCommandError
 
+__all__ = [
+    "PLANT_NOT_CONVERGED",
+    "RUNNING",
+    "UNSUPERVISED",
+    "ControllerStateArrays",
+    "PamStateArrays",
+    "PlantStateArrays",
+    "StateArrays",
+    "SupervisorStateArrays",
+    "bytes_per_run",
+    "new_controller_state",
+    "new_state",
+    "new_supervisor_state",
+    "raise_for_status",
+]
+
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]

@@ -36,6 +36,7 @@ from kneebrace.kernel.supervisor import (
 # The reference's own judges of Python objects and its settings parser: one definition each.
 from kneebrace.safety import (
     _SEAL,
+    FAULT_KINDS,
     FaultState,
     Measurement,
     SafetyEvent,
@@ -48,6 +49,14 @@ from kneebrace.safety import (
     _limits_from,
     _non_finite_fields,
 )
+
+__all__ = [
+    "KernelSupervisor",
+    "latch",
+    "log_event",
+    "reset_fault",
+    "supervise",
+]
 
 _RAW_VALUE_KINDS = (ev.NON_FINITE_COMMAND, ev.INVALID_COMMAND)
 supervise = DirectCall(compiled.supervise)
@@ -122,7 +131,7 @@ class KernelSupervisor:
                 kind, int(s.fault_reason[0]), s.fault_values[0], type_name=self._fault_type_name
             )
         return FaultState(
-            ev.KIND_NAMES[kind], detail, float(s.fault_time_s[0]), int(s.fault_sample_index[0])
+            FAULT_KINDS[kind], detail, float(s.fault_time_s[0]), int(s.fault_sample_index[0])
         )
 
     def step(

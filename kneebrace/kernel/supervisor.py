@@ -64,6 +64,27 @@ from kneebrace.kernel.events import (
     WHY_REPEATS,
 )
 
+__all__ = [
+    "ABSENT",
+    "AP",
+    "IE",
+    "NON_FINITE",
+    "NON_INTEGER_SEQUENCE",
+    "NOT_A_MEASUREMENT",
+    "PRESENT",
+    "check_commands",
+    "check_measurement",
+    "latch",
+    "log_event",
+    "reset_fault",
+    "restraint",
+    "restraint_force_n",
+    "set_active",
+    "soft_limit_at",
+    "supervise",
+    "targets",
+]
+
 #: How a measurement arrived (the adapter classifies Python objects; the loop its sensor model).
 PRESENT = code(0)
 ABSENT = code(1)

@@ -24,6 +24,10 @@ from kneebrace.kernel.supervision import KernelSupervisor
 from kneebrace.safety import Measurement, SafetyLimits
 from kneebrace.settings import BraceSettings
 
+__all__ = [
+    "compile_kernel",
+]
+
 
 def compile_kernel(model: LoopModel) -> float:
     """Call each compiled entry point once (a batch of one run, the supervisor adapter) on a

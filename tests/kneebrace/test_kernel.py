@@ -1,7 +1,7 @@
 """The compiled kernel against the reference loop, sample by sample, to the last bit.
 
 Every run steps the kernel (:class:`kneebrace.loop.ClosedLoop`, :func:`kneebrace.kernel.run_batch`);
-the oracle is :mod:`kneebrace.reference` (the loop in plain Python on the reference controller,
+the oracle is :mod:`kneebrace.reference_loop` (the loop in plain Python on the reference controller,
 supervisor, PAMs and a scalar Newton solve). Every recorded column must be bit-identical and the
 supervisor log the same. The kernel's pieces are checked against the functions they transcribe,
 with hypothesis where an input space is worth sweeping.
@@ -52,7 +52,7 @@ from kneebrace.loop import (
 )
 from kneebrace.model import build_plant, default_plant
 from kneebrace.plant import KneeBracePlant
-from kneebrace.reference import ReferenceLoop, ReferencePlant, run_reference
+from kneebrace.reference_loop import ReferenceLoop, ReferencePlant, run_reference
 from kneebrace.safety import Measurement, SafetyLimits, SafetySupervisor, SoftLimits
 from kneebrace.settings import BraceSettings
 from tests.kneebrace.test_safety import CI_SETTINGS, _random_stream
