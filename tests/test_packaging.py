@@ -18,13 +18,10 @@ from kneebrace import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 PRODUCT_PACKAGES = ("fastapi", "viser", "sqlalchemy", "uvicorn", "pydantic", "alembic", "app")
-#: Modules of the numba-kernel and controller work of issue 14's phase 1 (they get ``__all__``
-#: when those land).
+#: Modules of the controller work of issue 14's phase 1 (they get ``__all__`` when it lands).
 NOT_YET = {
-    "kneebrace.benchmark",
     "kneebrace.experiments",
     "kneebrace.gait",
-    "kneebrace.laxity",
     "kneebrace.oracle",
     "kneebrace.control.controller",
     "kneebrace.control.inverse_plant",
@@ -51,7 +48,16 @@ def test_the_science_modules_import_no_product_package() -> None:
 def test_the_install_without_extras_is_the_science_library() -> None:
     project = _pyproject()["project"]
     base = {d.split(">")[0].split("<")[0].split("[")[0].strip() for d in project["dependencies"]}
-    assert base == {"numpy", "scipy", "pandas", "matplotlib", "packaging", "c3d"}
+    assert base == {
+        "numpy",
+        "numba",
+        "llvmlite",
+        "scipy",
+        "pandas",
+        "matplotlib",
+        "packaging",
+        "c3d",
+    }
     app = {
         d.split(">")[0].split("<")[0].split("[")[0] for d in project["optional-dependencies"]["app"]
     }
