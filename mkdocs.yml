@@ -79,6 +79,23 @@ nav:
       - gait_c3d: reference/kneebrace.gait_c3d.md
       - gait_import: reference/kneebrace.gait_import.md
       - geometry: reference/kneebrace.geometry.md
+      - kernel: reference/kneebrace.kernel.md
+      - kernel._jit: reference/kneebrace.kernel._jit.md
+      - kernel.batch: reference/kneebrace.kernel.batch.md
+      - kernel.brace: reference/kneebrace.kernel.brace.md
+      - kernel.control: reference/kneebrace.kernel.control.md
+      - kernel.events: reference/kneebrace.kernel.events.md
+      - kernel.inverse_plant: reference/kneebrace.kernel.inverse_plant.md
+      - kernel.io: reference/kneebrace.kernel.io.md
+      - kernel.laxity: reference/kneebrace.kernel.laxity.md
+      - kernel.loop: reference/kneebrace.kernel.loop.md
+      - kernel.pack: reference/kneebrace.kernel.pack.md
+      - kernel.pam: reference/kneebrace.kernel.pam.md
+      - kernel.plant: reference/kneebrace.kernel.plant.md
+      - kernel.state: reference/kneebrace.kernel.state.md
+      - kernel.supervision: reference/kneebrace.kernel.supervision.md
+      - kernel.supervisor: reference/kneebrace.kernel.supervisor.md
+      - kernel.warm: reference/kneebrace.kernel.warm.md
       - laxity: reference/kneebrace.laxity.md
       - laxity.curve: reference/kneebrace.laxity.curve.md
       - laxity.interpolation: reference/kneebrace.laxity.interpolation.md
@@ -96,6 +113,7 @@ nav:
       - plots: reference/kneebrace.plots.md
       - profile: reference/kneebrace.profile.md
       - reference: reference/kneebrace.reference.md
+      - reference_loop: reference/kneebrace.reference_loop.md
       - safety: reference/kneebrace.safety.md
       - settings: reference/kneebrace.settings.md
       - simulation: reference/kneebrace.simulation.md

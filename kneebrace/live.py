@@ -31,7 +31,13 @@ import numpy.typing as npt
 
 from kneebrace.control.inverse_plant import InversePlantTables
 from kneebrace.gait import CONTROL_RATE_HZ, GaitCycle
-from kneebrace.geometry import BraceGeometry, pam_endpoints_mm, tibia_pose
+from kneebrace.geometry import (
+    BraceGeometry,
+    TibiaPose,
+    pam_endpoints_mm,
+    pam_endpoints_on,
+    tibia_pose,
+)
 from kneebrace.loop import (
     ClosedLoop,
     build_closed_loop,
@@ -43,7 +49,14 @@ from kneebrace.patient import DataSource, Patient
 from kneebrace.plant import KneeBracePlant, check_operating_range
 from kneebrace.settings import BraceSettings
 
-__all__ = ["HISTORY_SAMPLES", "KEEP_CYCLES", "LiveRun", "SettingsChange", "StepBatch"]
+__all__ = [
+    "HISTORY_SAMPLES",
+    "KEEP_CYCLES",
+    "Drawing",
+    "LiveRun",
+    "SettingsChange",
+    "StepBatch",
+]
 
 Array = npt.NDArray[np.float64]
 
@@ -53,6 +66,8 @@ HISTORY_SAMPLES = 30_000
 KEEP_CYCLES = 1000
 #: Settings changes kept in the history.
 KEEP_SETTINGS_CHANGES = 1000
+#: What a live run records of the loop per sample.
+_RECORDED = ("braced_ap_mm", "braced_ie_deg", "medial_n", "lateral_n")
 
 
 @dataclass(frozen=True)
@@ -134,6 +149,10 @@ class _Ring:
         self._end = (self._end + n) % self.capacity
         self._count = min(self.capacity, self._count + n)
 
+    @property
+    def nbytes(self) -> int:
+        return sum(column.nbytes for column in self._data.values())
+
     def last(self, n: int | None) -> dict[str, np.ndarray]:
         count = self._count if n is None else min(max(n, 0), self._count)
         at = (self._end - count + np.arange(count)) % self.capacity
@@ -207,14 +226,16 @@ class LiveRun:
         self.tables: InversePlantTables = prepared.tables
         self._reference = prepared.reference
         cycle = prepared.cycle
-        self._inputs = [
-            cycle.flexion_deg.tolist(),
-            cycle.ap_force_n.tolist(),
-            cycle.ie_torque_nmm.tolist(),
-            self._reference["intact_ap_mm"].tolist(),
-            self._reference["intact_ie_deg"].tolist(),
-        ]
-        self._stride_starts = frozenset(cycle.stride_starts)
+        self._inputs = ClosedLoop.inputs(
+            flexion_deg=cycle.flexion_deg,
+            ap_force_n=cycle.ap_force_n,
+            ie_torque_nmm=cycle.ie_torque_nmm,
+            reference_ap_mm=self._reference["intact_ap_mm"],
+            reference_ie_deg=self._reference["intact_ie_deg"],
+        )
+        # Cycle counting per sample: a stride starts at these phases (one cycle array's length).
+        self._stride_start = np.zeros(cycle.n_samples, dtype=np.int64)
+        self._stride_start[list(cycle.stride_starts)] = 1
 
     def reset(self) -> None:
         """t = 0, nothing learned, a fresh supervisor and PAMs; history cleared."""
@@ -262,15 +283,7 @@ class LiveRun:
             self._record_changes(old.to_dict(), settings.to_dict())
 
     def _rebuild_controller(self) -> None:
-        fresh = build_closed_loop(
-            plant=self.plant,
-            geometry=self.geometry,
-            settings=self.settings,
-            period_samples=self.cycle_data.stride_samples,
-            dt_s=self.dt_s,
-            tables=self.tables,
-        )
-        self.loop.controller = fresh.controller
+        self.loop.restart_controller(self.settings)
         self._align_learning()
 
     def set_patient(self, patient: Patient) -> None:
@@ -293,18 +306,14 @@ class LiveRun:
                 self.cycle_data.n_samples
             )
             if self.cycle_data.stride_samples != old_period:
-                self.loop.controller.set_period(self.cycle_data.stride_samples)
+                self.loop.set_period(self.cycle_data.stride_samples)
             self._align_learning()
             self._record_changes(_patient_view(old), _patient_view(patient))
 
     def _align_learning(self) -> None:
         """Step the ILCs (playback, no learning) to this point of the gait cycle, so one ILC
         iteration stays one gait cycle (thesis Sec. 4.4.2)."""
-        controller = self.loop.controller
-        for ilc in (controller.ilc_ap, controller.ilc_ie):
-            target = self.phase % ilc.period_samples
-            while ilc.phase != target:
-                ilc.step(None)
+        self.loop.play_back_to_phase(self.phase % self.loop.period_samples)
 
     def _record_changes(self, old: dict[str, Any], new: dict[str, Any]) -> None:
         for name in new:
@@ -316,7 +325,7 @@ class LiveRun:
     def reset_learning(self) -> None:
         """Forget the learned signals and the inverse-plant state; time goes on."""
         with self.lock:
-            self.loop.controller.reset_learning()
+            self.loop.reset_learning()
             self._align_learning()
 
     def reset_fault(self) -> bool:
@@ -336,7 +345,8 @@ class LiveRun:
 
     # ------------------------------------------------------------------- stepping
     def step(self, n_samples: int) -> StepBatch:
-        """Advance ``n_samples`` control samples through ``ClosedLoop.step`` (Sec. 4.2-4.5)."""
+        """Advance ``n_samples`` control samples through ``ClosedLoop.step`` (Sec. 4.2-4.5): one
+        call of the compiled loop for the whole chunk."""
         if n_samples < 1:
             raise ValueError("n_samples must be >= 1")
         with self.lock:
@@ -353,46 +363,21 @@ class LiveRun:
             self.lock.release()
 
     def _step(self, n_samples: int) -> StepBatch:
-        flexion, ap_force, ie_torque, ref_ap, ref_ie = self._inputs
-        n_cycle = len(flexion)
-        starts = self._stride_starts
-        phases: list[int] = []
-        cycles: list[int] = []
-        braced_ap: list[float] = []
-        braced_ie: list[float] = []
-        medial: list[float] = []
-        lateral: list[float] = []
-        loop_step = self.loop.step
-        phase, cycle, first = self.phase, self.cycle, self.sample_index == 0
-        for _ in range(n_samples):
-            if phase in starts and not first:
-                cycle += 1
-            first = False
-            result = loop_step(
-                flexion_deg=flexion[phase],
-                ap_force_n=ap_force[phase],
-                ie_torque_nmm=ie_torque[phase],
-                reference_ap_mm=ref_ap[phase],
-                reference_ie_deg=ref_ie[phase],
-            )
-            phases.append(phase)
-            cycles.append(cycle)
-            braced_ap.append(result.braced_ap_mm)
-            braced_ie.append(result.braced_ie_deg)
-            medial.append(result.delivered_medial_n)
-            lateral.append(result.delivered_lateral_n)
-            phase += 1
-            if phase == n_cycle:
-                phase = 0
-        self.phase, self.cycle = phase, cycle
+        c = self.cycle_data
+        at = (self.phase + np.arange(n_samples)) % c.n_samples
+        starts = self._stride_start[at]
+        if self.sample_index == 0:
+            starts[0] = 0  # the first sample of a run opens cycle 0
+        cycles = self.cycle + np.cumsum(starts)
+        recorded = self.loop.step(self._inputs, n_samples, start=self.phase, record=_RECORDED)
+        self.phase = int(at[-1] + 1) % c.n_samples
+        self.cycle = int(cycles[-1])
         index = self.sample_index + np.arange(n_samples)
         self.sample_index += n_samples
-        at = np.asarray(phases, dtype=np.intp)
-        c = self.cycle_data
         ref = self._reference
         batch = StepBatch(
             time_s=index / self.sample_rate_hz,
-            cycle=np.asarray(cycles, dtype=np.int64),
+            cycle=cycles,
             flexion_deg=c.flexion_deg[at],
             ap_force_n=c.ap_force_n[at],
             ie_torque_nmm=c.ie_torque_nmm[at],
@@ -400,10 +385,10 @@ class LiveRun:
             intact_ie_deg=ref["intact_ie_deg"][at],
             deficient_ap_mm=ref["deficient_ap_mm"][at],
             deficient_ie_deg=ref["deficient_ie_deg"][at],
-            braced_ap_mm=np.asarray(braced_ap, dtype=np.float64),
-            braced_ie_deg=np.asarray(braced_ie, dtype=np.float64),
-            f_medial_n=np.asarray(medial, dtype=np.float64),
-            f_lateral_n=np.asarray(lateral, dtype=np.float64),
+            braced_ap_mm=recorded["braced_ap_mm"],  # type: ignore[arg-type]
+            braced_ie_deg=recorded["braced_ie_deg"],  # type: ignore[arg-type]
+            f_medial_n=recorded["medial_n"],  # type: ignore[arg-type]
+            f_lateral_n=recorded["lateral_n"],  # type: ignore[arg-type]
         )
         self.latest = batch
         self._history.append(batch)
@@ -428,6 +413,13 @@ class LiveRun:
         """Recovery of every kept completed gait cycle, oldest first."""
         with self.lock:
             return self.recovery.completed()
+
+    def memory_bytes(self) -> dict[str, int]:
+        """The run's fixed-size memory, bytes: the loop's state (the ILC memory and the
+        supervisor's two event logs) and the history ring (``history_samples`` of every
+        :class:`StepBatch` column). The recovery table and the settings history add at most
+        ``keep_cycles`` and 1000 small records."""
+        return {"kernel_state": self.loop.state_bytes, "history": self._history.nbytes}
 
     def sources(self) -> dict[str, DataSource]:
         """Where the knee data and the gait of this run come from."""
@@ -455,6 +447,45 @@ class LiveRun:
             self.geometry, flexion_deg, ap_displacement_mm, ie_rotation_deg, frame="body"
         )
         return pose.rotation, pose.origin_mm
+
+    def drawing(self, *, magnification: float) -> Drawing | None:
+        """The latest sample as a 3D drawing (body frame, mm): the braced and the intact tibia
+        (AP and IE times ``magnification``) and the PAM lines at the drawn braced pose; one
+        geometry evaluation for all of it. None before the first sample."""
+        with self.lock:
+            batch = self.latest
+            if batch is None:
+                return None
+            flexion = float(batch.flexion_deg[-1])
+            ap = np.array([batch.braced_ap_mm[-1], batch.intact_ap_mm[-1]]) * magnification
+            ie = np.array([batch.braced_ie_deg[-1], batch.intact_ie_deg[-1]]) * magnification
+            forces = (float(batch.f_medial_n[-1]), float(batch.f_lateral_n[-1]))
+        pose = tibia_pose(self.geometry, flexion, ap, ie, frame="body")
+        braced = TibiaPose(rotation=pose.rotation[0], origin_mm=pose.origin_mm[0])
+        ends = pam_endpoints_on(self.geometry, braced, frame="body")
+        return Drawing(
+            rotation=pose.rotation,
+            origin_mm=pose.origin_mm,
+            medial_mm=np.stack([ends.medial_femur_mm, ends.medial_tibia_mm]),
+            lateral_mm=np.stack([ends.lateral_femur_mm, ends.lateral_tibia_mm]),
+            forces_n=forces,
+        )
+
+
+@dataclass(frozen=True)
+class Drawing:
+    """One sample drawn (:meth:`LiveRun.drawing`): body frame, mm, AP and IE magnified."""
+
+    rotation: Array
+    """[2, 3, 3] tibia rotation of the braced (0) and the intact (1) knee."""
+    origin_mm: Array
+    """[2, 3] tibia origin of the braced (0) and the intact (1) knee, mm."""
+    medial_mm: Array
+    """[2, 3] femur and tibia end of the medial PAM line, mm."""
+    lateral_mm: Array
+    """[2, 3] femur and tibia end of the lateral PAM line, mm."""
+    forces_n: tuple[float, float]
+    """Medial and lateral PAM force delivered, N."""
 
 
 def _patient_view(patient: Patient) -> dict[str, Any]:

@@ -8,10 +8,8 @@ solve (:func:`_solve_increasing`) bracketed by the two fitted curves.
 
 from __future__ import annotations
 
-import bisect
 from collections.abc import Callable, Collection
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
@@ -59,31 +57,6 @@ class _Tables:
         x0 = v * self.disp[a, k] + w * self.disp[b, k]
         c0 = v * self.comp[a, k] + w * self.comp[b, k]
         c1 = v * self.comp[a, k + 1] + w * self.comp[b, k + 1]
-        slope = (c1 - c0) / h
-        return x0 + t * (c0 + 0.5 * slope * t), c0 + slope * t
-
-    @cached_property
-    def _lists(self) -> tuple[list[float], list[float], list[list[float]], list[list[float]]]:
-        return (
-            self.angles.tolist(),
-            self.knots.tolist(),
-            self.disp.tolist(),
-            self.comp.tolist(),
-        )
-
-    def disp_forward_scalar(self, load: float, flexion: float) -> tuple[float, float]:
-        """:meth:`disp_forward` for one sample in plain Python (the per-sample control loop)."""
-        angles, knots, disp, comp = self._lists
-        a = min(max(bisect.bisect_right(angles, flexion) - 1, 0), len(angles) - 2)
-        w = min(max((flexion - angles[a]) / (angles[a + 1] - angles[a]), 0.0), 1.0)
-        k = min(max(bisect.bisect_right(knots, load) - 1, 0), len(knots) - 2)
-        h = knots[k + 1] - knots[k]
-        t = load - knots[k]
-        v = 1.0 - w
-        da, db, ca, cb = disp[a], disp[a + 1], comp[a], comp[a + 1]
-        x0 = v * da[k] + w * db[k]
-        c0 = v * ca[k] + w * cb[k]
-        c1 = v * ca[k + 1] + w * cb[k + 1]
         slope = (c1 - c0) / h
         return x0 + t * (c0 + 0.5 * slope * t), c0 + slope * t
 

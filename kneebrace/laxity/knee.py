@@ -349,6 +349,15 @@ class KneeLaxityModel:
         reference = None if self.reference is None else self.reference.with_interpolation(mode)
         return replace(self, interpolation=mode, reference=reference)
 
+    def displacement_tables(
+        self, dof: Dof
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The knot tables ``"displacement"`` mode evaluates, as copies: fitted angles (deg),
+        load knots (N or N*mm), and displacement (mm or deg) and compliance at the knots, one
+        row per angle. What :mod:`kneebrace.kernel.pack` packs for the compiled kernel."""
+        own = self._own[dof]
+        return own.angles.copy(), own.knots.copy(), own.disp.copy(), own.comp.copy()
+
     # -- compliance direction -----------------------------------------------------------------
     def ap_displacement_mm(
         self, ap_force_n: npt.ArrayLike, flexion_deg: npt.ArrayLike
@@ -379,26 +388,6 @@ class KneeLaxityModel:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Displacement (mm or deg) and compliance (mm/N or deg/(N*mm)) in one evaluation."""
         return self._forward(dof, load, flexion_deg)
-
-    def displacement_and_compliance_scalar(
-        self, dof: Dof, load: float, flexion_deg: float
-    ) -> tuple[float, float]:
-        """:meth:`displacement_and_compliance` for one sample, in plain Python (fast path of the
-        per-sample control loop; the same numbers as the array version)."""
-        limit = LOAD_LIMIT[dof]
-        if not (-limit <= load <= limit):
-            raise OperatingRangeError(
-                f"{COLUMNS[dof][1]} {load:g} is outside the operating range [{-limit:g}, {limit:g}]"
-            )
-        if not (FLEXION_MIN_DEG <= flexion_deg <= FLEXION_MAX_DEG):
-            raise OperatingRangeError(
-                f"flexion_deg {flexion_deg:g} is outside the operating range "
-                f"[{FLEXION_MIN_DEG:g}, {FLEXION_MAX_DEG:g}]"
-            )
-        if self.interpolation != "displacement":
-            x, c = self._forward(dof, load, flexion_deg)
-            return float(x), float(c)
-        return self._own[dof].disp_forward_scalar(float(load), float(flexion_deg))
 
     # -- stiffness direction (inverse) --------------------------------------------------------
     def ap_force_n(
