@@ -97,6 +97,11 @@ nav:
       - kernel.supervisor: reference/kneebrace.kernel.supervisor.md
       - kernel.warm: reference/kneebrace.kernel.warm.md
       - laxity: reference/kneebrace.laxity.md
+      - laxity.curve: reference/kneebrace.laxity.curve.md
+      - laxity.interpolation: reference/kneebrace.laxity.interpolation.md
+      - laxity.knee: reference/kneebrace.laxity.knee.md
+      - laxity.deficient: reference/kneebrace.laxity.deficient.md
+      - laxity.cadaver: reference/kneebrace.laxity.cadaver.md
       - laxity_report: reference/kneebrace.laxity_report.md
       - live: reference/kneebrace.live.md
       - loop: reference/kneebrace.loop.md
