@@ -306,6 +306,11 @@ class LoginIn(_Strict):
     password: str = Field(min_length=1, max_length=256)
 
 
+class PasswordChangeIn(_Strict):
+    current_password: str = Field(min_length=1, max_length=256)
+    new_password: str = Field(min_length=1, max_length=256)
+
+
 class MeOut(BaseModel):
     user_id: int | None
     clinic_id: int
@@ -314,6 +319,7 @@ class MeOut(BaseModel):
     via: str
     scope: str
     display_name: str
+    must_change_password: bool = False
 
 
 class UploadOut(BaseModel):

@@ -45,6 +45,8 @@ class Principal:
     via: Literal["session", "apikey"]
     scope: Literal["read", "read-write"]
     display_name: str
+    must_change_password: bool = False
+    """True while the user still has the one-time first-start password."""
 
     @property
     def actor(self) -> str:
@@ -189,6 +191,7 @@ def principal_for_session_token(
                 via="session",
                 scope="read-write",
                 display_name=user.username,
+                must_change_password=user.must_change_password,
             )
         needs_touch = touch and now - as_utc(row.last_seen_at) > timedelta(seconds=1)
         session_id = row.id

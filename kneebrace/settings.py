@@ -45,9 +45,11 @@ __all__ = [
     "NumberSpec",
     "SOFT_LIMIT_RANGES",
     "SoftLimitRow",
+    "SwitchSpec",
     "number_specs",
     "soft_limits_from_rows",
     "soft_limits_to_rows",
+    "switch_specs",
 ]
 
 #: Controllers a clinician can choose (``kneebrace.loop`` builds each).
@@ -70,9 +72,16 @@ class NumberSpec:
     step:
         Resolution a slider offers, in ``unit``.
     doc:
-        One sentence: what the setting does (with the thesis section).
+        One sentence: what the setting does (with the thesis section), for researchers (REST
+        schema, CLI help, docs).
     cli_flag:
         The ``kneebrace simulate`` option that sets it.
+    hint:
+        One line in a clinician's words, no equations or thesis sections (the dashboard's
+        hover hint); empty = ``doc``.
+    advanced:
+        True for an engineering setting (the dashboard's "Advanced (engineering)" folder,
+        closed by default).
     """
 
     label: str
@@ -82,6 +91,8 @@ class NumberSpec:
     step: float
     doc: str
     cli_flag: str
+    hint: str = field(default="", kw_only=True)
+    advanced: bool = field(default=False, kw_only=True)
 
     def check(self, name: str, value: object) -> float:
         """``value`` as a float if it is a finite real number within the range, else ValueError."""
@@ -93,9 +104,34 @@ class NumberSpec:
             raise ValueError(f"{name} = {number:g} is outside [{self.low:g}, {self.high:g}]{unit}")
         return number
 
+    @property
+    def clinical_hint(self) -> str:
+        """The hint a clinician sees (``hint``, else ``doc``)."""
+        return self.hint or self.doc
+
     def clamp(self, value: float) -> float:
         """``value`` moved into the range (the dashboard's handling of slider input)."""
         return min(max(float(value), self.low), self.high)
+
+
+@dataclass(frozen=True)
+class SwitchSpec:
+    """Dashboard label and hint of an on/off setting (engineering switches; the field's
+    ``doc`` metadata is the researcher's description).
+
+    Attributes
+    ----------
+    label:
+        Short name in a clinician's words (the checkbox label).
+    hint:
+        One line in a clinician's words (the hover hint), no equations.
+    advanced:
+        True for the dashboard's "Advanced (engineering)" folder.
+    """
+
+    label: str
+    hint: str
+    advanced: bool = True
 
 
 def _number(default: float, spec: NumberSpec) -> Any:
@@ -104,7 +140,7 @@ def _number(default: float, spec: NumberSpec) -> Any:
 
 #: The patient's body weight, kg (a field of :class:`kneebrace.patient.Patient`).
 BODY_WEIGHT: Final = NumberSpec(
-    label="body weight",
+    label="Body weight",
     unit="kg",
     low=20.0,
     high=300.0,
@@ -112,6 +148,7 @@ BODY_WEIGHT: Final = NumberSpec(
     doc="Patient body weight; gait loads given in %BW (and the normative gait) scale with it "
     "(thesis Sec. 4.3).",
     cli_flag="--body-weight",
+    hint="The patient's weight: the walking loads on the knee grow with it.",
 )
 
 
@@ -199,7 +236,7 @@ class BraceSettings:
     priority_r: float = _number(
         1.0,
         NumberSpec(
-            label="AP-IE priority r",
+            label="Priority: rotation ↔ forward shift",
             unit="",
             low=0.0,
             high=1.0,
@@ -207,24 +244,30 @@ class BraceSettings:
             doc="Share of the saturation handler's priority given to AP motion: 1 = AP first, "
             "0 = IE first (thesis Sec. 4.5.1, Appendix E).",
             cli_flag="--priority",
+            hint="1 = the brace first stops the shin bone sliding forward, 0 = it first stops it "
+            "rotating; in between it shares its force. Lower values can make the forward shift "
+            "worse than without a brace.",
         ),
     )
     gamma_ap_n_per_mm: float = _number(
         4.0,
         NumberSpec(
-            label="AP learning gain",
+            label="Learning speed, forward shift",
             unit="N/mm",
             low=0.0,
             high=20.0,
             step=0.1,
             doc="Arimoto learning gain of the AP ILC (thesis Eq. 4.3; default 4, Sec. 5.2).",
             cli_flag="--gamma-ap",
+            hint="How much the brace corrects its forward-shift pull after each step (0 = it "
+            "does not learn).",
+            advanced=True,
         ),
     )
     gamma_ie_n_per_deg: float = _number(
         1.0,
         NumberSpec(
-            label="IE learning gain",
+            label="Learning speed, rotation",
             unit="N/deg",
             low=0.0,
             high=20.0,
@@ -232,13 +275,21 @@ class BraceSettings:
             doc="Arimoto learning gain of the IE ILC (thesis Eq. 4.3; default 1, oscillatory "
             "above about 2, Sec. 5.2).",
             cli_flag="--gamma-ie",
+            hint="How much the brace corrects its twisting pull after each step; above about 2 "
+            "the rotation can start to swing.",
+            advanced=True,
         ),
     )
     inverse_plant: bool = field(
         default=True,
         metadata={
             "doc": "Inverse-plant loop under the ILC (thesis Sec. 4.4.1) on, or off ('ILC only', "
-            "Sec. 5.2)."
+            "Sec. 5.2).",
+            "switch": SwitchSpec(
+                label="Predict the pull from the knee model",
+                hint="On: the brace starts each step with the pull its knee model predicts and "
+                "learns the rest; off: it learns everything from scratch.",
+            ),
         },
     )
     anti_windup: bool = field(
@@ -246,13 +297,18 @@ class BraceSettings:
         metadata={
             "doc": "Bound the learned ILC signal to what the PAMs can deliver (AP [0, f_max], IE "
             "[-f_max, f_max]); off is the thesis's unbounded ILC, which winds up under a "
-            "persistent error (Ch. 7)."
+            "persistent error (Ch. 7).",
+            "switch": SwitchSpec(
+                label="Keep learning within the muscles' force",
+                hint="On: the brace never learns a pull the artificial muscles cannot give; off "
+                "(as in the original study) the learned pull can grow without bound.",
+            ),
         },
     )
     slew_rate_n_per_s: float = _number(
         16.0 * PAM_MAX_FORCE_N,
         NumberSpec(
-            label="PAM slew rate",
+            label="Muscle force change limit",
             unit="N/s",
             low=MIN_SLEW_RATE_N_PER_S,
             high=MAX_SLEW_RATE_N_PER_S,
@@ -260,12 +316,14 @@ class BraceSettings:
             doc="Fastest rise and fall of each PAM force (thesis Sec. 3.4.1, 5.5: 1-64 N_max/s "
             "with N_max = 80 N); the PAM model and the safety supervisor both apply it.",
             cli_flag="--slew-rate",
+            hint="How fast each artificial muscle may increase or release its pull.",
+            advanced=True,
         ),
     )
     f_max_n: float = _number(
         PAM_MAX_FORCE_N,
         NumberSpec(
-            label="max PAM force",
+            label="Muscle force limit",
             unit="N",
             low=1.0,
             high=PAM_MAX_FORCE_N,
@@ -273,6 +331,8 @@ class BraceSettings:
             doc="Largest force the controller may ask of each PAM and the supervisor lets "
             "through (the PAM's rating is 80 N, thesis Sec. 2.6.1).",
             cli_flag="--f-max",
+            hint="The most each artificial muscle may pull (its rating is 80 N).",
+            advanced=True,
         ),
     )
     soft_limits: SoftLimits | None = field(
@@ -337,6 +397,19 @@ def number_specs() -> dict[str, NumberSpec]:
         f.name: f.metadata["spec"]
         for f in dataclasses.fields(BraceSettings)
         if "spec" in f.metadata
+    }
+
+
+def switch_specs() -> dict[str, SwitchSpec]:
+    """Field name -> :class:`SwitchSpec` of every on/off :class:`BraceSettings` field, in order.
+
+    >>> list(switch_specs())
+    ['inverse_plant', 'anti_windup']
+    """
+    return {
+        f.name: f.metadata["switch"]
+        for f in dataclasses.fields(BraceSettings)
+        if "switch" in f.metadata
     }
 
 

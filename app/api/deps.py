@@ -13,6 +13,10 @@ from app.services.jobs import SimulationService
 from app.services.profiles import ProfileService
 
 STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+#: What a user with the one-time first-start password may still call.
+PASSWORD_CHANGE_PATHS = frozenset(
+    {"/api/auth/me", "/api/auth/password", "/api/auth/logout", "/api/auth/sign-out"}
+)
 
 
 def get_settings(request: Request) -> Settings:
@@ -47,6 +51,11 @@ async def current_principal(request: Request) -> Principal:
         and not origin_allowed(request)
     ):
         raise HTTPException(status_code=403, detail="request origin not allowed")
+    if principal.must_change_password and request.url.path not in PASSWORD_CHANGE_PATHS:
+        raise HTTPException(
+            status_code=403,
+            detail="change the one-time password first (POST /api/auth/password)",
+        )
     return principal
 
 

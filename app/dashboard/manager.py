@@ -374,6 +374,7 @@ class DashboardManager:
             on_save=lambda s: self._save(entry),
             patients=codes,
             on_patient=lambda c: self._switch(client, c),
+            signed_in_as=getattr(principal, "display_name", None),
         )
         view = entry.view
         entry.loop = SessionLoop(

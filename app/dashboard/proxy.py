@@ -41,6 +41,7 @@ from viser import _messages
 from app.core.headers import inline_script_hashes
 from app.dashboard.manager import REVOKED_CLOSE_CODE, TICKET_HEADER, DashboardManager
 from app.dashboard.session import MAX_UPLOAD_BYTES
+from app.dashboard.signin import sign_in_page
 
 log = logging.getLogger("kneebrace.dashboard")
 
@@ -74,20 +75,14 @@ MAX_OPEN_UPLOADS = 2
 MIN_PART_BYTES = 16 * 1024
 _decoder = msgspec.msgpack.Decoder()
 
-#: Shown instead of the dashboard to a browser without a session; posts to the REST login.
-SIGN_IN_SCRIPT = """document.getElementById("f").onsubmit=async(ev)=>{ev.preventDefault();
-const r=await fetch("/api/auth/login",{method:"POST",headers:{"content-type":"application/json"},
-body:JSON.stringify({username:document.getElementById("u").value,
-password:document.getElementById("p").value})});
-if(r.ok){location.reload();}else{
-document.getElementById("e").textContent="Sign-in failed ("+r.status+")";}};
-"""
-SIGN_IN_PAGE = f"""<!doctype html><html lang="en"><head><meta charset="utf-8">
-<title>kneebrace: sign in</title></head><body style="font-family:sans-serif;margin:4em">
-<h1>kneebrace dashboard</h1><form id="f"><p><label>User <input id="u" autocomplete="username">
-</label></p><p><label>Password <input id="p" type="password" autocomplete="current-password">
-</label></p><p><button type="submit">Sign in</button></p><p id="e" role="alert"></p></form>
-<script>{SIGN_IN_SCRIPT}</script></body></html>"""
+#: The browser tab's title of the dashboard page (viser's page says "Viser").
+PAGE_TITLE = "kneebrace"
+
+
+def retitled(page: bytes) -> bytes:
+    """Viser's ``index.html`` with the dashboard's title (its scripts, and so their CSP hashes,
+    are unchanged)."""
+    return page.replace(b"<title>Viser</title>", f"<title>{PAGE_TITLE}</title>".encode(), 1)
 
 
 @cache
@@ -98,7 +93,7 @@ def page_script_hashes() -> tuple[str, ...]:
     index = Path(viser.__file__).parent / "client" / "build" / "index.html"
     return tuple(
         inline_script_hashes(index.read_text(encoding="utf-8"))
-        + [*inline_script_hashes(SIGN_IN_PAGE)]
+        + [*inline_script_hashes(sign_in_page())]
     )
 
 
@@ -225,10 +220,14 @@ def build_router(
     async def viser_http(path: str, request: Request) -> Response:
         principal = await principal_provider(request)
         if principal is None:
-            return HTMLResponse(SIGN_IN_PAGE, status_code=401)
+            return HTMLResponse(sign_in_page(), status_code=401)
+        if getattr(principal, "must_change_password", False):
+            return HTMLResponse(sign_in_page("change"), status_code=403)
         if ".." in path.split("/"):
             return Response(status_code=404)
-        accept = "gzip" if "gzip" in request.headers.get("accept-encoding", "") else "identity"
+        page = path in ("", "index.html")
+        gzip_ok = "gzip" in request.headers.get("accept-encoding", "")
+        accept = "gzip" if gzip_ok and not page else "identity"  # the page is re-titled
         async with httpx.AsyncClient(base_url=upstream_http, timeout=10.0) as client:
             upstream_request = client.build_request(
                 "GET", "/" + path, headers={"accept-encoding": accept}
@@ -242,6 +241,8 @@ def build_router(
             if k.lower() in ("content-type", "content-encoding", "cache-control")
         }
         headers["cache-control"] = "no-store"
+        if page and headers.get("content-encoding", "identity") == "identity":
+            body = retitled(body)
         return Response(body, status_code=upstream.status_code, headers=headers)
 
     async def viser_ws(websocket: WebSocket) -> None:
@@ -249,7 +250,7 @@ def build_router(
             await websocket.close(code=1008, reason="origin not allowed")
             return
         principal = await principal_provider(websocket)
-        if principal is None:
+        if principal is None or getattr(principal, "must_change_password", False):
             await websocket.close(code=1008, reason="sign in first")
             return
         offered = [

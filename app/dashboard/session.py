@@ -28,6 +28,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from app.dashboard.report import build_pdf, safety_summary
 from app.schemas import (
     DefaultGait,
     ProfileData,
@@ -37,6 +38,7 @@ from app.schemas import (
 )
 from app.services import datasets as ds
 from app.services.errors import InvalidData, ServiceError
+from kneebrace.assessment import RecoveryVerdict, judge_cycle
 from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
 from kneebrace.gait import NORMATIVE_GAIT_NAME
 from kneebrace.gait_import import FlexionSign, gait_format
@@ -49,9 +51,19 @@ Array = npt.NDArray[np.float64]
 
 #: Display-only settings of a tab (not saved to the profile).
 DISPLAY_SETTINGS: dict[str, NumberSpec] = {
-    "speed": NumberSpec("speed", "x real time", 0.1, 10.0, 0.1, "Simulated time per second.", ""),
+    "speed": NumberSpec(
+        "Playback speed", "x real time", 0.1, 10.0, 0.1, "Simulated time per second.", ""
+    ),
     "magnification": NumberSpec(
-        "magnification", "x", 1.0, 20.0, 0.5, "Knee motion drawn this many times larger.", ""
+        "Motion shown enlarged",
+        "x",
+        1.0,
+        20.0,
+        0.5,
+        "Knee motion drawn this many times larger.",
+        "",
+        hint="The knee's shift and rotation are a few millimetres and degrees: the 3D view "
+        "draws them this many times larger (the plots show the true values).",
     ),
 }
 #: Every number a browser may set: the clinician's settings, the body weight, the display.
@@ -62,9 +74,19 @@ NUMBER_SETTINGS: dict[str, NumberSpec] = {
 }
 #: Switches a browser may set.
 SWITCHES = ("inverse_plant", "anti_windup")
-#: Samples of the live plots (decimated for drawing) and largest upload (bytes).
-PLOT_DECIMATION = 10
+#: Points per live motion plot at most (the history is decimated to it) and largest upload
+#: (bytes).
+PLOT_POINTS = 600
 MAX_UPLOAD_BYTES = 1_000_000
+#: History windows of the live plots: label -> gait cycles shown (None = everything kept: the
+#: last 30 s of motion, the last 1000 cycles of recovery).
+PLOT_WINDOWS: dict[str, int | None] = {
+    "last 2 steps": 2,
+    "last 5 steps": 5,
+    "whole session": None,
+}
+#: Cycles of recovery a windowed recovery plot shows.
+RECOVERY_WINDOW_CYCLES = 30
 
 
 class SettingRefused(ValueError):
@@ -291,26 +313,57 @@ class DashboardSession:
             for c in self.run.completed_cycles()
         ]
 
-    def plot_data(self) -> dict[str, tuple[Array, ...]]:
-        """uPlot data tuples (x first) for the four live plots."""
-        h = self.run.history(last_samples=2 * self.run.cycle_data.stride_samples)
-        d = slice(None, None, PLOT_DECIMATION)
+    def plot_data(self, window_cycles: int | None = 2) -> dict[str, tuple[Array, ...]]:
+        """uPlot data tuples (x first) for the four live plots, over the last ``window_cycles``
+        gait cycles (None: all kept samples and cycles). Motion series: injured knee without
+        brace, braced, healthy (the target, drawn last). Recovery: AP, IE, and the 0 % and
+        100 % reference lines."""
+        stride = self.run.cycle_data.stride_samples
+        h = self.run.history(last_samples=None if window_cycles is None else window_cycles * stride)
+        n = h["time_s"].size
+        d = slice(None, None, max(1, -(-n // PLOT_POINTS)))
         t = h["time_s"][d]
-        rec = self.run.completed_cycles()[-30:]
+        rec = self.run.completed_cycles()
+        if window_cycles is not None:
+            rec = rec[-RECOVERY_WINDOW_CYCLES:]
 
         def values(v: list[float | None]) -> Array:
             return np.array([np.nan if x is None else x for x in v], dtype=float)
 
+        cycles = np.array([c.cycle for c in rec], dtype=float)
         return {
-            "ap": (t, h["intact_ap_mm"][d], h["deficient_ap_mm"][d], h["braced_ap_mm"][d]),
-            "ie": (t, h["intact_ie_deg"][d], h["deficient_ie_deg"][d], h["braced_ie_deg"][d]),
+            "ap": (t, h["deficient_ap_mm"][d], h["braced_ap_mm"][d], h["intact_ap_mm"][d]),
+            "ie": (t, h["deficient_ie_deg"][d], h["braced_ie_deg"][d], h["intact_ie_deg"][d]),
             "pam": (t, h["f_medial_n"][d], h["f_lateral_n"][d]),
             "recovery": (
-                np.array([c.cycle for c in rec], dtype=float),
+                cycles,
                 values([c.recovery_ap_pct for c in rec]),
                 values([c.recovery_ie_pct for c in rec]),
+                np.zeros_like(cycles),
+                np.full_like(cycles, 100.0),
             ),
         }
+
+    def recovery_verdicts(self) -> tuple[RecoveryVerdict, RecoveryVerdict] | None:
+        """The last completed gait cycle's recovery in words, with likely causes
+        (:func:`kneebrace.assessment.judge_cycle`); None before the first cycle ends."""
+        with self._lock:
+            completed = self.run.completed_cycles()
+            if not completed:
+                return None
+            last = completed[-1]
+            h = self.run.history(last_samples=3 * self.run.cycle_data.stride_samples)
+            in_cycle = h["cycle"] == last.cycle
+            changes = [c for c in self.run.changes if c.cycle <= last.cycle]
+            since = last.cycle - changes[-1].cycle if changes else last.cycle + 1
+            return judge_cycle(
+                recovery_ap_pct=last.recovery_ap_pct,
+                recovery_ie_pct=last.recovery_ie_pct,
+                samples={k: v[in_cycle] for k, v in h.items()},
+                settings=self.run.settings,
+                cycles_since_change=since,
+                fault_latched=self.run.loop.supervisor.fault is not None,
+            )
 
     def sources(self) -> dict[str, dict[str, Any]]:
         """What the tab runs on: each input's name, hash, upload time and a line for people."""
@@ -527,6 +580,10 @@ class DashboardSession:
         process, ``app.api.routes.dashboard``): history, recovery per cycle, summary."""
         return self.run.history(), self.recovery_table(), self.summary()
 
+    def export_pdf(self, *, clinician: str = "") -> bytes:
+        """The clinical report (:func:`app.dashboard.report.build_pdf`)."""
+        return build_pdf(*self.report_inputs(), clinician=clinician)
+
     def export_report(self) -> bytes:
         """A zip: ``timeseries.csv`` (recent samples), ``motion.png``, ``forces.png``,
         ``recovery.png`` (``kneebrace.plots``, the dashboard's colours), ``summary.json``."""
@@ -536,7 +593,11 @@ class DashboardSession:
         state = self.state_dict()
         state["recovery_per_cycle"] = self.recovery_table()
         state["settings_changes"] = [dataclasses.asdict(c) for c in self.run.changes]
-        state["fault_log"] = self.fault_log()
+        routine, serious = safety_summary(self.fault_log())
+        state["fault_log"] = serious
+        state["routine_safety_events"] = routine
+        verdicts = self.recovery_verdicts()
+        state["assessment"] = [] if verdicts is None else [v.text for v in verdicts]
         return state
 
 

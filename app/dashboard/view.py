@@ -13,6 +13,7 @@ uses), mirrored for a left knee by the geometry itself.
 from __future__ import annotations
 
 import functools
+import html
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -24,11 +25,18 @@ import viser
 import viser.transforms as vtf
 import viser.uplot as uplot
 
-from app.dashboard.session import NUMBER_SETTINGS, DashboardSession, SettingRefused
+from app.dashboard.session import (
+    NUMBER_SETTINGS,
+    PLOT_WINDOWS,
+    DashboardSession,
+    SettingRefused,
+)
+from kneebrace.assessment import RecoveryVerdict
 from kneebrace.errors import DataProblem
 from kneebrace.gait import NORMATIVE_GAIT_NAME
 from kneebrace.live import LiveRun
 from kneebrace.plots import COLOURS
+from kneebrace.settings import SwitchSpec, switch_specs
 
 
 def _mesh_dir() -> Path:
@@ -46,6 +54,21 @@ MM = 1e-3  # scene units per mm
 NUMERIC_X: dict[str, uplot.Scale] = {"x": uplot.Scale(time=False)}
 #: Plots are refreshed every n-th push (scene every push).
 PLOT_EVERY = 3
+#: The plot panel: width (px) left of the 3D view, plot width/height, the default window.
+PLOT_PANEL_WIDTH_PX = 460
+PLOT_ASPECT = 3.0
+PLOT_WINDOW_DEFAULT = "last 2 steps"
+#: Where the sign-out form posts (``app.api.routes.auth``).
+SIGN_OUT_PATH = "/api/auth/sign-out"
+#: Colours of the recovery bands in the status (``kneebrace.assessment``).
+BAND_COLOURS = {
+    "close": "#1b7f1b",
+    "partial": "#1f5fa8",
+    "slight": "#8a6d00",
+    "none": "#8a6d00",
+    "worse": "#c00000",
+    "unknown": "#555555",
+}
 
 
 @functools.lru_cache(maxsize=4)
@@ -72,6 +95,57 @@ def pose_for_scene(
     )
     wxyz = vtf.SO3.from_matrix(np.asarray(rotation)).wxyz
     return np.asarray(wxyz, np.float64), np.asarray(origin_mm, np.float64) * MM
+
+
+def priority_notice(priority_r: float) -> str:
+    """What a priority below 1 trades, said before its effect shows."""
+    if priority_r >= 1.0:
+        return ""
+    return (
+        f"**Priority {priority_r:.2f}:** the brace now shares its force between the forward "
+        "shift and the rotation. On some knees this makes the forward shift **worse than "
+        "without a brace** (with the demo patient at 0.5); the status above says so within a "
+        "step or two."
+    )
+
+
+def status_html(
+    state: dict[str, Any], verdicts: tuple[RecoveryVerdict, RecoveryVerdict] | None
+) -> str:
+    """The status block: patient, time, step, recovery in words (coloured), muscle forces."""
+    paused = " &middot; <b>paused</b>" if state.get("paused") else ""
+    head = (
+        f"<b>{html.escape(str(state['patient_code']))}</b> &middot; "
+        f"{state['time_s']:.1f} s &middot; step {state['cycle']}{paused}"
+    )
+    if verdicts is None:
+        body = "<div>Recovery: shown after the first step (gait cycle).</div>"
+    else:
+        rows = []
+        for v in verdicts:
+            colour = BAND_COLOURS[v.band]
+            weight = "bold" if v.worse_than_no_brace else "normal"
+            flag = "&#9888; " if v.worse_than_no_brace else ""
+            rows.append(
+                f'<div style="color:{colour};font-weight:{weight};margin:2px 0">'
+                f"{flag}{html.escape(v.text)}</div>"
+            )
+        body = "".join(rows)
+    forces = state.get("forces") or {"f_medial_n": 0.0, "f_lateral_n": 0.0}
+    fault = state.get("fault")
+    fault_line = (
+        f'<div style="color:#c00000;font-weight:bold">SAFETY FAULT: '
+        f"{html.escape(str(fault['kind']))}; the muscles were released to 0 N.</div>"
+        if fault
+        else ""
+    )
+    return (
+        f'<div style="font-size:0.9em;line-height:1.35">{head}'
+        '<div style="font-size:0.85em;color:#555">Recovery: 100 % = moves like the healthy '
+        "knee, 0 % = as without the brace, below 0 = worse than without the brace.</div>"
+        f"{body}<div>Muscle pull: medial {forces['f_medial_n']:.0f} N, lateral "
+        f"{forces['f_lateral_n']:.0f} N</div>{fault_line}</div>"
+    )
 
 
 def problems_markdown(problems: list[DataProblem]) -> str:
@@ -113,13 +187,17 @@ class DashboardView:
         on_save: Callable[[DashboardSession], str] | None = None,
         patients: list[str] | None = None,
         on_patient: Callable[[str], None] | None = None,
+        signed_in_as: str | None = None,
     ) -> None:
         self.client = client
         self.session = session
         self.on_save = on_save
+        self.signed_in_as = signed_in_as
         self._pushes = 0
+        self._worse: tuple[str, ...] = ()
         self._pam_colours: dict[str, tuple[int, int, int]] = {}
         client.gui.configure_theme(show_share_button=False, control_width="large", show_logo=False)
+        client.gui.main_panel.dock_right()  # the 3D view between the plots and the controls
         self._build_scene()
         self._build_gui(patients or [session.patient_code], on_patient)
 
@@ -166,38 +244,29 @@ class DashboardView:
         gui = self.client.gui
         s = self.session
         settings = s.settings_dict()
-        self.status = gui.add_markdown("starting ...")
-        self.notice = gui.add_markdown("")
         self.sliders: dict[str, Any] = {}
+        self.status = gui.add_html(self._status_html(None))
+        self.notice = gui.add_markdown("")
+        self.legend = gui.add_html(self._legend_html())
+        with gui.add_folder("Brace"):
+            self._add_slider("priority_r", settings["priority_r"])
+            gui.add_button(
+                "Start learning again",
+                hint="Forget what the brace has learned for this patient; it learns again from "
+                "the next step (time and settings continue).",
+            ).on_click(lambda _: s.reset_learning())
         with gui.add_folder("Run"):
             self.pause_button = gui.add_button("Pause")
             self.pause_button.on_click(lambda _: self._toggle_pause())
-            gui.add_button("Reset simulation").on_click(lambda _: self._reset())
+            gui.add_button(
+                "Reset simulation",
+                hint="Start again from time 0 with nothing learned.",
+            ).on_click(lambda _: self._reset())
             for name in ("speed", "magnification"):
                 self._add_slider(name, settings[name])
-        with gui.add_folder("Controller"):
-            for name in (
-                "priority_r",
-                "gamma_ap_n_per_mm",
-                "gamma_ie_n_per_deg",
-                "slew_rate_n_per_s",
-                "f_max_n",
-            ):
-                self._add_slider(name, settings[name])
-            self.switches = {
-                name: self._add_switch(name, label, bool(settings[name]))
-                for name, label in (
-                    ("inverse_plant", "inverse plant"),
-                    ("anti_windup", "bound learning to PAM range"),
-                )
-            }
-            gui.add_button("Reset learning").on_click(lambda _: s.reset_learning())
-        with gui.add_folder("Safety"):
-            self.fault_text = gui.add_markdown("")
-            gui.add_button("Reset fault").on_click(lambda _: self._reset_fault())
         with gui.add_folder("Patient"):
             self.patient_dropdown = gui.add_dropdown(
-                "patient", patients, initial_value=s.patient_code
+                "Patient", patients, initial_value=s.patient_code
             )
             if on_patient is not None:
                 self.patient_dropdown.on_update(
@@ -205,74 +274,162 @@ class DashboardView:
                 )
             self._add_slider("body_weight_kg", settings["body_weight_kg"])
             self.sources_text = gui.add_markdown(self._sources_markdown())
-            laxity = gui.add_upload_button("Upload injured-knee laxity CSV", mime_type="text/csv")
-            laxity.on_upload(lambda _: self._upload(s.upload_laxity, laxity.value))
             self.gait = gui.add_dropdown(
-                "gait",
+                "Walking pattern",
                 (NORMATIVE_GAIT_NAME, "uploaded"),
                 initial_value=NORMATIVE_GAIT_NAME if s.gait == NORMATIVE_GAIT_NAME else "uploaded",
+                hint="The gait the knee is loaded with: the built-in normal level walking or "
+                "the last uploaded gait file.",
             )
             self.gait.on_update(lambda _: self._choose_gait())
-            self.gait_side = gui.add_dropdown(
-                "motion file knee",
-                ("patient's knee", "right", "left"),
-                initial_value="patient's knee",
-            )
-            self.gait_sign = gui.add_dropdown(
-                "motion file flexion sign", ("auto", "negative", "positive"), initial_value="auto"
-            )
-            gait_upload = gui.add_upload_button(
-                "Upload gait (CSV, OpenSim .mot/.sto, C3D)",
-                mime_type=".csv,.mot,.sto,.c3d,text/csv",
-            )
-            gait_upload.on_upload(lambda _: self._upload(self._gait_upload, gait_upload.value))
+            with gui.add_folder("Upload patient data", expand_by_default=False):
+                laxity = gui.add_upload_button(
+                    "Upload injured-knee laxity CSV",
+                    mime_type="text/csv",
+                    hint="The injured knee's measured looseness (shift or rotation under load).",
+                )
+                laxity.on_upload(lambda _: self._upload(s.upload_laxity, laxity.value))
+                self.gait_side = gui.add_dropdown(
+                    "Knee in the motion file",
+                    ("patient's knee", "right", "left"),
+                    initial_value="patient's knee",
+                )
+                self.gait_sign = gui.add_dropdown(
+                    "Flexion sign in the file",
+                    ("auto", "negative", "positive"),
+                    initial_value="auto",
+                    hint="Whether the file's knee angle is negative in flexion (OpenSim), "
+                    "positive, or detected.",
+                )
+                gait_upload = gui.add_upload_button(
+                    "Upload gait (CSV, OpenSim .mot/.sto, C3D)",
+                    mime_type=".csv,.mot,.sto,.c3d,text/csv",
+                )
+                gait_upload.on_upload(lambda _: self._upload(self._gait_upload, gait_upload.value))
             self.upload_status = gui.add_markdown("")
-        with gui.add_folder("Plots"):
-            series = (
-                uplot.Series(label="t [s]"),
-                uplot.Series(label="intact", stroke=COLOURS["intact"], width=2),
-                uplot.Series(label="deficient", stroke=COLOURS["deficient"], width=2),
-                uplot.Series(label="braced", stroke=COLOURS["braced"], width=2),
-            )
-            empty = (np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))
-            self.plots = {
-                "ap": gui.add_uplot(
-                    empty, series, title="AP motion [mm]", aspect=2.0, scales=NUMERIC_X
-                ),
-                "ie": gui.add_uplot(
-                    empty, series, title="IE motion [deg]", aspect=2.0, scales=NUMERIC_X
-                ),
-                "pam": gui.add_uplot(
-                    empty[:3],
-                    (
-                        uplot.Series(label="t [s]"),
-                        uplot.Series(label="medial", stroke=COLOURS["medial"], width=2),
-                        uplot.Series(label="lateral", stroke=COLOURS["lateral"], width=2),
-                    ),
-                    title="PAM forces [N]",
-                    aspect=2.0,
-                    scales=NUMERIC_X,
-                ),
-                "recovery": gui.add_uplot(
-                    empty[:3],
-                    (
-                        uplot.Series(label="cycle"),
-                        uplot.Series(label="AP %", stroke=COLOURS["ap"], width=2),
-                        uplot.Series(label="IE %", stroke=COLOURS["ie"], width=2),
-                    ),
-                    title="Recovery per cycle [%] (Eq. 5.1)",
-                    aspect=2.0,
-                    scales=NUMERIC_X,
-                ),
-            }
-        self._render_faults()
-        with gui.add_folder("Output"):
-            gui.add_button("Save to profile").on_click(lambda _: self._save())
-            gui.add_button("Export report").on_click(lambda _: self._export())
+        with gui.add_folder("Safety"):
+            self.fault_text = gui.add_markdown("")
+            gui.add_button(
+                "Reset fault",
+                hint="Clear a latched safety fault (only once the sensor data are valid again).",
+            ).on_click(lambda _: self._reset_fault())
+        with gui.add_folder("Report"):
+            gui.add_button(
+                "Save to profile",
+                hint="Keep these settings and uploads in the patient's profile (a new version).",
+            ).on_click(lambda _: self._save())
+            gui.add_button(
+                "Clinical report (PDF)",
+                hint="One page with patient, date, settings history and recovery, plus plots.",
+            ).on_click(lambda _: self._export_pdf())
+            gui.add_button(
+                "Raw data (zip)",
+                hint="The samples (CSV), plots (PNG) and the run summary (JSON) for researchers.",
+            ).on_click(lambda _: self._export())
             self.output_status = gui.add_markdown("")
+        with gui.add_folder("Advanced (engineering)", expand_by_default=False):
+            for name, spec in NUMBER_SETTINGS.items():
+                if spec.advanced:
+                    self._add_slider(name, settings[name])
+            self.switches = {
+                name: self._add_switch(name, spec, bool(settings[name]))
+                for name, spec in switch_specs().items()
+            }
+        if self.signed_in_as is not None:
+            gui.add_html(
+                f'<div style="font-size:0.85em;padding:4px 0">Signed in as '
+                f"<b>{html.escape(self.signed_in_as)}</b>"
+                f'<form method="post" action="{SIGN_OUT_PATH}" style="display:inline;'
+                'margin-left:1em"><button type="submit" id="sign-out">Sign out</button>'
+                "</form></div>"
+            )
+        self._build_plots()
+        self._render_faults()
 
-    def _add_switch(self, name: str, label: str, value: bool) -> Any:
-        handle = self.client.gui.add_checkbox(label, value)
+    def _build_plots(self) -> None:
+        """The plot panel, docked left of the 3D view: motion and recovery in one tab (visible
+        without scrolling at 1366x768), the muscle forces in another."""
+        gui = self.client.gui
+        self.plot_panel = gui.add_panel()
+        self.plot_window = PLOT_WINDOW_DEFAULT
+        legend = uplot.Legend(show=True, live=False)  # labels, no "--" values until hover
+
+        def axes(x: str, y: str) -> tuple[uplot.Axis, uplot.Axis]:
+            return (uplot.Axis(label=x), uplot.Axis(label=y))
+
+        def plot(data_size: int, series: tuple[uplot.Series, ...], title: str, y: str) -> Any:
+            x = "step (gait cycle)" if series[0].get("label") == "step" else "time [s]"
+            return gui.add_uplot(
+                (np.zeros(2),) * data_size,
+                series,
+                title=title,
+                axes=axes(x, y),
+                legend=legend,
+                aspect=PLOT_ASPECT,
+                scales=NUMERIC_X,
+            )
+
+        # The healthy knee (the target) is drawn last, thick and dashed: visible where the
+        # braced knee reaches it.
+        knees = (
+            uplot.Series(label="time [s]"),
+            uplot.Series(label="injured, no brace", stroke=COLOURS["deficient"], width=1.5),
+            uplot.Series(label="with brace", stroke=COLOURS["braced"], width=2),
+            uplot.Series(label="healthy (target)", stroke=COLOURS["intact"], width=3, dash=(8, 4)),
+        )
+        self.plots: dict[str, Any] = {}
+        with self.plot_panel.add_tab("Motion and recovery"):
+            window = gui.add_dropdown(
+                "History shown",
+                tuple(PLOT_WINDOWS),
+                initial_value=PLOT_WINDOW_DEFAULT,
+                hint="How much of the session the plots show (motion: at most the last 30 s).",
+            )
+
+            @window.on_update
+            def _(_: Any) -> None:
+                if window.value in PLOT_WINDOWS:
+                    self.plot_window = str(window.value)
+                    self._render_plots()
+
+            self.plots["ap"] = plot(
+                4, knees, "Forward shift of the shin bone (AP, anterior +)", "shift [mm]"
+            )
+            self.plots["ie"] = plot(
+                4, knees, "Rotation of the shin bone (IE, internal +)", "rotation [deg]"
+            )
+            self.plots["recovery"] = plot(
+                5,
+                (
+                    uplot.Series(label="step"),
+                    uplot.Series(label="forward shift", stroke=COLOURS["ap"], width=2),
+                    uplot.Series(label="rotation", stroke=COLOURS["ie"], width=2),
+                    uplot.Series(
+                        label="0 % = no brace", stroke=COLOURS["deficient"], width=1, dash=(4, 4)
+                    ),
+                    uplot.Series(
+                        label="100 % = healthy", stroke=COLOURS["intact"], width=1, dash=(4, 4)
+                    ),
+                ),
+                "Recovery per step",
+                "recovery [%]",
+            )
+        with self.plot_panel.add_tab("Muscle forces"):
+            self.plots["pam"] = plot(
+                3,
+                (
+                    uplot.Series(label="time [s]"),
+                    uplot.Series(label="medial muscle", stroke=COLOURS["medial"], width=2),
+                    uplot.Series(label="lateral muscle", stroke=COLOURS["lateral"], width=2),
+                ),
+                "Artificial muscle forces",
+                "force [N]",
+            )
+        self.plot_panel.dock_left()
+        self.plot_panel.set_width(PLOT_PANEL_WIDTH_PX)
+
+    def _add_switch(self, name: str, spec: SwitchSpec, value: bool) -> Any:
+        handle = self.client.gui.add_checkbox(spec.label, value, hint=spec.hint)
 
         @handle.on_update
         def _(_: Any) -> None:
@@ -288,7 +445,7 @@ class DashboardView:
         spec = NUMBER_SETTINGS[name]
         label = f"{spec.label} [{spec.unit}]" if spec.unit else spec.label
         handle = self.client.gui.add_slider(
-            label, spec.low, spec.high, spec.step, float(value), hint=spec.doc
+            label, spec.low, spec.high, spec.step, float(value), hint=spec.clinical_hint
         )
         self.sliders[name] = handle
 
@@ -304,6 +461,10 @@ class DashboardView:
             else:
                 if self.notice.content.startswith("**Not applied:**"):
                     self.notice.content = ""
+                if name == "priority_r":
+                    self.notice.content = priority_notice(float(applied))
+                if name == "magnification":
+                    self.legend.content = self._legend_html()
             if applied != handle.value:
                 handle.value = applied  # type: ignore[misc]
             self.sources_text.content = self._sources_markdown()
@@ -386,12 +547,19 @@ class DashboardView:
             return
         self.output_status.content = self.on_save(self.session)
 
+    def _export_pdf(self) -> None:
+        data = self.session.export_pdf(clinician=self.signed_in_as or "")
+        self.client.send_file_download(
+            f"kneebrace_report_{self.session.patient_code}.pdf", data, save_immediately=True
+        )
+        self.output_status.content = f"Clinical report exported ({len(data) // 1000} kB PDF)."
+
     def _export(self) -> None:
         data = self.session.export_report()
         self.client.send_file_download(
             f"kneebrace_report_{self.session.patient_code}.zip", data, save_immediately=True
         )
-        self.output_status.content = f"Report exported ({len(data) // 1000} kB)."
+        self.output_status.content = f"Raw data exported ({len(data) // 1000} kB zip)."
 
     # ------------------------------------------------------------------ render
     def render(self) -> None:
@@ -436,32 +604,54 @@ class DashboardView:
 
     def _render_plots(self) -> None:
         s = self.session
-        data = s.plot_data()
+        data = s.plot_data(PLOT_WINDOWS[self.plot_window])
         for key, handle in self.plots.items():
             arrays = data[key]
             if arrays[0].size >= 2:
                 # float32 values halve the bytes per update (the plots show ~0.01 mm detail);
                 # the x axis stays float64 so hours of simulated time keep 1 ms resolution.
                 x, *ys = arrays
-                handle.data = (x, *[np.asarray(y, np.float32) for y in ys])  # type: ignore[arg-type]
+                handle.data = (x, *[np.asarray(y, np.float32) for y in ys])
         state = s.state_dict()
-        rec = state["latest_recovery"]
-        rec_text = (
-            f"AP {_fmt(rec['ap_recovery_pct'])} %, IE {_fmt(rec['ie_recovery_pct'])} %"
-            if rec
-            else "after the first cycle"
-        )
-        forces = state["forces"] or {"f_medial_n": 0.0, "f_lateral_n": 0.0}
-        fault = state["fault"]
-        fault_text = f"  \n**SAFETY FAULT** {fault['kind']}: PAMs ramped to 0 N" if fault else ""
-        if self._pushes % (10 * PLOT_EVERY) == 0 or fault is not None:
+        if self._pushes % (10 * PLOT_EVERY) == 0 or state["fault"] is not None:
             self._render_faults()
-        self.status.content = (
-            f"**{state['patient_code']}** · t = {state['time_s']:.1f} s · cycle {state['cycle']}"
-            f"{' · paused' if state['paused'] else ''}  \n"
-            f"recovery (Eq. 5.1): {rec_text}  \n"
-            f"PAM medial {forces['f_medial_n']:.1f} N, lateral {forces['f_lateral_n']:.1f} N"
-            f"{fault_text}"
+        text = self._status_html(state)
+        if text != self.status.content:
+            self.status.content = text
+
+    def _status_html(self, state: dict[str, Any] | None) -> str:
+        if state is None:
+            return "<div>starting ...</div>"
+        verdicts = self.session.recovery_verdicts()
+        self._warn_on_worse(verdicts)
+        return status_html(state, verdicts)
+
+    def _warn_on_worse(self, verdicts: tuple[RecoveryVerdict, RecoveryVerdict] | None) -> None:
+        """A notification when a degree of freedom becomes worse than without the brace."""
+        worse = tuple(v.dof for v in verdicts or () if v.worse_than_no_brace)
+        if worse and worse != self._worse:
+            text = " ".join(v.text for v in verdicts or () if v.worse_than_no_brace)
+            self.client.add_notification(
+                "Worse than without the brace", text, color="red", auto_close_seconds=12.0
+            )
+        self._worse = worse
+
+    def _legend_html(self) -> str:
+        """Legend of the 3D view: the ghost, the muscle colour scale, the magnification."""
+        f_max = self.session.run.settings.f_max_n
+        lo, hi = force_colour(0.0, f_max), force_colour(f_max, f_max)
+        mid = force_colour(f_max / 2, f_max)
+        gradient = ", ".join(f"rgb{c}" for c in (lo, mid, hi))
+        ghost = "rgb(120,220,120)"
+        return (
+            '<div style="font-size:0.8em;line-height:1.4">'
+            f"<b>3D view:</b> motion shown <b>&times;{self.session.magnification:g}</b> "
+            "(the plots show true values)<br>"
+            f'<span style="display:inline-block;width:12px;height:12px;background:{ghost};'
+            'opacity:0.6;vertical-align:middle"></span> healthy knee (target), transparent<br>'
+            "muscle pull: 0 N "
+            f'<span style="display:inline-block;width:90px;height:10px;vertical-align:middle;'
+            f'background:linear-gradient(90deg, {gradient})"></span> {f_max:.0f} N</div>'
         )
 
     def _render_faults(self) -> None:
@@ -482,7 +672,3 @@ class DashboardView:
         text = head + ("\n" + "\n".join(lines) if lines else "")
         if text != self.fault_text.content:
             self.fault_text.content = text
-
-
-def _fmt(value: float | None) -> str:
-    return "n/a" if value is None else f"{value:.1f}"

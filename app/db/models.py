@@ -44,6 +44,11 @@ class User(Base):
     role: Mapped[str] = mapped_column(String(16))  # "admin" | "clinician"
     clinic_id: Mapped[int] = mapped_column(ForeignKey("clinics.id"), index=True)
     disabled: Mapped[bool] = mapped_column(Boolean, default=False)
+    #: The one-time first-start password: every route but the password change refuses until
+    #: it is changed (migration 0003).
+    must_change_password: Mapped[bool] = mapped_column(
+        Boolean, default=False, server_default=text("false")
+    )
     failed_logins: Mapped[int] = mapped_column(Integer, default=0)
     locked_until: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)

@@ -80,7 +80,14 @@ def user_count(db: Database) -> int:
 
 
 def create_user(
-    db: Database, *, username: str, password: str, role: str, clinic_id: int, actor: str = "cli"
+    db: Database,
+    *,
+    username: str,
+    password: str,
+    role: str,
+    clinic_id: int,
+    actor: str = "cli",
+    must_change_password: bool = False,
 ) -> int:
     if not USERNAME_PATTERN.match(username):
         raise AccountError("username: 2-64 characters, letters, digits and _ . @ -")
@@ -98,6 +105,7 @@ def create_user(
             password_hash=hash_password(password),
             role=role,
             clinic_id=clinic_id,
+            must_change_password=must_change_password,
         )
         session.add(user)
         session.flush()
@@ -146,6 +154,7 @@ def set_password(db: Database, username: str, password: str, *, actor: str = "cl
     with db.write() as session:
         user = _user(session, username)
         user.password_hash = hash_password(password)
+        user.must_change_password = False
         user.failed_logins = 0
         user.locked_until = None
         # A new password ends every open session of that user.
@@ -340,6 +349,7 @@ def login(
             via="session",
             scope="read-write",
             display_name=live.username,
+            must_change_password=live.must_change_password,
         )
         return LoginResult(token, principal)
 
@@ -469,6 +479,7 @@ def bootstrap_admin(db: Database, *, clinic_name: str = "Demo clinic") -> str | 
             role="admin",
             clinic_id=clinic_id,
             actor="first-start",
+            must_change_password=True,
         )
     except AccountError:  # a concurrent first start won the race
         return None

@@ -165,7 +165,9 @@ def test_revocation_closes_the_users_open_tabs(server: Server, kind: str) -> Non
         ids = [int(t.client_id) for t in tabs]
         sessions = [manager._entries[i].session for i in ids]
         REVOCATIONS[kind](server, name, cookies)
-        await tabs[0].set_value("AP-IE priority r", 0.25)  # right after the revocation
+        await tabs[0].set_value(
+            "Priority: rotation ↔ forward shift", 0.25
+        )  # right after the revocation
         waits = [await _closed_within(t, 5.0) for t in tabs]
         print(f"\n{kind}: tabs closed {max(waits):.2f} s after the revocation")
         assert [t.ws.close_code for t in tabs] == [4401, 4401]
@@ -211,7 +213,7 @@ def test_messages_from_one_tab_never_reach_another_tab_or_the_replay_buffer(
         await b.send({"type": "CommandTriggerMessage", "uuid": marker})
         await b.send({"type": "LocalStorageGetItemResponseMessage", "key": marker, "value": "v"})
         await b.send({"type": "GuiUpdateMessage", "uuid": marker, "updates": {"value": 1}})
-        await b.set_value("IE learning gain [N/deg]", 2.5)  # b still works afterwards
+        await b.set_value("Learning speed, rotation [N/deg]", 2.5)  # b still works afterwards
         sid = int(b.client_id)
         manager = server.app.state.dashboard_manager
         await _until(

@@ -13,6 +13,7 @@ import contextlib
 import io
 import json
 import math
+import re
 import socket
 import threading
 import time
@@ -291,15 +292,15 @@ def test_tabs_are_isolated_and_rest_lists_only_the_callers_sessions(live: Live) 
         assert [s["session_id"] for s in live.sessions("clinician_b")] == [ids["b1"]]
         assert live.sessions("admin_a") == []  # same clinic, other user: not theirs
         # Each tab is drawn for its own clinic's patient only.
-        assert a1.component("patient")["props"]["options"] == ["PA-1", "PA-2"]
-        assert b1.component("patient")["props"]["options"] == ["PB-1"]
+        assert a1.component("Patient")["props"]["options"] == ["PA-1", "PA-2"]
+        assert b1.component("Patient")["props"]["options"] == ["PB-1"]
         assert "PB-1" not in json.dumps(a1.messages, default=str)
         assert "PA-1" not in json.dumps(b1.messages, default=str)
         state_b = live.session("clinician_b", ids["b1"])
         assert state_b is not None and state_b["patient_code"] == "PB-1"
         assert state_b["knee_side"] == "left" and state_b["settings"]["priority_r"] == 0.5
         # A setting moved in one tab changes that session only.
-        await a1.set_value("AP-IE priority r", 0.3)
+        await a1.set_value("Priority: rotation ↔ forward shift", 0.3)
         await _until(lambda: live.setting("clinician_a", ids["a1"], "priority_r") == 0.3)
         await asyncio.sleep(0.3)
         assert live.setting("clinician_a", ids["a2"], "priority_r") == 1.0
@@ -332,10 +333,10 @@ def test_every_browser_value_is_validated_and_clamped_on_the_server(live: Live) 
         async def settle(name: str, expected: Any) -> None:
             await _until(lambda: settings()[name] == expected)
 
-        r_uuid = tab.component("AP-IE priority r")["uuid"]
-        await tab.set_value("AP-IE priority r", 99.0)  # out of range: clamped
+        r_uuid = tab.component("Priority: rotation ↔ forward shift")["uuid"]
+        await tab.set_value("Priority: rotation ↔ forward shift", 99.0)  # out of range: clamped
         await settle("priority_r", 1.0)
-        await tab.set_value("AP-IE priority r", -5)  # an int, below the range
+        await tab.set_value("Priority: rotation ↔ forward shift", -5)  # an int, below the range
         await settle("priority_r", 0.0)
         # The clamped value is written back to the tab's control.
         await _until(
@@ -346,18 +347,20 @@ def test_every_browser_value_is_validated_and_clamped_on_the_server(live: Live) 
                 for m in tab.messages
             )
         )
-        await tab.set_value("speed [x real time]", 1e6)
+        await tab.set_value("Playback speed [x real time]", 1e6)
         await settle("speed", 10.0)
-        await tab.set_value("speed [x real time]", 1.0)
+        await tab.set_value("Playback speed [x real time]", 1.0)
         await settle("speed", 1.0)
         # NaN, a string, a list and extra keys change nothing (and the tab keeps working).
-        await tab.set_value("AP learning gain [N/mm]", float("nan"))
-        await tab.set_value("AP learning gain [N/mm]", "abc")
-        await tab.set_value("AP learning gain [N/mm]", [1, 2])
-        await tab.set_value("AP learning gain [N/mm]", 7.0, max=1000.0)
-        await tab.set_value("max PAM force [N]", float("inf"))
-        await tab.set_value("patient", "PB-1")  # another clinic's patient
-        await tab.set_value("IE learning gain [N/deg]", 3.0)  # a valid one after the garbage
+        await tab.set_value("Learning speed, forward shift [N/mm]", float("nan"))
+        await tab.set_value("Learning speed, forward shift [N/mm]", "abc")
+        await tab.set_value("Learning speed, forward shift [N/mm]", [1, 2])
+        await tab.set_value("Learning speed, forward shift [N/mm]", 7.0, max=1000.0)
+        await tab.set_value("Muscle force limit [N]", float("inf"))
+        await tab.set_value("Patient", "PB-1")  # another clinic's patient
+        await tab.set_value(
+            "Learning speed, rotation [N/deg]", 3.0
+        )  # a valid one after the garbage
         await settle("gamma_ie_n_per_deg", 3.0)
         # The GUI control reaches the thesis controller itself (Eq. 4.3 gain), loop running.
         session = live.manager._entries[int(sid)].session
@@ -370,7 +373,7 @@ def test_every_browser_value_is_validated_and_clamped_on_the_server(live: Live) 
         state = live.session("clinician_a", sid)
         assert state is not None and state["patient_code"] == "PA-1"
         # In range but outside what the model covers: refused with the reason, nothing changes.
-        await tab.set_value("body weight [kg]", 500.0)
+        await tab.set_value("Body weight [kg]", 500.0)
         await _until(lambda: any("refused" in t for t in tab.markdown_texts()))
         assert settings()["body_weight_kg"] == 70.0
         assert not tab.closed
@@ -393,7 +396,9 @@ def test_share_url_is_disabled(live: Live) -> None:
         theme = [x for x in tab.messages if x.get("type") == "ThemeConfigurationMessage"]
         assert theme and all(x["show_share_button"] is False for x in theme)
         await tab.send({"type": "ShareUrlRequest"})
-        await tab.set_value("IE learning gain [N/deg]", 2.5)  # the tab still works afterwards
+        await tab.set_value(
+            "Learning speed, rotation [N/deg]", 2.5
+        )  # the tab still works afterwards
         sid = tab.client_id
         await _until(lambda: live.setting("clinician_a", sid, "gamma_ie_n_per_deg") == 2.5)
         assert not any(x.get("type") == "ShareUrlUpdated" for x in tab.messages)
@@ -418,27 +423,54 @@ def test_scene_and_gui_are_complete_and_drawn_from_the_physics_geometry(live: Li
             kinds
         )
         for label in (
-            "AP-IE priority r", "AP learning gain [N/mm]", "IE learning gain [N/deg]",
-            "PAM slew rate [N/s]", "max PAM force [N]", "inverse plant",
-            "bound learning to PAM range", "Reset learning", "body weight [kg]",
-            "Upload injured-knee laxity CSV", "gait", "Upload gait (CSV, OpenSim .mot/.sto, C3D)",
-            "motion file knee", "motion file flexion sign", "Save to profile",
-            "Export report", "magnification [x]", "speed [x real time]", "Pause",
-            "Reset simulation", "Reset fault", "patient",
+            "Priority: rotation ↔ forward shift", "Learning speed, forward shift [N/mm]",
+            "Learning speed, rotation [N/deg]", "Muscle force change limit [N/s]",
+            "Muscle force limit [N]", "Predict the pull from the knee model",
+            "Keep learning within the muscles' force", "Start learning again", "Body weight [kg]",
+            "Upload injured-knee laxity CSV", "Walking pattern",
+            "Upload gait (CSV, OpenSim .mot/.sto, C3D)", "Knee in the motion file",
+            "Flexion sign in the file", "Save to profile", "Raw data (zip)",
+            "Clinical report (PDF)", "Motion shown enlarged [x]", "Playback speed [x real time]",
+            "Pause", "Reset simulation", "Reset fault", "Patient", "History shown",
         ):  # fmt: skip
             tab.component(label)
         titles = {x["props"]["title"] for x in tab.messages if x.get("type") == "GuiUplotMessage"}
         assert titles == {
-            "AP motion [mm]", "IE motion [deg]", "PAM forces [N]",
-            "Recovery per cycle [%] (Eq. 5.1)",
+            "Forward shift of the shin bone (AP, anterior +)",
+            "Rotation of the shin bone (IE, internal +)", "Artificial muscle forces",
+            "Recovery per step",
         }  # fmt: skip
+        # The clinical view: every slider and switch has a hint in plain words, without
+        # equation or thesis section numbers; the engineering settings are in a folder that
+        # starts closed.
+        hinted = [
+            x for x in tab.messages
+            if x.get("type") in ("GuiSliderMessage", "GuiCheckboxMessage")
+        ]  # fmt: skip
+        assert len(hinted) >= 10
+        for x in hinted:
+            hint = x["props"]["hint"]
+            assert hint and not re.search(r"Eq\.|Sec\.|Appendix|thesis", hint), x["props"]
+        folders = {
+            x["props"]["label"]: x for x in tab.messages if x.get("type") == "GuiFolderMessage"
+        }
+        assert folders["Advanced (engineering)"]["props"]["expand_by_default"] is False
+        assert folders["Brace"]["props"]["expand_by_default"] is True
+        advanced = folders["Advanced (engineering)"]["uuid"]
+        for label in ("Learning speed, forward shift [N/mm]", "Muscle force limit [N]",
+                      "Predict the pull from the knee model"):  # fmt: skip
+            assert tab.component(label)["container_uuid"] == advanced
+        assert (
+            tab.component("Priority: rotation ↔ forward shift")["container_uuid"]
+            == (folders["Brace"]["uuid"])
+        )
 
         # What render() draws is the plant's geometry at the magnified pose.
         entry = live.manager._entries[int(tab.client_id)]
         session, view = entry.session, entry.view
         await tab.click("Pause")
         await _until(lambda: session.paused)
-        await tab.set_value("magnification [x]", 10.0)
+        await tab.set_value("Motion shown enlarged [x]", 10.0)
         await _until(lambda: session.magnification == 10.0)
         view.render()
         batch = session.latest
@@ -524,7 +556,7 @@ def test_patient_and_gait_choice_through_the_gui(live: Live) -> None:
         sid = tab.client_id
         first = live.manager._entries[int(sid)]
         assert first.session.patient_code == "PA-1"
-        await tab.set_value("patient", "PA-2")
+        await tab.set_value("Patient", "PA-2")
         await _until(lambda: live.manager._entries[int(sid)] is not first)
         state = live.session("clinician_a", sid)
         assert state is not None and state["patient_code"] == "PA-2"
@@ -532,21 +564,21 @@ def test_patient_and_gait_choice_through_the_gui(live: Live) -> None:
         assert not first.loop.running  # the previous patient's loop stopped
         assert len(live.sessions("clinician_a")) == 1  # still one session for the one tab
         # A fresh GUI was drawn for PA-2: use its controls from here on.
-        await _until(lambda: tab.component("patient")["value"] == "PA-2")
+        await _until(lambda: tab.component("Patient")["value"] == "PA-2")
         session = live.manager._entries[int(sid)].session
         await tab.upload("Upload gait (CSV, OpenSim .mot/.sto, C3D)", "walk.csv", gait_csv)
         await _until(lambda: session.gait == "walk.csv")
         await _until(
             lambda: any(
                 m.get("type") == "GuiUpdateMessage"
-                and m["uuid"] == tab.component("gait")["uuid"]
+                and m["uuid"] == tab.component("Walking pattern")["uuid"]
                 and m["updates"].get("value") == "uploaded"
                 for m in tab.messages
             )
         )
-        await tab.set_value("gait", "normative level walking")
+        await tab.set_value("Walking pattern", "normative level walking")
         await _until(lambda: session.gait == "normative level walking")
-        await tab.set_value("gait", "uploaded")
+        await tab.set_value("Walking pattern", "uploaded")
         await _until(lambda: session.gait == "walk.csv")
         # %BW loads at PA-2's 80 kg reach the loop (the next samples step the uploaded cycle).
         await _until(lambda: abs(session.latest.ap_force_n[-1] - 0.05 * 80.0 * 9.81) < 1e-6)
@@ -563,8 +595,8 @@ def test_save_to_profile_writes_exactly_the_changes_with_the_profile_etag(live: 
     async def scenario() -> None:
         tab = await _open_tab(live, "clinician_a")
         sid = tab.client_id
-        await tab.set_value("AP-IE priority r", 0.35)
-        await tab.set_value("PAM slew rate [N/s]", 640.0)
+        await tab.set_value("Priority: rotation ↔ forward shift", 0.35)
+        await tab.set_value("Muscle force change limit [N/s]", 640.0)
         await _until(lambda: live.setting("clinician_a", sid, "slew_rate_n_per_s") == 640.0)
         await tab.click("Save to profile")
         text = await _until(
@@ -586,7 +618,7 @@ def test_save_to_profile_writes_exactly_the_changes_with_the_profile_etag(live: 
         other = ProfileData.model_validate(saved["profile"])
         other = other.model_copy(update={"notes": "changed elsewhere"})
         profiles.save_profile(owner, "PA-1", other, saved["etag"])
-        await tab.set_value("AP-IE priority r", 0.5)
+        await tab.set_value("Priority: rotation ↔ forward shift", 0.5)
         await _until(lambda: live.setting("clinician_a", sid, "priority_r") == 0.5)
         await tab.click("Save to profile")
         await _until(lambda: any("Not saved" in t for t in tab.markdown_texts()))
@@ -639,7 +671,7 @@ def test_rest_uploads_are_what_the_dashboard_runs_and_dashboard_uploads_are_vers
     async def scenario() -> None:
         tab = await _open_tab(live, "clinician_a")
         sid = tab.client_id
-        await tab.set_value("patient", "PA-2")
+        await tab.set_value("Patient", "PA-2")
         await _until(lambda: (live.session("clinician_a", sid) or {}).get("patient_code") == "PA-2")
         state = live.session("clinician_a", sid)
         assert state is not None
@@ -651,7 +683,7 @@ def test_rest_uploads_are_what_the_dashboard_runs_and_dashboard_uploads_are_vers
         assert session.patient.deficient_ap.content == deficient_ap  # what runs is the upload
         assert session.run.cycle_data.n_strides == 3
         # An upload in the dashboard, then Save: one new version whose diff is that upload.
-        await _until(lambda: tab.component("patient")["value"] == "PA-2")
+        await _until(lambda: tab.component("Patient")["value"] == "PA-2")
         await tab.upload("Upload gait (CSV, OpenSim .mot/.sto, C3D)", "walk2.csv", other_gait)
         await _until(lambda: session.gait == "walk2.csv")
         await tab.click("Save to profile")

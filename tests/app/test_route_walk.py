@@ -31,7 +31,7 @@ from app.main import create_app
 from app.schemas import ErrorBody
 from app.security import sha256_hex
 from app.services import accounts
-from tests.app.conftest import ORIGIN, World, make_settings, populate
+from tests.app.conftest import ORIGIN, PASSWORD, World, make_settings, populate
 
 LAXITY = Path(__file__).resolve().parents[2] / "kneebrace" / "data" / "laxity"
 LAXITY_AP = (LAXITY / "acl_intact_ap.csv").read_bytes()
@@ -113,6 +113,11 @@ def _csv(body: bytes) -> dict[str, Any]:
 Request = Callable[[Target, str], tuple[str, dict[str, Any]]]
 PLAN: dict[tuple[str, str], Request] = {
     ("POST", "/api/auth/logout"): lambda t, e: ("/api/auth/logout", {}),
+    ("POST", "/api/auth/sign-out"): lambda t, e: ("/api/auth/sign-out", {}),
+    ("POST", "/api/auth/password"): lambda t, e: (
+        "/api/auth/password",
+        _json({"current_password": PASSWORD, "new_password": PASSWORD + " 2"}),
+    ),
     ("GET", "/api/auth/me"): lambda t, e: ("/api/auth/me", {}),
     ("GET", "/api/patients"): lambda t, e: ("/api/patients", {}),
     ("GET", "/api/patients.csv"): lambda t, e: ("/api/patients.csv", {}),
@@ -175,6 +180,10 @@ PLAN: dict[tuple[str, str], Request] = {
         f"/api/dashboard/sessions/{t.session_id}/faults",
         {},
     ),
+    ("GET", "/api/dashboard/sessions/{session_id}/report.pdf"): lambda t, e: (
+        f"/api/dashboard/sessions/{t.session_id}/report.pdf",
+        {},
+    ),
     ("GET", "/api/dashboard/sessions/{session_id}/report.zip"): lambda t, e: (
         f"/api/dashboard/sessions/{t.session_id}/report.zip",
         {},
@@ -195,7 +204,19 @@ PLAN: dict[tuple[str, str], Request] = {
 STATE_CHANGING = [k for k in PLAN if k[0] in ("POST", "PUT", "DELETE")]
 #: Writes a read-only key may make: a synchronous simulation stores nothing but its audit entry
 #: (a background job is stored and needs read-write: tests/app/test_simulations.py).
-READ_SCOPE_WRITES = {("POST", "/api/patients/{code}/simulations"), ("POST", "/api/auth/logout")}
+READ_SCOPE_WRITES = {
+    ("POST", "/api/patients/{code}/simulations"),
+    ("POST", "/api/auth/logout"),
+    ("POST", "/api/auth/sign-out"),
+}
+#: The caller's own credentials (a browser session's, not a key's): their positive controls
+#: are in tests/app/test_clinician.py (a changed password or an ended session would end the
+#: walk's own sessions here).
+OWN_CREDENTIALS = {
+    ("POST", "/api/auth/logout"),
+    ("POST", "/api/auth/sign-out"),
+    ("POST", "/api/auth/password"),
+}
 
 
 def send(client: TestClient, key: tuple[str, str], target: Target, etag: str, **extra: Any) -> Any:
@@ -459,6 +480,8 @@ def test_read_only_key_cannot_change_anything(dash_world: DashWorld) -> None:
         assert_error_model(response)
     assert dash_world.rows() == before and dash_world.etag("A") == etag
     for key in STATE_CHANGING:
+        if key in OWN_CREDENTIALS:
+            continue
         response = send(write, key, target, dash_world.etag("A"))
         assert 200 <= response.status_code < 300, (key, response.status_code, response.text)
 
@@ -478,7 +501,7 @@ def test_cookie_writes_need_an_allowed_origin_on_every_route(dash_world: DashWor
             assert_error_model(response)
     assert dash_world.rows() == before and dash_world.etag("A") == etag
     for key in STATE_CHANGING:
-        if key == ("POST", "/api/auth/logout"):
+        if key in OWN_CREDENTIALS:
             continue
         response = send(client, key, target, dash_world.etag("A"), headers={"Origin": ORIGIN})
         assert 200 <= response.status_code < 300, (key, response.status_code, response.text)
@@ -494,6 +517,8 @@ def test_cookie_writes_need_an_allowed_origin_on_every_route(dash_world: DashWor
 BY_CONTENT = {
     ("GET", "/api/auth/me"),  # the caller's own clinic
     ("POST", "/api/auth/logout"),  # the caller's own session
+    ("POST", "/api/auth/sign-out"),
+    ("POST", "/api/auth/password"),  # the caller's own password
     ("GET", "/api/patients"),  # must not list B's patient
     ("GET", "/api/patients.csv"),
     ("POST", "/api/patients"),  # creates in the caller's clinic (codes are per clinic)

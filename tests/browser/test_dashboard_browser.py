@@ -6,38 +6,35 @@ A screenshot is kept in ``test-artifacts/``."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
-import os
-import socket
 import subprocess
-import sys
-import time
 import zipfile
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import httpx
 import pytest
+
+from tests.browser.server import (
+    ADMIN_PASSWORD,
+    ARTIFACTS,
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    REPO,
+    LiveApp,
+    change_one_time_password,
+    kneebrace_command,
+    serve,
+    sessions,
+    sign_in,
+    wait_for,
+)
 
 # make test runs -n 2 --dist loadgroup: the browser and the live dashboard tests share a group,
 # so they run one after another on one worker, never side by side.
 pytestmark = [pytest.mark.browser, pytest.mark.xdist_group("dashboard-heavy")]
 
-CHROMIUM = Path("/usr/bin/chromium")
-REPO = Path(__file__).resolve().parents[2]
-ARTIFACTS = REPO / "test-artifacts"
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 LAXITY_CSV = """flexion_deg,ap_force_n,ap_displacement_mm
 0,-100,-3
 0,0,0
@@ -48,94 +45,28 @@ LAXITY_CSV = """flexion_deg,ap_force_n,ap_displacement_mm
 """
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _kneebrace_command() -> list[str]:
-    """The installed ``kneebrace`` entry point of this interpreter (what ``make run`` calls)."""
-    script = Path(sys.executable).with_name("kneebrace")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "kneebrace"]
-
-
-@dataclass(frozen=True)
-class LiveApp:
-    base: str
-    password: str
-    env: dict[str, str]
-
-
 @pytest.fixture(scope="module")
 def live_app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveApp]:
-    """``kneebrace serve`` on a free port with an empty KNEEBRACE_DATA_DIR (no terminal, so the
-    one-time password lands in the data dir's owner-only file, never in the log)."""
-    # Fails rather than skips: CI installs chromium (.ci/run), and so must a developer
-    # (README, "Tests").
-    assert CHROMIUM.exists(), "/usr/bin/chromium is missing: apt-get install chromium"
-    data_dir = tmp_path_factory.mktemp("data")
-    port = _free_port()
-    base = f"http://127.0.0.1:{port}"
-    env = dict(os.environ, KNEEBRACE_DATA_DIR=str(data_dir))  # origins: the served port
-    log_path = data_dir / "server.log"
-    with log_path.open("w") as log:
-        process = subprocess.Popen(
-            [*_kneebrace_command(), "serve", "--host", "127.0.0.1", "--port", str(port)],
-            cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-        )  # fmt: skip
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            try:
-                if httpx.get(f"{base}/health", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            assert process.poll() is None, log_path.read_text()
-            time.sleep(0.2)
-        else:
-            raise AssertionError("server did not start:\n" + log_path.read_text())
-        password = (data_dir / "initial-admin-password").read_text().strip()
-        log_text = log_path.read_text()
-        assert password not in log_text and "initial-admin-password" in log_text
+    """``kneebrace serve`` on a free port with an empty KNEEBRACE_DATA_DIR; the one-time admin
+    password is changed (tests/browser/test_clinician_browser.py does that in the browser)."""
+    with serve(tmp_path_factory.mktemp("data")) as app:
+        log_text = app.log_path.read_text()
+        assert app.password not in log_text and "initial-admin-password" in log_text
         # Only the public address is printed, not viser's internal port.
-        assert f"{base}/viser/" in log_text and "Websocket" not in log_text
-        yield LiveApp(base, password, env)
-    finally:
-        process.terminate()
-        process.wait(10)
+        assert f"{app.base}/viser/" in log_text and "Websocket" not in log_text
+        change_one_time_password(app)
+        yield dataclasses.replace(app, password=ADMIN_PASSWORD)
 
 
-def _sessions(page: Any, base: str) -> list[dict[str, Any]]:
-    response = page.request.get(f"{base}/api/dashboard/sessions")
-    assert response.ok, response.text()
-    return list(response.json())
-
-
-def _wait_for(predicate: Any, timeout_s: float = 20.0) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.2)
-    raise AssertionError("condition not met in time")
-
-
-def _sign_in(page: Any, base: str, user: str, password: str) -> None:
-    page.goto(f"{base}/viser/")
-    page.fill("#u", user)
-    page.fill("#p", password)
-    page.click("button[type=submit]")
-    page.wait_for_selector("canvas", timeout=30_000)
-    page.get_by_text("AP-IE priority r").first.wait_for(timeout=30_000)
+_sessions = sessions
+_wait_for = wait_for
+_sign_in = sign_in
 
 
 def _add_user(app: LiveApp, name: str, clinic: str, password: str) -> subprocess.Popen[str]:
     """``kneebrace users add`` in the background (it imports the app: a few seconds)."""
     process = subprocess.Popen(
-        [*_kneebrace_command(), "users", "add", name, "--clinic", clinic, "--create-clinic",
+        [*kneebrace_command(), "users", "add", name, "--clinic", clinic, "--create-clinic",
          "--password-stdin"],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env=app.env, cwd=REPO,
@@ -202,7 +133,7 @@ def test_dashboard_in_a_real_browser(live_app: LiveApp, tmp_path: Path) -> None:
             page.get_by_text("Using my_laxity.csv", exact=False).wait_for(timeout=10_000)
 
             with page.expect_download(timeout=30_000) as download_info:
-                page.get_by_text("Export report").click(force=True)
+                page.get_by_text("Raw data (zip)").click(force=True)
             report = Path(download_info.value.path())
             with zipfile.ZipFile(io.BytesIO(report.read_bytes())) as archive:
                 assert {"timeseries.csv", "motion.png", "summary.json"} <= set(archive.namelist())
@@ -218,7 +149,7 @@ def test_dashboard_in_a_real_browser(live_app: LiveApp, tmp_path: Path) -> None:
             # A second tab of the same clinician is a session of its own.
             second = context.new_page()
             second.goto(f"{base}/viser/")
-            second.get_by_text("AP-IE priority r").first.wait_for(timeout=30_000)
+            second.get_by_text("Priority: rotation").first.wait_for(timeout=30_000)
             both = _wait_for(lambda: len(_sessions(page, base)) == 2 and _sessions(page, base))
             by_id = {s["session_id"]: s for s in both}
             (second_id,) = set(by_id) - {first_id}

@@ -72,6 +72,37 @@ async def dashboard_report(
     )
 
 
+@router.get(
+    "/sessions/{session_id}/report.pdf",
+    response_class=Response,
+    responses={200: {"content": {"application/pdf": {"schema": {"type": "string"}}}}},
+)
+async def dashboard_report_pdf(
+    session_id: SessionId, request: Request, principal: CurrentPrincipal, db: DatabaseDep
+) -> Response:
+    """Clinical report of one of your live sessions (PDF): patient, date, software version,
+    clinician, settings history, recovery per cycle, motion plots, data sources.
+
+    Built in the server's worker processes and audited as ``dashboard.report``."""
+    from app.dashboard.report import build_pdf_for
+
+    manager = _manager(request)
+    session = None if manager is None else manager.session_for(principal, session_id)
+    if session is None:
+        raise NotFound("no such dashboard session")
+    inputs = await run_in_threadpool(session.report_inputs)
+    workers = request.app.state.workers
+    data = await workers.run(principal.clinic_id, build_pdf_for, principal.display_name, *inputs)
+    await run_in_threadpool(_audit_report, db, principal, session.patient_code, len(data))
+    return Response(
+        data,
+        media_type="application/pdf",
+        headers={
+            "content-disposition": f'attachment; filename="kneebrace_report_{session_id}.pdf"'
+        },
+    )
+
+
 def _audit_report(db: Any, principal: Any, patient: str, size: int) -> None:
     with db.write() as session:
         audit.record(
