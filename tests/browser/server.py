@@ -88,7 +88,7 @@ def serve(data_dir: Path) -> Iterator[LiveApp]:
 
 def change_one_time_password(app: LiveApp, new_password: str = ADMIN_PASSWORD) -> None:
     """What the forced change at the first sign-in does, over REST."""
-    with httpx.Client(base_url=app.base) as client:
+    with httpx.Client(base_url=app.base, headers={"Origin": app.base}) as client:
         login = client.post("/api/auth/login", json={"username": "admin", "password": app.password})
         assert login.status_code == 200 and login.json()["must_change_password"], login.text
         changed = client.post(
