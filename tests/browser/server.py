@@ -88,7 +88,8 @@ def serve(data_dir: Path) -> Iterator[LiveApp]:
 
 def change_one_time_password(app: LiveApp, new_password: str = ADMIN_PASSWORD) -> None:
     """What the forced change at the first sign-in does, over REST."""
-    with httpx.Client(base_url=app.base, headers={"Origin": app.base}) as client:
+    # 60 s: a hang guard, not a speed limit (two argon2 hashes on a loaded 2-core machine)
+    with httpx.Client(base_url=app.base, headers={"Origin": app.base}, timeout=60) as client:
         login = client.post("/api/auth/login", json={"username": "admin", "password": app.password})
         assert login.status_code == 200 and login.json()["must_change_password"], login.text
         changed = client.post(
