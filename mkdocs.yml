@@ -65,6 +65,7 @@ nav:
       - benchmark: reference/kneebrace.benchmark.md
       - calibration: reference/kneebrace.calibration.md
       - calibration_data: reference/kneebrace.calibration_data.md
+      - calibration_joint: reference/kneebrace.calibration_joint.md
       - cli: reference/kneebrace.cli.md
       - control: reference/kneebrace.control.md
       - control.controller: reference/kneebrace.control.controller.md

@@ -1,9 +1,9 @@
 """The calibration result as data: ``kneebrace/data/calibration/<dataset>.json``.
 
-:func:`kneebrace.calibration.calibrate` computes the brace geometry, the deficient knee's
+:func:`kneebrace.calibration_joint.calibrate` computes the brace geometry, the deficient knee's
 extra-laxity shapes and the intact data offsets (``docs/calibration.md``);
-:func:`kneebrace.calibration.write_calibration` writes them here, with the content hash of every
-data file the calibration read and the command that made it. :mod:`kneebrace.laxity` and
+:func:`kneebrace.calibration_joint.write_calibration` writes them here, with the content hash
+of every data file the calibration read and the command that made it. :mod:`kneebrace.laxity` and
 :mod:`kneebrace.calibration` read the result back through :mod:`importlib.resources`
 (:func:`read_calibration`), so the numbers that run are the numbers in the file.
 
@@ -21,7 +21,7 @@ File layout (format 1)::
                 offset}], "cost": ..., "nfev": ..., "rmse": {dof: {angle: rmse}}},
      "starts": {name: {"geometry_mm": ..., "extra_laxity_shapes": [...]}}}
 
-``starts`` are further starting points of :func:`~kneebrace.calibration.calibrate` besides the
+``starts`` are further starting points of :func:`~kneebrace.calibration_joint.calibrate` besides the
 result itself (the round-1 calibration of ``docs/calibration.md``), carried from file to file.
 """
 

@@ -11,8 +11,8 @@ import argparse
 import json
 from pathlib import Path
 
-from kneebrace.calibration import calibrate, write_calibration
 from kneebrace.calibration_data import read_calibration
+from kneebrace.calibration_joint import calibrate, write_calibration
 from kneebrace.geometry import BraceGeometry
 
 __all__ = ["add_arguments", "run"]

@@ -18,8 +18,8 @@ from kneebrace.laxity.knee import DataOffsets, Interpolation, KneeLaxityModel, _
 def calibrated_extra_laxity_shapes() -> Mapping[str, Mapping[float, ExtraLaxityShape]]:
     """Calibrated extra-laxity profiles of the cadaver C926B_R deficient knee (IE at 30/60/90
     deg), read from ``kneebrace/data/calibration/C926B_R.json``: the result of
-    :func:`kneebrace.calibration.calibrate` (joint with the brace geometry, against the thesis's
-    App. J sweeps; see ``docs/calibration.md``). Other DoFs/angles keep the ratio g."""
+    :func:`kneebrace.calibration_joint.calibrate` (joint with the brace geometry, against the
+    thesis's App. J sweeps; see ``docs/calibration.md``). Other DoFs/angles keep the ratio g."""
     shapes = read_calibration().extra_laxity_shapes
     return MappingProxyType(
         {
@@ -35,7 +35,8 @@ def calibrated_data_offsets() -> DataOffsets:
     """Calibrated offsets (mm, deg) of the intact C926B_R data, within the data error (zero
     loads: inside the band of the two zero-load readings), read from
     ``kneebrace/data/calibration/C926B_R.json``: the result of
-    :func:`kneebrace.calibration.calibrate` jointly with the brace (``docs/calibration.md``)."""
+    :func:`kneebrace.calibration_joint.calibrate` jointly with the brace
+    (``docs/calibration.md``)."""
     return _frozen_offsets(load_default_laxity("intact"), read_calibration().data_offsets)
 
 

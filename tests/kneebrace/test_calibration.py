@@ -8,24 +8,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from kneebrace.calibration import (
-    ADJUSTED_LOADS,
     CALIBRATION_FLEXION_DEG,
-    RMSE_ALLOWANCE,
-    CalibrationResult,
     _plant,
-    _vector_bounds,
     brace_calibration_report,
-    calibrate,
-    calibrated_knee_models,
-    calibration_residuals,
-    calibration_vector,
-    data_error_violations,
     default_brace_geometry,
     default_calibrated_plant,
     load_inverse_plant_data,
-    pam_reach_violation,
     sweep_changes,
-    write_calibration,
 )
 from kneebrace.calibration_data import (
     calibration_path,
@@ -33,6 +22,19 @@ from kneebrace.calibration_data import (
     read_calibration,
     record_from_json,
     record_to_json,
+)
+from kneebrace.calibration_joint import (
+    ADJUSTED_LOADS,
+    RMSE_ALLOWANCE,
+    CalibrationResult,
+    _vector_bounds,
+    calibrate,
+    calibrated_knee_models,
+    calibration_residuals,
+    calibration_vector,
+    data_error_violations,
+    pam_reach_violation,
+    write_calibration,
 )
 from kneebrace.conventions import LOAD_LIMIT
 from kneebrace.datasets import Dof, load_default_laxity
