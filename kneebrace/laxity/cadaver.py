@@ -14,6 +14,13 @@ from kneebrace.datasets import load_default_laxity
 from kneebrace.laxity.deficient import ExtraLaxityShape
 from kneebrace.laxity.knee import DataOffsets, Interpolation, KneeLaxityModel, _frozen_offsets
 
+__all__ = [
+    "DeficientFit",
+    "calibrated_data_offsets",
+    "calibrated_extra_laxity_shapes",
+    "default_knee_models",
+]
+
 
 def calibrated_extra_laxity_shapes() -> Mapping[str, Mapping[float, ExtraLaxityShape]]:
     """Calibrated extra-laxity profiles of the cadaver C926B_R deficient knee (IE at 30/60/90

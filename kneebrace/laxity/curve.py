@@ -31,6 +31,16 @@ from scipy.optimize import lsq_linear
 from kneebrace.datasets import Dof
 from kneebrace.errors import OperatingRangeError
 
+__all__ = [
+    "DEFAULT_SMOOTHING",
+    "KNOT_INTERVALS_PER_SIDE",
+    "MAX_STIFFNESS",
+    "MinStiffness",
+    "MonotoneCurve",
+    "default_load_knots",
+    "fit_monotone_curve",
+]
+
 #: Upper stiffness bound (N/mm for AP, N*mm/deg for IE), a numerical floor on compliance so every
 #: curve is strictly increasing. The stiffest data, IE at 0 deg, are about 1.3e5 N*mm/deg.
 MAX_STIFFNESS: Final[dict[str, float]] = {"ap": 1.0e4, "ie": 1.0e7}

@@ -25,6 +25,12 @@ from kneebrace.laxity.curve import MonotoneCurve
 if TYPE_CHECKING:
     from kneebrace.laxity.knee import KneeLaxityModel
 
+__all__ = [
+    "EXTRA_LAXITY_MIN_COMPLIANCE_RATIO",
+    "ExtraLaxityShape",
+    "extra_laxity_compliance",
+]
+
 
 _MAX_EXTRA_RATIO: Final = 1000.0
 

@@ -15,6 +15,8 @@ import numpy as np
 
 from kneebrace.laxity.curve import MonotoneCurve, _inverse_rows, _segment, _solve_segment
 
+__all__ = []
+
 
 @dataclass(frozen=True, eq=False)
 class _Tables:

@@ -39,6 +39,14 @@ from kneebrace.laxity.deficient import (
 )
 from kneebrace.laxity.interpolation import _solve_increasing, _Tables
 
+__all__ = [
+    "INTERPOLATIONS",
+    "THESIS_LINEAR_FITS",
+    "DataOffsets",
+    "Interpolation",
+    "KneeLaxityModel",
+]
+
 Interpolation = Literal["displacement", "load"]
 INTERPOLATIONS: Final = ("displacement", "load")
 
