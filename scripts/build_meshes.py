@@ -1,13 +1,21 @@
-"""Build the femur and tibia meshes of the dashboard from trimesh primitives.
+"""Build the dashboard's bone meshes procedurally: femur, tibia, fibula and patella.
 
-The meshes are schematic bones, not anatomy: a shaft plus condyles (femur) or plateau (tibia),
-sized like an adult knee. Coordinates are millimetres in the knee frame of the dashboard
-(``docs/dashboard.md``, the ``body`` frame of ``kneebrace.geometry``): origin at the joint centre,
-+x anterior, +y towards the subject's left, +z superior. Both bones are symmetric in y, so one
-pair serves a left and a right knee. The femur lies above the origin, the tibia below.
+Procedural shapes (surfaces of revolution and ellipsoids from trimesh primitives), written for
+this project: no third-party anatomy data, so the output is under the project's licence (see
+``assets/meshes/LICENSE.md``). The shapes follow adult knee proportions, sized around the
+knee frame of :mod:`kneebrace.geometry` (``docs/dashboard.md``, the ``body`` frame for a right
+knee): origin at the joint centre on the flexion axis, +x anterior, +y medial (towards the
+subject's left for a right knee), +z proximal. The femur (with its two condyles, the
+intercondylar notch between them posteriorly and the trochlea anteriorly) and the patella lie
+above the origin; the tibia (plateau with its two compartments and the intercondylar eminence,
+the tuberosity anterior below the plateau) and the fibula (lateral, -y, posterior) below it.
+The femur, tibia and patella are symmetric in y; the fibula is the one lateral part (the
+dashboard mirrors it for a left knee). The PAM anchor points and the cuffs through them are
+drawn from the session's :class:`kneebrace.geometry.BraceGeometry` at run time
+(``app/dashboard/scene.py``), not stored here.
 
-Run ``python scripts/build_meshes.py`` to rewrite ``assets/meshes/{femur,tibia}.stl``; the output
-is deterministic, so the committed files only change when this script changes.
+Run ``python scripts/build_meshes.py`` to rewrite ``assets/meshes/*.stl`` (binary STL, mm); the
+output is deterministic, so the committed files change only when this script changes.
 """
 
 from __future__ import annotations
@@ -20,16 +28,29 @@ import trimesh
 
 MESH_DIR = Path(__file__).resolve().parent.parent / "assets" / "meshes"
 
-#: Shaft radius and length of both bones, mm.
-SHAFT_RADIUS_MM = 14.0
-SHAFT_LENGTH_MM = 220.0
-#: Gap between the femoral condyles and the tibial plateau at zero load, mm.
+#: Gap between the femoral condyles and the tibial plateau at zero load, mm (cartilage).
 JOINT_GAP_MM = 4.0
+#: Bone length drawn above and below the joint, mm.
+FEMUR_LENGTH_MM = 260.0
+TIBIA_LENGTH_MM = 280.0
 
 
-def _translated(mesh: trimesh.Trimesh, offset_mm: tuple[float, float, float]) -> trimesh.Trimesh:
-    mesh = mesh.copy()
-    mesh.apply_translation(offset_mm)
+def _ellipsoid(
+    radii_mm: tuple[float, float, float], centre_mm: tuple[float, float, float]
+) -> trimesh.Trimesh:
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    mesh.apply_scale(radii_mm)
+    mesh.apply_translation(centre_mm)
+    return mesh
+
+
+def _revolved(
+    profile_rz_mm: list[tuple[float, float]], *, scale_xy: tuple[float, float] = (1.0, 1.0)
+) -> trimesh.Trimesh:
+    """A closed surface of revolution about z from a (radius, height) profile, radius 0 at both
+    ends; its cross-section scaled by ``scale_xy`` (an elliptic bone)."""
+    mesh = trimesh.creation.revolve(np.asarray(profile_rz_mm, dtype=float), sections=40)
+    mesh.apply_scale((scale_xy[0], scale_xy[1], 1.0))
     return mesh
 
 
@@ -40,40 +61,67 @@ def _concatenate(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
 
 
 def build_femur() -> trimesh.Trimesh:
-    """Femur: shaft along +z, two spherical condyles touching the joint line."""
-    condyle_radius_mm = 22.0
-    shaft = trimesh.creation.cylinder(radius=SHAFT_RADIUS_MM, height=SHAFT_LENGTH_MM, sections=32)
-    shaft = _translated(shaft, (0.0, 0.0, condyle_radius_mm + SHAFT_LENGTH_MM / 2))
+    """Shaft widening into the metaphysis, two condyles with the notch between them, and the
+    trochlear groove's ridges in front."""
+    base = JOINT_GAP_MM / 2
+    shaft = _revolved(
+        [(0.0, FEMUR_LENGTH_MM), (13.0, FEMUR_LENGTH_MM), (13.0, 110.0), (18.0, 80.0),
+         (28.0, 55.0), (33.0, 40.0), (30.0, 30.0), (0.0, 30.0)],
+        scale_xy=(0.9, 1.15),
+    )  # fmt: skip
     parts = [shaft]
-    for side in (-1.0, 1.0):
-        condyle = trimesh.creation.icosphere(subdivisions=2, radius=condyle_radius_mm)
-        condyle.apply_scale((1.15, 0.9, 1.0))
-        parts.append(
-            _translated(condyle, (-4.0, side * 21.0, condyle_radius_mm + JOINT_GAP_MM / 2))
-        )
+    for side in (-1.0, 1.0):  # medial and lateral condyle, 8 mm notch between them
+        parts.append(_ellipsoid((27.0, 13.0, 19.0), (-6.0, side * 21.0, base + 19.0)))
+        parts.append(_ellipsoid((16.0, 9.0, 16.0), (14.0, side * 14.0, base + 26.0)))  # trochlea
     return _concatenate(parts)
 
 
+def build_patella() -> trimesh.Trimesh:
+    """The kneecap: a flattened, slightly pointed ellipsoid in front of the trochlea."""
+    patella = _ellipsoid((7.0, 20.0, 21.0), (36.0, 0.0, 38.0))
+    tip = _ellipsoid((5.0, 9.0, 8.0), (34.0, 0.0, 20.0))  # the apex, towards the tendon
+    return _concatenate([patella, tip])
+
+
 def build_tibia() -> trimesh.Trimesh:
-    """Tibia: a flat plateau just below the joint line and a shaft along -z."""
-    plateau_height_mm = 18.0
-    plateau = trimesh.creation.cylinder(radius=38.0, height=plateau_height_mm, sections=48)
-    plateau.apply_scale((0.85, 1.0, 1.0))
-    plateau = _translated(plateau, (0.0, 0.0, -JOINT_GAP_MM / 2 - plateau_height_mm / 2))
-    shaft = trimesh.creation.cylinder(radius=SHAFT_RADIUS_MM, height=SHAFT_LENGTH_MM, sections=32)
-    shaft = _translated(
-        shaft, (0.0, 0.0, -JOINT_GAP_MM / 2 - plateau_height_mm - SHAFT_LENGTH_MM / 2)
-    )
-    return _concatenate([plateau, shaft])
+    """Plateau (wider medio-laterally), intercondylar eminence, tuberosity and shaft."""
+    top = -JOINT_GAP_MM / 2
+    body = _revolved(
+        [(0.0, -TIBIA_LENGTH_MM), (11.0, -TIBIA_LENGTH_MM), (11.0, -120.0), (15.0, -80.0),
+         (24.0, -45.0), (33.0, top - 14.0), (36.0, top - 4.0), (35.0, top), (0.0, top)],
+        scale_xy=(0.72, 1.1),
+    )  # fmt: skip
+    eminence = [_ellipsoid((6.0, 3.0, 4.0), (0.0, side * 5.0, top)) for side in (-1.0, 1.0)]
+    tuberosity = _ellipsoid((7.0, 9.0, 15.0), (20.0, 0.0, -38.0))
+    return _concatenate([body, *eminence, tuberosity])
+
+
+def build_fibula() -> trimesh.Trimesh:
+    """Lateral (-y) and posterior of the tibia: the head below the plateau and a thin shaft."""
+    head = _ellipsoid((9.0, 8.0, 10.0), (-14.0, -33.0, -30.0))
+    shaft = _revolved(
+        [(0.0, -TIBIA_LENGTH_MM + 20.0), (6.0, -TIBIA_LENGTH_MM + 20.0), (5.0, -120.0),
+         (6.5, -38.0), (0.0, -32.0)],
+    )  # fmt: skip
+    shaft.apply_translation((-15.0, -31.0, 0.0))
+    return _concatenate([head, shaft])
+
+
+BUILDERS = {
+    "femur": build_femur,
+    "patella": build_patella,
+    "tibia": build_tibia,
+    "fibula": build_fibula,
+}
 
 
 def build_all(out_dir: Path = MESH_DIR) -> dict[str, Path]:
-    """Write ``femur.stl`` and ``tibia.stl`` (binary STL, mm) to ``out_dir``."""
+    """Write ``<name>.stl`` (binary STL, mm) for every bone to ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {}
-    for name, mesh in (("femur", build_femur()), ("tibia", build_tibia())):
+    for name, build in BUILDERS.items():
         path = out_dir / f"{name}.stl"
-        data = mesh.export(file_type="stl")
+        data = build().export(file_type="stl")
         path.write_bytes(data if isinstance(data, bytes) else np.asarray(data).tobytes())
         paths[name] = path
     return paths

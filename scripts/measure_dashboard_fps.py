@@ -66,12 +66,21 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=4.0)
     parser.add_argument("--width", type=int, default=1366)
     parser.add_argument("--height", type=int, default=768)
+    parser.add_argument(
+        "--source",
+        type=Path,
+        default=None,
+        help="run the server from this source tree instead (e.g. an exported older commit, "
+        "for a before/after comparison in one session)",
+    )
     args = parser.parse_args()
-    repo = Path(__file__).resolve().parents[1]
+    repo = args.source or Path(__file__).resolve().parents[1]
     data_dir = Path(tempfile.mkdtemp(prefix="kneebrace-fps-"))
     port = _free_port()
     base = f"http://127.0.0.1:{port}"
     env = dict(os.environ, KNEEBRACE_DATA_DIR=str(data_dir))
+    if args.source is not None:
+        env["PYTHONPATH"] = str(args.source)
     kneebrace = Path(sys.executable).with_name("kneebrace")
     server = subprocess.Popen(
         [str(kneebrace), "serve", "--host", "127.0.0.1", "--port", str(port)],
@@ -95,8 +104,7 @@ def main() -> int:
             page.click("button[type=submit]")
             first = page.wait_for_selector("#np, canvas", timeout=30_000)
             if first is not None and first.get_attribute("id") == "np":
-                page.fill("#cp", password)
-                page.fill("#np", NEW_PASSWORD)
+                page.fill("#np", NEW_PASSWORD)  # the current one is kept from the sign-in
                 page.fill("#np2", NEW_PASSWORD)
                 page.click("#change button[type=submit]")
             page.wait_for_selector("canvas", timeout=30_000)

@@ -25,6 +25,7 @@ import viser
 import viser.transforms as vtf
 import viser.uplot as uplot
 
+from app.dashboard.scene import shank_cuff, thigh_cuff
 from app.dashboard.session import (
     NUMBER_SETTINGS,
     PLOT_WINDOWS,
@@ -71,12 +72,21 @@ BAND_COLOURS = {
 }
 
 
-@functools.lru_cache(maxsize=4)
-def load_mesh(name: str) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint32]]:
-    """Vertices (m) and faces of ``assets/meshes/<name>.stl`` (built by scripts/build_meshes.py)."""
+@functools.lru_cache(maxsize=8)
+def load_mesh(
+    name: str, *, mirrored: bool = False
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint32]]:
+    """Vertices (m) and faces of ``assets/meshes/<name>.stl`` (built by scripts/build_meshes.py);
+    ``mirrored`` in y (a left knee's lateral part), with the faces turned to keep them
+    outward."""
     mesh = trimesh.load(MESH_DIR / f"{name}.stl", file_type="stl", force="mesh")
     assert isinstance(mesh, trimesh.Trimesh)
-    return (np.asarray(mesh.vertices) * MM).astype(np.float32), np.asarray(mesh.faces, np.uint32)
+    vertices = np.asarray(mesh.vertices) * MM
+    faces = np.asarray(mesh.faces, np.uint32)
+    if mirrored:
+        vertices = vertices * np.array([1.0, -1.0, 1.0])
+        faces = faces[:, ::-1].copy()
+    return vertices.astype(np.float32), faces
 
 
 def force_colour(force_n: float, f_max_n: float) -> tuple[int, int, int]:
@@ -204,30 +214,31 @@ class DashboardView:
     # ------------------------------------------------------------------- scene
     def _build_scene(self) -> None:
         scene = self.client.scene
+        s = self.session
         scene.set_up_direction("+z")
-        self.client.camera.position = (0.45, -0.45, 0.12)
-        self.client.camera.look_at = (0.0, 0.0, -0.05)
-        femur_v, femur_f = load_mesh("femur")
-        tibia_v, tibia_f = load_mesh("tibia")
-        scene.add_mesh_simple("/knee/femur", femur_v, femur_f, color=(225, 215, 190))
+        # No shadow maps: in software WebGL every shadow-casting light renders the scene again.
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
+        self.client.camera.position = (0.33, -0.27, 0.06)
+        self.client.camera.look_at = (0.0, 0.0, -0.03)
+        left = s.patient.knee_side == "left"
+        bone = (225, 215, 190)
+        for name in ("femur", "patella"):
+            vertices, faces = load_mesh(name)
+            scene.add_mesh_simple(f"/knee/{name}", vertices, faces, color=bone)
         self.tibia = scene.add_frame("/knee/tibia", show_axes=False)
-        scene.add_mesh_simple("/knee/tibia/bone", tibia_v, tibia_f, color=(225, 215, 190))
-        medial, _ = self.session.run.pam_endpoints_mm(0.0, 0.0, 0.0)
-        thigh_z, shank_z = float(medial[0, 2]) * MM, float(medial[1, 2]) * MM
-        scene.add_box(
-            "/knee/tibia/cuff",
-            color=(70, 70, 80),
-            dimensions=(0.11, 0.11, 0.04),
-            position=(0.0, 0.0, shank_z),
-            opacity=0.5,
-        )
-        scene.add_box(
-            "/knee/thigh_cuff",
-            color=(70, 70, 80),
-            dimensions=(0.12, 0.12, 0.04),
-            position=(0.0, 0.0, thigh_z + 0.03),
-            opacity=0.5,
-        )
+        tibia_v, tibia_f = load_mesh("tibia")
+        fibula_v, fibula_f = load_mesh("fibula", mirrored=left)
+        scene.add_mesh_simple("/knee/tibia/bone", tibia_v, tibia_f, color=bone)
+        scene.add_mesh_simple("/knee/tibia/fibula", fibula_v, fibula_f, color=bone)
+        geometry = s.run.geometry
+        cuff = (60, 80, 110)
+        for path, (cuff_v, cuff_f) in (
+            ("/knee/thigh_cuff", thigh_cuff(geometry)),
+            ("/knee/tibia/cuff", shank_cuff(geometry)),
+        ):
+            scene.add_mesh_simple(
+                path, (cuff_v * MM).astype(np.float32), cuff_f, color=cuff, opacity=0.45
+            )
         self.ghost = scene.add_frame("/knee/ghost", show_axes=False)
         scene.add_mesh_simple(
             "/knee/ghost/bone", tibia_v, tibia_f, color=(120, 220, 120), opacity=0.3
@@ -238,6 +249,16 @@ class DashboardView:
             )
             for side in ("medial", "lateral")
         }
+        # Directions for people: medial/lateral from the geometry's own mirroring.
+        medial, lateral = s.run.pam_endpoints_mm(0.0, 0.0, 0.0)
+        for text, point in (
+            ("medial", (0.0, float(np.sign(medial[0, 1])) * 0.1, 0.03)),
+            ("lateral", (0.0, float(np.sign(lateral[0, 1])) * 0.1, 0.03)),
+            ("anterior (front)", (0.12, 0.0, 0.0)),
+        ):
+            scene.add_label(
+                f"/labels/{text.split()[0]}", text, position=point, anchor="center-center"
+            )
 
     # --------------------------------------------------------------------- gui
     def _build_gui(self, patients: list[str], on_patient: Callable[[str], None] | None) -> None:
@@ -355,7 +376,11 @@ class DashboardView:
         legend = uplot.Legend(show=True, live=False)  # labels, no "--" values until hover
 
         def axes(x: str, y: str) -> tuple[uplot.Axis, uplot.Axis]:
-            return (uplot.Axis(label=x), uplot.Axis(label=y))
+            # y: room for the tick values and the label, a tick every ~20 px of height
+            return (
+                uplot.Axis(label=x, labelSize=16, size=34),
+                uplot.Axis(label=y, labelSize=16, size=44, space=18),
+            )
 
         def plot(data_size: int, series: tuple[uplot.Series, ...], title: str, y: str) -> Any:
             x = "step (gait cycle)" if series[0].get("label") == "step" else "time [s]"
@@ -405,10 +430,18 @@ class DashboardView:
                     uplot.Series(label="forward shift", stroke=COLOURS["ap"], width=2),
                     uplot.Series(label="rotation", stroke=COLOURS["ie"], width=2),
                     uplot.Series(
-                        label="0 % = no brace", stroke=COLOURS["deficient"], width=1, dash=(4, 4)
+                        label="0 % = no brace",
+                        stroke=COLOURS["deficient"],
+                        width=1,
+                        dash=(4, 4),
+                        points={"show": False},
                     ),
                     uplot.Series(
-                        label="100 % = healthy", stroke=COLOURS["intact"], width=1, dash=(4, 4)
+                        label="100 % = healthy",
+                        stroke=COLOURS["intact"],
+                        width=1,
+                        dash=(4, 4),
+                        points={"show": False},
                     ),
                 ),
                 "Recovery per step",

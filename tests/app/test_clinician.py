@@ -10,6 +10,7 @@ from datetime import datetime
 from pathlib import Path
 
 import pypdf
+import pytest
 from fastapi.testclient import TestClient
 
 from app.dashboard.report import build_pdf, safety_summary
@@ -163,3 +164,33 @@ def test_users_get_the_plain_password_error_before_a_database_write(sqlite_world
     assert response.status_code == 422
     assert "12 characters" in response.json()["error"]["message"]
     assert client.get("/api/auth/me").status_code == 200  # still signed in, nothing changed
+
+
+def test_the_pam_anchor_points_lie_on_the_cuffs_drawn_for_them() -> None:
+    """The cuffs are built through the anchors of the geometry the physics uses, so the drawn
+    PAM lines start and end on them (the schematic's PAMs floated 6-10 mm off the boxes)."""
+    import numpy as np
+
+    from app.dashboard.scene import CUFF_WALL_MM, cuff_circle, shank_cuff, thigh_cuff
+    from kneebrace.geometry import BraceGeometry, pam_endpoints_mm
+
+    for geometry in (
+        BraceGeometry(),
+        BraceGeometry(tibia_anterior_mm=-20.0, femur_anterior_mm=30.0),
+    ):
+        ends = pam_endpoints_mm(geometry, 0.0, 0.0, 0.0, frame="knee")
+        for point, cuff, (x, y) in (
+            (ends.medial_femur_mm, thigh_cuff(geometry),
+             (geometry.femur_anterior_mm, geometry.femur_half_width_mm)),
+            (ends.medial_tibia_mm, shank_cuff(geometry),
+             (geometry.tibia_anterior_mm, geometry.tibia_half_width_mm)),
+        ):  # fmt: skip
+            centre, radius = cuff_circle(x, y)
+            vertices, faces = cuff
+            radial = np.hypot(vertices[:, 0] - centre, vertices[:, 1])
+            assert radial.max() == pytest.approx(radius) and radial.min() == pytest.approx(
+                radius - CUFF_WALL_MM
+            )
+            assert np.hypot(point[0] - centre, point[1]) == pytest.approx(radius, abs=1e-9)
+            assert vertices[:, 2].min() < point[2] < vertices[:, 2].max()
+            assert faces.max() < len(vertices)

@@ -417,8 +417,10 @@ def test_scene_and_gui_are_complete_and_drawn_from_the_physics_geometry(live: Li
         ghost = kinds[("MeshMessage", "/knee/ghost/bone")]
         assert ("MeshMessage", "/knee/tibia/bone") in kinds
         assert femur["props"]["opacity"] is None and ghost["props"]["opacity"] == 0.3
-        assert ("BoxMessage", "/knee/tibia/cuff") in kinds
-        assert ("BoxMessage", "/knee/thigh_cuff") in kinds
+        for name in ("/knee/tibia/cuff", "/knee/thigh_cuff", "/knee/patella", "/knee/tibia/fibula"):
+            assert ("MeshMessage", name) in kinds, name
+        labels = {x["props"]["text"] for x in tab.messages if x.get("type") == "LabelMessage"}
+        assert {"medial", "lateral", "anterior (front)"} <= labels
         assert {("LineSegmentsMessage", f"/knee/pam_{s}") for s in ("medial", "lateral")} <= set(
             kinds
         )
