@@ -54,6 +54,7 @@ nav:
   - API reference:
       - kneebrace: reference/kneebrace.md
       - actuators: reference/kneebrace.actuators.md
+      - assessment: reference/kneebrace.assessment.md
       - benchmark: reference/kneebrace.benchmark.md
       - calibration: reference/kneebrace.calibration.md
       - calibration_data: reference/kneebrace.calibration_data.md

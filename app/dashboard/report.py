@@ -33,6 +33,14 @@ Array = npt.NDArray[np.float64]
 PAGE_IN = (8.27, 11.69)
 #: Settings changes listed on page 1 (the rest on an appendix page).
 CHANGES_ON_PAGE_ONE = 12
+#: What each data source is, in words.
+SOURCE_NAMES = {
+    "intact_ap": "healthy knee, forward shift (AP)",
+    "intact_ie": "healthy knee, rotation (IE)",
+    "deficient_ap": "injured knee, forward shift (AP)",
+    "deficient_ie": "injured knee, rotation (IE)",
+    "gait": "walking pattern",
+}
 #: Seconds of motion in the appendix plots.
 APPENDIX_WINDOW_S = 4.0
 
@@ -127,7 +135,12 @@ def build_pdf(
                 ("", 6, "normal"),
                 ("Data sources", 12, "bold"),
                 *[
-                    (f"- {name}: {src.get('shown_as', src.get('name', ''))}", 9, "normal")
+                    (
+                        f"- {SOURCE_NAMES.get(name, name)}: "
+                        f"{src.get('shown_as', src.get('name', ''))}",
+                        9,
+                        "normal",
+                    )
                     for name, src in sources.items()
                 ],
             ],

@@ -44,15 +44,20 @@ def _shot(page: Any, size: tuple[int, int], state: str) -> None:
     page.screenshot(path=str(ARTIFACTS / f"clinician_{size[0]}x{size[1]}_{state}.png"))
 
 
-def _set_priority(page: Any, base: str, value: float) -> None:
-    """The priority slider (the only one whose maximum is 1) by keyboard, 0.05 a step."""
-    slider = page.locator("[role=slider][aria-valuemax='1']").first
-    slider.focus()
-    current = float(sessions(page, base)[0]["settings"]["priority_r"])
-    key = "ArrowLeft" if value < current else "ArrowRight"
-    for _ in range(round(abs(current - value) / 0.05)):
-        page.keyboard.press(key)
-    wait_for(lambda: abs(sessions(page, base)[0]["settings"]["priority_r"] - value) < 1e-6)
+def _priority_input(page: Any) -> Any:
+    """The number box beside the priority slider (the only slider whose maximum is 1). Typed
+    into, not the slider's arrow keys: viser also turns the camera on arrow keys outside form
+    fields."""
+    row = page.locator("[role=slider][aria-valuemax='1']").first.locator(
+        "xpath=ancestor::div[.//input[not(@type='hidden')]][1]"
+    )
+    return row.locator("input:not([type=hidden])").last
+
+
+def _set_priority(page: Any, value: float) -> None:
+    box = _priority_input(page)
+    box.fill(f"{value:g}")
+    box.press("Tab")
 
 
 def _toggle_pause(page: Any, base: str, label: str) -> None:
@@ -102,7 +107,8 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             for hidden in ("Learning speed, forward shift", "Muscle force limit"):
                 assert not page.get_by_text(hidden).first.is_visible()
             assert page.get_by_text("AP-IE priority").count() == 0
-            page.get_by_text("Priority: rotation").first.hover()
+            # The hint shows on hovering the control (viser's tooltip, after 0.5 s).
+            page.locator("[role=slider][aria-valuemax='1']").first.hover(force=True)
             page.get_by_text("1 = the brace first stops the shin bone", exact=False).first.wait_for(
                 timeout=10_000
             )
@@ -118,7 +124,8 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
 
             # r = 0.5 on the demo patient: the forward shift gets worse than without a brace,
             # and the page says so, with the likely cause and what to try.
-            _set_priority(page, base, 0.5)
+            _set_priority(page, 0.5)
+            wait_for(lambda: abs(sessions(page, base)[0]["settings"]["priority_r"] - 0.5) < 1e-6)
             page.get_by_text("shares its force between", exact=False).first.wait_for()
             page.get_by_text("WORSE than without the brace", exact=False).first.wait_for(
                 timeout=90_000
@@ -139,7 +146,7 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             assert code in text and "admin" in text and __version__ in text
             assert re.search(r"Date \d{4}-\d{2}-\d{2}", text), text
             assert re.search(r"Settings history \(1 change", text), text
-            assert re.search(r"Priority: rotation . forward shift 1 -> 0\.5", text), text
+            assert re.search(r"step \d+: Priority: rotation . forward shift 1 -> 0\.5", text), text
 
             # The same at 1920x1080 in a second browser (signed in with the new password).
             big = browser.new_context(viewport={"width": SIZES[1][0], "height": SIZES[1][1]})
@@ -147,10 +154,7 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             sign_in(wide, base, "admin", NEW_PASSWORD)
             wide.get_by_text("Forward shift of the shin bone (AP):").first.wait_for(timeout=60_000)
             _shot(wide, SIZES[1], "running")
-            wide_slider = wide.locator("[role=slider][aria-valuemax='1']").first
-            wide_slider.focus()
-            for _ in range(10):
-                wide.keyboard.press("ArrowLeft")
+            _set_priority(wide, 0.5)
             wide.get_by_text("WORSE than without the brace", exact=False).first.wait_for(
                 timeout=90_000
             )
