@@ -23,6 +23,10 @@ from typing import TYPE_CHECKING, Any, Final
 from kneebrace.version import __version__
 
 if TYPE_CHECKING:
+    from kneebrace.control.controller import ThesisController
+    from kneebrace.control.ilc import ArimotoILC
+    from kneebrace.control.inverse_plant import identify_inverse_plant
+    from kneebrace.control.saturation import actuator_saturation_handler
     from kneebrace.conventions import Dof, Knee, KneeSide
     from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
     from kneebrace.gait import GaitCycle, GaitProfile, normative_cycle, normative_gait
@@ -37,6 +41,7 @@ if TYPE_CHECKING:
 
 #: Public name -> the module that defines it.
 PUBLIC_API: Final[dict[str, str]] = {
+    "ArimotoILC": "kneebrace.control.ilc",
     "BraceSettings": "kneebrace.settings",
     "DataProblem": "kneebrace.errors",
     "Dof": "kneebrace.conventions",
@@ -51,8 +56,11 @@ PUBLIC_API: Final[dict[str, str]] = {
     "Patient": "kneebrace.patient",
     "RunSummary": "kneebrace.simulation",
     "SimulationResult": "kneebrace.simulation",
+    "ThesisController": "kneebrace.control.controller",
+    "actuator_saturation_handler": "kneebrace.control.saturation",
     "default_geometry": "kneebrace.model",
     "default_plant": "kneebrace.model",
+    "identify_inverse_plant": "kneebrace.control.inverse_plant",
     "normative_cycle": "kneebrace.gait",
     "normative_gait": "kneebrace.gait",
     "oracle_forces": "kneebrace.oracle",
@@ -65,6 +73,7 @@ PUBLIC_API: Final[dict[str, str]] = {
 __all__ = [
     "PUBLIC_API",
     "__version__",
+    "ArimotoILC",
     "BraceSettings",
     "DataProblem",
     "Dof",
@@ -79,8 +88,11 @@ __all__ = [
     "Patient",
     "RunSummary",
     "SimulationResult",
+    "ThesisController",
+    "actuator_saturation_handler",
     "default_geometry",
     "default_plant",
+    "identify_inverse_plant",
     "normative_cycle",
     "normative_gait",
     "oracle_forces",
