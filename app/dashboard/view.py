@@ -368,8 +368,8 @@ class DashboardView:
         self._render_faults()
 
     def _build_plots(self) -> None:
-        """The plot panel, docked left of the 3D view: motion and recovery in one tab (visible
-        without scrolling at 1366x768), the muscle forces in another."""
+        """The plot panel, docked left of the 3D view: motion and recovery (visible without
+        scrolling at 1366x768), then the muscle forces."""
         gui = self.client.gui
         self.plot_panel = gui.add_panel()
         self.plot_window = PLOT_WINDOW_DEFAULT
@@ -403,7 +403,7 @@ class DashboardView:
             uplot.Series(label="healthy (target)", stroke=COLOURS["intact"], width=3, dash=(8, 4)),
         )
         self.plots: dict[str, Any] = {}
-        with self.plot_panel.add_tab("Motion and recovery"):
+        with self.plot_panel.add_tab("Plots"):
             window = gui.add_dropdown(
                 "History shown",
                 tuple(PLOT_WINDOWS),
@@ -447,7 +447,8 @@ class DashboardView:
                 "Recovery per step",
                 "recovery [%]",
             )
-        with self.plot_panel.add_tab("Muscle forces"):
+            # Below the fold at 1366x768 (scroll the panel); a second tab would hide it, and
+            # viser's uPlot in a tab opened later shows the data it was created with.
             self.plots["pam"] = plot(
                 3,
                 (

@@ -120,5 +120,6 @@ def sign_in(page: Any, base: str, user: str, password: str) -> None:
     page.fill("#u", user)
     page.fill("#p", password)
     page.click("#f button[type=submit]")
-    page.wait_for_selector("canvas", timeout=30_000)
-    page.get_by_text("Priority: rotation").first.wait_for(timeout=30_000)
+    # Generous: on a loaded 2-core machine a software-WebGL tab takes a while to build.
+    page.wait_for_selector("canvas", timeout=60_000)
+    page.get_by_text("Priority: rotation").first.wait_for(timeout=60_000)

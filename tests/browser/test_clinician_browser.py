@@ -41,7 +41,9 @@ def fresh_app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveApp]:
 
 def _shot(page: Any, size: tuple[int, int], state: str) -> None:
     ARTIFACTS.mkdir(exist_ok=True)
-    page.screenshot(path=str(ARTIFACTS / f"clinician_{size[0]}x{size[1]}_{state}.png"))
+    page.screenshot(
+        path=str(ARTIFACTS / f"clinician_{size[0]}x{size[1]}_{state}.png"), timeout=90_000
+    )
 
 
 def _priority_input(page: Any) -> Any:
@@ -132,10 +134,13 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             )
             page.get_by_text("raise the priority towards 1", exact=False).first.wait_for()
             _shot(page, size, "warning")
-            page.get_by_text("Muscle forces", exact=True).click()
+            forces = page.get_by_text("Artificial muscle forces").first
+            forces.scroll_into_view_if_needed()
             page.wait_for_timeout(500)
             _shot(page, size, "muscle_plots")
-            page.get_by_text("Motion and recovery", exact=True).click()
+            page.get_by_text(
+                "Forward shift of the shin bone (AP, anterior +)"
+            ).first.scroll_into_view_if_needed()
 
             # The clinical report: patient, date, version, clinician and the settings history.
             with page.expect_download(timeout=60_000) as download:
@@ -148,7 +153,9 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             assert re.search(r"Settings history \(1 change", text), text
             assert re.search(r"step \d+: Priority: rotation . forward shift 1 -> 0\.5", text), text
 
-            # The same at 1920x1080 in a second browser (signed in with the new password).
+            # The same at 1920x1080 in a second browser (signed in with the new password); the
+            # first tab paused meanwhile (two software-WebGL tabs on two shared cores are slow).
+            _toggle_pause(page, base, "Pause")
             big = browser.new_context(viewport={"width": SIZES[1][0], "height": SIZES[1][1]})
             wide = big.new_page()
             sign_in(wide, base, "admin", NEW_PASSWORD)
