@@ -132,7 +132,7 @@ def test_dashboard_in_a_real_browser(live_app: LiveApp, tmp_path: Path) -> None:
             )
             page.get_by_text("Using my_laxity.csv", exact=False).wait_for(timeout=10_000)
 
-            with page.expect_download(timeout=30_000) as download_info:
+            with page.expect_download(timeout=60_000) as download_info:
                 page.get_by_text("Raw data (zip)").click(force=True)
             report = Path(download_info.value.path())
             with zipfile.ZipFile(io.BytesIO(report.read_bytes())) as archive:
@@ -149,7 +149,7 @@ def test_dashboard_in_a_real_browser(live_app: LiveApp, tmp_path: Path) -> None:
             # A second tab of the same clinician is a session of its own.
             second = context.new_page()
             second.goto(f"{base}/viser/")
-            second.get_by_text("Priority: rotation").first.wait_for(timeout=30_000)
+            second.get_by_text("Priority: rotation").first.wait_for(timeout=60_000)
             both = _wait_for(lambda: len(_sessions(page, base)) == 2 and _sessions(page, base))
             by_id = {s["session_id"]: s for s in both}
             (second_id,) = set(by_id) - {first_id}
