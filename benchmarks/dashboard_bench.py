@@ -1,15 +1,20 @@
 """Dashboard load benchmark: N browser-like tabs through the authenticated proxy.
 
 Starts the dashboard (``mount_dashboard``) on a FastAPI app under uvicorn, opens N websocket
-clients on ``/viser`` (they send the camera message a browser sends, then only receive), and lets
-every session's loop run for the given time: 1 kHz simulated control rate, 30 Hz pushes with the
-real scene, GUI and uPlot messages. Once every tab has its scene, it measures for
-``--seconds``: deadline misses per minute, push and sample rates (1000 samples/s = real time) per
-session, bytes received per tab, the process CPU share of the machine's two cores (clients
-included: they only receive) and the 1-minute load average before and after (other work on the
-machine).
+clients on ``/viser`` in a separate process (as browsers are: their receiving and decompressing
+costs the server nothing), each sends the camera message a browser sends and then only receives,
+and lets every session's loop run for the given time: 1 kHz simulated control rate, 30 Hz
+pushes with the real scene, GUI and uPlot messages. Once every tab has its scene, it measures
+for ``--seconds``: deadline misses per minute, push and sample rates (1000 samples/s = real
+time), dropped samples and the cost of one push per session, bytes received per tab, the
+server process's CPU share of the machine's two cores and per thread, and the 1-minute load
+average before and after (other work on the machine).
 
-    .venv/bin/python benchmarks/dashboard_bench.py --sessions 5 --seconds 60
+``--advance-hours H`` first steps the first tab H simulated hours (as fast as the loop runs),
+so its per-push cost after a long run stands beside the fresh tabs' in the same measurement.
+
+    .venv/bin/python benchmarks/dashboard_bench.py --sessions 8 --seconds 60
+    .venv/bin/python benchmarks/dashboard_bench.py --sessions 8 --seconds 30 --advance-hours 24
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import argparse
 import asyncio
 import contextlib
 import json
+import multiprocessing
 import os
 import socket
 import sys
@@ -48,7 +54,7 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-async def _tab(url: str, origin: str, stop: threading.Event, received: list[int]) -> None:
+async def _tab(url: str, origin: str, stop: Any, received: Any, index: int) -> None:
     camera = _messages.ViewerCameraMessage(
         wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.45, -0.45, 0.12), fov=1.0, near=0.01, far=100.0,
         image_height=900, image_width=1400, look_at=(0.0, 0.0, -0.05), up_direction=(0.0, 0.0, 1.0),
@@ -67,7 +73,25 @@ async def _tab(url: str, origin: str, stop: threading.Event, received: list[int]
                 continue
             except websockets.ConnectionClosed:
                 break
-            received[0] += len(raw)
+            received[index] += len(raw)
+
+
+def _tabs_process(url: str, origin: str, sessions: int, stop: Any, received: Any) -> None:
+    """The browser tabs, in their own process: bytes received per tab into ``received``."""
+
+    async def all_tabs() -> None:
+        await asyncio.gather(*(_tab(url, origin, stop, received, i) for i in range(sessions)))
+
+    asyncio.run(all_tabs())
+
+
+def _advance(session: Any, hours: float) -> float:
+    """Step ``session`` ``hours`` simulated hours in one-minute chunks; wall seconds taken."""
+    begin = time.monotonic()
+    chunk = 60_000
+    for _ in range(int(round(hours * 3600 * 1000 / chunk))):
+        session.advance(chunk)
+    return time.monotonic() - begin
 
 
 def _thread_cpu_s() -> dict[str, float]:
@@ -85,7 +109,7 @@ def _thread_cpu_s() -> dict[str, float]:
     return out
 
 
-def run(sessions: int, seconds: float) -> dict[str, Any]:
+def run(sessions: int, seconds: float, *, advance_hours: float = 0.0) -> dict[str, Any]:
     port = _free_port()
     origin = f"http://127.0.0.1:{port}"
 
@@ -99,23 +123,27 @@ def run(sessions: int, seconds: float) -> dict[str, Any]:
     thread.start()
     while not server.started:
         time.sleep(0.05)
-    received = [[0] for _ in range(sessions)]
-    stop = threading.Event()
-
-    async def all_tabs() -> None:
-        await asyncio.gather(
-            *(_tab(f"ws://127.0.0.1:{port}/viser", origin, stop, r) for r in received)
-        )
-
-    client_thread = threading.Thread(target=lambda: asyncio.run(all_tabs()), name="bench-tabs")
-    client_thread.start()
+    context = multiprocessing.get_context("spawn")
+    received = context.Array("q", sessions, lock=False)
+    stop = context.Event()
+    tabs = context.Process(
+        target=_tabs_process,
+        args=(f"ws://127.0.0.1:{port}/viser", origin, sessions, stop, received),
+        name="bench-tabs",
+    )
+    tabs.start()
     principal_ = BenchPrincipal(1, "bench")
-    deadline = time.monotonic() + 30.0
+    deadline = time.monotonic() + 60.0
     while len(manager.sessions_for(principal_)) < sessions and time.monotonic() < deadline:
         time.sleep(0.05)
     time.sleep(1.0)  # every tab has its scene and GUI; measure the steady state from here
+    advanced, advance_s = None, 0.0
+    if advance_hours > 0:
+        advanced = manager.sessions_for(principal_)[0]["session_id"]
+        advance_s = _advance(manager.session_for(principal_, advanced), advance_hours)
+        time.sleep(1.0)
     load0 = os.getloadavg()[0]
-    bytes0 = [r[0] for r in received]
+    bytes0 = list(received)
     threads0 = _thread_cpu_s()
     cpu0, wall0 = os.times(), time.monotonic()
     start = {s["session_id"]: s["loop"] for s in manager.sessions_for(principal_)}
@@ -124,9 +152,9 @@ def run(sessions: int, seconds: float) -> dict[str, Any]:
     threads1 = _thread_cpu_s()
     end = {s["session_id"]: s for s in manager.sessions_for(principal_)}
     load1 = os.getloadavg()[0]
-    bytes_received = [r[0] - b0 for r, b0 in zip(received, bytes0, strict=True)]
+    bytes_received = [r - b0 for r, b0 in zip(received, bytes0, strict=True)]
     stop.set()
-    client_thread.join()
+    tabs.join(10)
     server.should_exit = True
     thread.join(5)
     manager.close()
@@ -138,24 +166,35 @@ def run(sessions: int, seconds: float) -> dict[str, Any]:
         if a is None:
             continue
         misses = b["deadline_misses"] - a["deadline_misses"]
+        pushes = b["pushes"] - a["pushes"]
         per_session.append(
             {
                 "session_id": sid,
                 "simulated_time_s": round(state["time_s"], 2),
                 "deadline_misses_per_min": round(misses / wall * 60.0, 1),
-                "push_rate_hz": round((b["pushes"] - a["pushes"]) / wall, 2),
+                "push_rate_hz": round(pushes / wall, 2),
                 "simulated_per_wall": round((b["samples"] - a["samples"]) / 1000.0 / wall, 3),
-                "skipped_rounds": b.get("skipped", 0) - a.get("skipped", 0),
-                "dropped_samples": b.get("dropped_samples", 0) - a.get("dropped_samples", 0),
-                "step_share_of_wall": round(b["busy_fraction"] - b.get("push_fraction", 0.0), 3),
-                "push_share_of_wall": round(b.get("push_fraction", 0.0), 3),
+                "skipped_rounds": b["skipped"] - a["skipped"],
+                "dropped_samples": b["dropped_samples"] - a["dropped_samples"],
+                "step_share_of_wall": round(
+                    (b["busy_s"] - a["busy_s"] - (b["push_s"] - a["push_s"])) / wall, 3
+                ),
+                "push_share_of_wall": round((b["push_s"] - a["push_s"]) / wall, 3),
+                "ms_per_push": round((b["push_s"] - a["push_s"]) / max(pushes, 1) * 1e3, 3),
             }
         )
+    fresh = [p["ms_per_push"] for p in per_session if p["session_id"] != advanced]
+    long_run = next((p for p in per_session if p["session_id"] == advanced), None)
     return {
         "sessions": sessions,
         "seconds": round(wall, 2),
         "load_average_1min": [round(load0, 2), round(load1, 2)],
         "cpu_share_of_2_cores": round(cpu / wall / 2.0, 3),
+        # The server's CPU per tab per simulated second (what 8 real-time tabs need, whatever
+        # the load: 8 x 125 ms fills one core).
+        "cpu_ms_per_tab_simulated_s": round(
+            cpu / max(sum(p["simulated_per_wall"] for p in per_session) * wall, 1e-9) * 1e3, 1
+        ),
         "cpu_share_of_one_core_per_thread": {
             name: round((threads1[name] - threads0.get(name, 0.0)) / wall, 3)
             for name in sorted(threads1)
@@ -166,7 +205,16 @@ def run(sessions: int, seconds: float) -> dict[str, Any]:
         ),
         "min_push_rate_hz": min((p["push_rate_hz"] for p in per_session), default=0.0),
         "min_simulated_per_wall": min((p["simulated_per_wall"] for p in per_session), default=0.0),
+        "dropped_samples_total": sum(p["dropped_samples"] for p in per_session),
         "bytes_per_tab_per_s": [round(b / wall) for b in bytes_received],
+        "long_run": None
+        if long_run is None
+        else {
+            "advanced_hours": advance_hours,
+            "advance_wall_s": round(advance_s, 1),
+            "ms_per_push": long_run["ms_per_push"],
+            "fresh_tabs_ms_per_push_median": sorted(fresh)[len(fresh) // 2] if fresh else None,
+        },
         "per_session": per_session,
     }
 
@@ -175,9 +223,12 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sessions", type=int, default=5)
     parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument(
+        "--advance-hours", type=float, default=0.0, help="step the first tab this long first"
+    )
     args = parser.parse_args()
     with contextlib.redirect_stdout(sys.stderr):  # viser prints its banner to stdout
-        result = run(args.sessions, args.seconds)
+        result = run(args.sessions, args.seconds, advance_hours=args.advance_hours)
     print(json.dumps(result, indent=2))
     return 0
 

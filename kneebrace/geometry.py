@@ -581,22 +581,24 @@ def tibia_pose(
     c, s, cp, sp, tmp = np.empty((5, flexion.size))
     _cos_sin_deg(flexion, c, s, tmp)
     _cos_sin_deg(ie, cp, sp, tmp)
-    zero, one = np.zeros_like(c), np.ones_like(c)
-    flex = np.stack(
-        [np.stack([c, zero, s], -1), np.stack([zero, one, zero], -1), np.stack([-s, zero, c], -1)],
-        -2,
-    )
-    twist = np.stack(
-        [
-            np.stack([cp, -sp, zero], -1),
-            np.stack([sp, cp, zero], -1),
-            np.stack([zero, zero, one], -1),
-        ],
-        -2,
-    )
-    mirror = _mirror(geometry, frame)
-    rotation = mirror[:, None] * (flex @ twist) * mirror[None, :]
-    origin = np.stack([c * ap, zero, -s * ap], -1) * mirror
+    # R = M (F T) M: flexion F = [[c, 0, s], [0, 1, 0], [-s, 0, c]] about the medio-lateral axis
+    # after the twist T = [[cp, -sp, 0], [sp, cp, 0], [0, 0, 1]] about the tibia's long axis, in
+    # the frame mirrored by M = diag(1, y, 1); written out (a dashboard draws one pose per push,
+    # where the stacked 3x3 products cost more than the arithmetic).
+    y = _mirror(geometry, frame)[1]
+    rotation = np.empty((flexion.size, 3, 3))
+    rotation[:, 0, 0] = c * cp
+    rotation[:, 0, 1] = -c * sp * y
+    rotation[:, 0, 2] = s
+    rotation[:, 1, 0] = sp * y
+    rotation[:, 1, 1] = cp
+    rotation[:, 1, 2] = 0.0
+    rotation[:, 2, 0] = -s * cp
+    rotation[:, 2, 1] = s * sp * y
+    rotation[:, 2, 2] = c
+    origin = np.zeros((flexion.size, 3))
+    origin[:, 0] = c * ap
+    origin[:, 2] = -s * ap
     return TibiaPose(rotation=rotation.reshape(*shape, 3, 3), origin_mm=origin.reshape(*shape, 3))
 
 

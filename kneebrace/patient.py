@@ -258,6 +258,12 @@ class Patient:
     # ---------------------------------------------------------------------------- sources
     def sources(self) -> dict[str, DataSource]:
         """Where every input comes from: ``intact_ap`` ... ``deficient_ie`` and ``gait``."""
+        return dict(self._sources)
+
+    @cached_property
+    def _sources(self) -> dict[str, DataSource]:
+        # Once per patient (it is immutable): the built-in files are read and hashed here, and
+        # a dashboard tab asks for its sources at every status update.
         out: dict[str, DataSource] = {}
         for slot, knee, dof in LAXITY_SLOTS:
             upload: InputFile | None = getattr(self, slot)

@@ -23,12 +23,19 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from app.dashboard.session import DashboardSession
 
 log = logging.getLogger("kneebrace.dashboard")
+
+#: Wall time (s) over which a tab's real-time factor is measured.
+PACE_WINDOW_S = 3.0
+#: Below this real-time factor, or this share of the push rate, a tab says the server is
+#: overloaded (the acceptance target is 0.99; the margin keeps timer jitter from flickering it).
+OVERLOADED_BELOW = 0.98
 
 
 @dataclass
@@ -57,6 +64,8 @@ class LoopStats:
             "push_rate_hz": self.pushes / elapsed,
             "busy_fraction": self.busy_s / elapsed,
             "push_fraction": self.push_s / elapsed,
+            "busy_s": self.busy_s,
+            "push_s": self.push_s,
         }
 
 
@@ -229,3 +238,69 @@ class SessionLoop:
             done += chunk
         self.stats.dropped += owed - done
         return done
+
+
+class Pace:
+    """A tab's real-time factor as the clinician sees it: simulated time per wall time per
+    ``speed``, and updates per second, over the last :data:`PACE_WINDOW_S` of renders.
+
+    The view marks every render; a pause or a change of speed starts a new window.
+    """
+
+    def __init__(self, *, push_rate_hz: float = 30.0, window_s: float = PACE_WINDOW_S) -> None:
+        self.push_rate_hz = push_rate_hz
+        self.window_s = window_s
+        self._marks: deque[tuple[float, float]] = deque()
+        self._mode: tuple[float, bool] | None = None
+
+    def mark(
+        self, simulated_s: float, *, speed: float, paused: bool, now_s: float | None = None
+    ) -> None:
+        """One render at wall time ``now_s`` (default: now) showing ``simulated_s``."""
+        now = time.monotonic() if now_s is None else now_s
+        if self._mode != (speed, paused):
+            self._mode = (speed, paused)
+            self._marks.clear()
+        self._marks.append((now, simulated_s))
+        while len(self._marks) > 2 and now - self._marks[1][0] >= self.window_s:
+            self._marks.popleft()
+
+    def _span(self) -> tuple[float, float, int] | None:
+        if self._mode is None or self._mode[1] or len(self._marks) < 2:
+            return None
+        (t0, s0), (t1, s1) = self._marks[0], self._marks[-1]
+        if t1 - t0 < 0.5 * self.window_s:
+            return None
+        return t1 - t0, s1 - s0, len(self._marks) - 1
+
+    def factor(self) -> float | None:
+        """Simulated seconds per wall second per ``speed`` (1 = real time); None while paused
+        or before half a window has passed."""
+        span = self._span()
+        if span is None or self._mode is None:
+            return None
+        wall, simulated, _ = span
+        return simulated / wall / self._mode[0]
+
+    def updates_hz(self) -> float | None:
+        """Renders per wall second (the push rate the browser gets)."""
+        span = self._span()
+        return None if span is None else span[2] / span[0]
+
+    def overloaded(self) -> bool:
+        factor, hz = self.factor(), self.updates_hz()
+        if factor is None or hz is None:
+            return False
+        return factor < OVERLOADED_BELOW or hz < OVERLOADED_BELOW * self.push_rate_hz
+
+    def status_line(self) -> str:
+        """The status line: the real-time factor, or that the server is overloaded."""
+        factor, hz = self.factor(), self.updates_hz()
+        if factor is None or hz is None:
+            return "real time: paused" if self._mode and self._mode[1] else "real time: measuring"
+        if self.overloaded():
+            return (
+                f"**Server overloaded:** the simulation runs at {factor:.2f} of real time, "
+                f"{hz:.0f} updates/s (wanted 1.00 and {self.push_rate_hz:.0f})"
+            )
+        return f"real time x{factor:.2f}, {hz:.0f} updates/s"

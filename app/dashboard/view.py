@@ -24,6 +24,7 @@ import viser
 import viser.transforms as vtf
 import viser.uplot as uplot
 
+from app.dashboard.loop import Pace
 from app.dashboard.session import NUMBER_SETTINGS, DashboardSession, SettingRefused
 from kneebrace.errors import DataProblem
 from kneebrace.gait import NORMATIVE_GAIT_NAME
@@ -56,9 +57,14 @@ def load_mesh(name: str) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint32
     return (np.asarray(mesh.vertices) * MM).astype(np.float32), np.asarray(mesh.faces, np.uint32)
 
 
+#: Steps of the PAM colour scale: a colour changes (one message) when the force crosses a step
+#: (f_max / 32, 2.5 N at 80 N), not at every push.
+COLOUR_STEPS = 32
+
+
 def force_colour(force_n: float, f_max_n: float) -> tuple[int, int, int]:
-    """Blue (0 N) to red (f_max)."""
-    w = float(np.clip(force_n / max(f_max_n, 1e-9), 0.0, 1.0))
+    """Blue (0 N) to red (f_max), in :data:`COLOUR_STEPS` steps."""
+    w = round(float(np.clip(force_n / max(f_max_n, 1e-9), 0.0, 1.0)) * COLOUR_STEPS) / COLOUR_STEPS
     return (int(40 + 215 * w), int(90 * (1 - w) + 40), int(230 * (1 - w) + 25))
 
 
@@ -119,6 +125,7 @@ class DashboardView:
         self.on_save = on_save
         self._pushes = 0
         self._pam_colours: dict[str, tuple[int, int, int]] = {}
+        self.pace = Pace()
         client.gui.configure_theme(show_share_button=False, control_width="large", show_logo=False)
         self._build_scene()
         self._build_gui(patients or [session.patient_code], on_patient)
@@ -404,6 +411,10 @@ class DashboardView:
         wxyz = vtf.SO3.from_matrix(drawing.rotation).wxyz
         position = drawing.origin_mm * MM
         f_max = s.run.settings.f_max_n
+        self._pushes += 1
+        self.pace.mark(s.run.time_s, speed=s.speed, paused=s.paused)
+        # One atomic block per push: viser wakes its event loop once for all of it (each wake-up
+        # from this thread is a syscall and a GIL hand-over, the largest cost of a push).
         with self.client.atomic():
             self.tibia.wxyz, self.tibia.position = wxyz[0], position[0]
             self.ghost.wxyz, self.ghost.position = wxyz[1], position[1]
@@ -416,9 +427,8 @@ class DashboardView:
                 if self._pam_colours.get(side) != colour:  # one message fewer when unchanged
                     self._pam_colours[side] = colour
                     self.pams[side].colors = np.array([colour] * 2, np.uint8)[None]
-        self._pushes += 1
-        if self._pushes % PLOT_EVERY == 0:
-            self._render_plots()
+            if self._pushes % PLOT_EVERY == 0:
+                self._render_plots()
 
     def _render_plots(self) -> None:
         s = self.session
@@ -447,7 +457,7 @@ class DashboardView:
             f"{' · paused' if state['paused'] else ''}  \n"
             f"recovery (Eq. 5.1): {rec_text}  \n"
             f"PAM medial {forces['f_medial_n']:.1f} N, lateral {forces['f_lateral_n']:.1f} N"
-            f"{fault_text}"
+            f"{fault_text}  \n{self.pace.status_line()}"
         )
 
     def _render_faults(self) -> None:
