@@ -99,6 +99,9 @@ class KernelSupervisor:
         self._drained = 0  # events already rendered into _pending (or skipped)
         self._pending: list[SafetyEvent] = []
         self._overrides: dict[int, SafetyEvent] = {}  # events rendered with Python objects
+        # fault_log's rendered records, keyed by the record's bytes (a record never changes;
+        # rebuilt at each call, so it holds at most the log's records).
+        self._rendered: dict[bytes, dict[str, object]] = {}
         self._settings_fault_detail = ""  # detail of a non_finite_settings fault
         self._fault_type_name: str | None = None  # the object a watchdog fault names
         self._held: Measurement | None = None
@@ -211,7 +214,24 @@ class KernelSupervisor:
         with self._lock:
             s = self._state
             self._prune_overrides()
-            return ev.render_log(s.log[0], s.log_written[0], self._overrides)
+            # What ev.render_log gives, rendering only the records not seen before: a dashboard
+            # reads the log every second, and rendering all of a full log (1000 + 1000 events)
+            # each time cost 180 ms, growing with the time a tab had run.
+            rendered: dict[bytes, dict[str, object]] = {}
+            out: list[dict[str, object]] = []
+            for record in ev.log_records(s.log[0], s.log_written[0]):
+                override = self._overrides.get(int(record[ev.REC_ORDINAL]))
+                if override is not None:
+                    out.append(override.as_dict())
+                    continue
+                key = record.tobytes()
+                event = self._rendered.get(key)
+                if event is None:
+                    event = ev.render(record).as_dict()
+                rendered[key] = event
+                out.append({**event, "values": dict(event["values"])})  # type: ignore[call-overload]
+            self._rendered = rendered
+            return out
 
     def status(self) -> dict[str, object]:
         """Current state as a JSON-safe dict (:meth:`kneebrace.safety.SafetySupervisor.status`)."""

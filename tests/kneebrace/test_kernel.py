@@ -364,7 +364,9 @@ def test_a_live_loop_with_every_live_operation_is_the_reference(gait_conditions)
                 assert python.supervisor.reset() is kernel.reset_fault() is True
         expected = run_reference(python, **c.span(a, b))
         _assert_identical(kernel.step(inputs, b - a, start=a), expected)
-    assert kernel.fault_log() == python.supervisor.fault_log()
+        # Read between chunks as a dashboard does: the log rendered from records seen before
+        # (KernelSupervisor caches them) is the reference's at every point.
+        assert kernel.fault_log() == python.supervisor.fault_log()
     ap, ie = kernel.learned_signal_n()
     np.testing.assert_array_equal(ap, python.controller.ilc_ap.learned_signal)
     np.testing.assert_array_equal(ie, python.controller.ilc_ie.learned_signal)
@@ -597,6 +599,20 @@ def test_the_kernel_supervisor_renders_python_objects_as_the_reference() -> None
         assert errors[0] == errors[1]
     assert sups[0].fault_log() == sups[1].fault_log()
     assert sups[0].status() == sups[1].status()
+
+
+def test_the_log_read_while_it_wraps_is_the_references() -> None:
+    """fault_log read at every sample of a chattering command, a fault and a reset, while the
+    four-event rings wrap: what KernelSupervisor renders from records seen before is the
+    reference's log at every read."""
+    sups = [t(SafetyLimits(), dt_s=DT_S, log_size=4) for t in (SafetySupervisor, KernelSupervisor)]
+    for k in range(200):
+        command = (math.nan if k == 90 else 0.0 if k % 3 else 1e3, 0.0)
+        for sup in sups:
+            if k == 120:
+                sup.reset()
+            sup.step(*command, Measurement(k, k * DT_S, 30.0, 0.0, 0.0))
+        assert sups[0].fault_log() == sups[1].fault_log()
 
 
 # -- the compile cache ------------------------------------------------------------------------
