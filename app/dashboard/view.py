@@ -25,6 +25,7 @@ import viser
 import viser.transforms as vtf
 import viser.uplot as uplot
 
+from app.dashboard.loop import Pace
 from app.dashboard.scene import shank_cuff, thigh_cuff
 from app.dashboard.session import (
     NUMBER_SETTINGS,
@@ -89,9 +90,14 @@ def load_mesh(
     return vertices.astype(np.float32), faces
 
 
+#: Steps of the PAM colour scale: a colour changes (one message) when the force crosses a step
+#: (f_max / 32, 2.5 N at 80 N), not at every push.
+COLOUR_STEPS = 32
+
+
 def force_colour(force_n: float, f_max_n: float) -> tuple[int, int, int]:
-    """Blue (0 N) to red (f_max)."""
-    w = float(np.clip(force_n / max(f_max_n, 1e-9), 0.0, 1.0))
+    """Blue (0 N) to red (f_max), in :data:`COLOUR_STEPS` steps."""
+    w = round(float(np.clip(force_n / max(f_max_n, 1e-9), 0.0, 1.0)) * COLOUR_STEPS) / COLOUR_STEPS
     return (int(40 + 215 * w), int(90 * (1 - w) + 40), int(230 * (1 - w) + 25))
 
 
@@ -206,6 +212,7 @@ class DashboardView:
         self._pushes = 0
         self._worse: tuple[str, ...] = ()
         self._pam_colours: dict[str, tuple[int, int, int]] = {}
+        self.pace = Pace()
         client.gui.configure_theme(show_share_button=False, control_width="large", show_logo=False)
         client.gui.main_panel.dock_right()  # the 3D view between the plots and the controls
         self._build_scene()
@@ -606,6 +613,10 @@ class DashboardView:
         wxyz = vtf.SO3.from_matrix(drawing.rotation).wxyz
         position = drawing.origin_mm * MM
         f_max = s.run.settings.f_max_n
+        self._pushes += 1
+        self.pace.mark(s.run.time_s, speed=s.speed, paused=s.paused)
+        # One atomic block per push: viser wakes its event loop once for all of it (each wake-up
+        # from this thread is a syscall and a GIL hand-over, the largest cost of a push).
         with self.client.atomic():
             self.tibia.wxyz, self.tibia.position = wxyz[0], position[0]
             self.ghost.wxyz, self.ghost.position = wxyz[1], position[1]
@@ -618,9 +629,8 @@ class DashboardView:
                 if self._pam_colours.get(side) != colour:  # one message fewer when unchanged
                     self._pam_colours[side] = colour
                     self.pams[side].colors = np.array([colour] * 2, np.uint8)[None]
-        self._pushes += 1
-        if self._pushes % PLOT_EVERY == 0:
-            self._render_plots()
+            if self._pushes % PLOT_EVERY == 0:
+                self._render_plots()
 
     def _render_plots(self) -> None:
         s = self.session
@@ -644,7 +654,12 @@ class DashboardView:
             return "<div>starting ...</div>"
         verdicts = self.session.recovery_verdicts()
         self._warn_on_worse(verdicts)
-        return status_html(state, verdicts)
+        colour = "#c00000" if self.pace.overloaded() else "#555555"
+        pace = (
+            f'<div style="color:{colour};font-size:0.85em">'
+            f"{html.escape(self.pace.status_line())}</div>"
+        )
+        return status_html(state, verdicts) + pace
 
     def _warn_on_worse(self, verdicts: tuple[RecoveryVerdict, RecoveryVerdict] | None) -> None:
         """A notification when a degree of freedom becomes worse than without the brace."""
