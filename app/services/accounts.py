@@ -255,12 +255,18 @@ def _count_failure(
         )
 
 
-def _unknown_name_failures(session: Session, username: str, window: datetime) -> int:
+def _unknown_name_failures(
+    session: Session, username: str, window: datetime, lockout_s: float
+) -> int:
+    """Failures of an unknown name in this counting window and the one before it: a run of
+    failures that crosses a window boundary still locks the name (counting this window alone
+    let the attempt after the boundary through, and up to twice ``max_failures`` attempts)."""
+    previous = window - timedelta(seconds=max(60.0, lockout_s))
     total = session.scalar(
         select(func.coalesce(func.sum(LoginFailure.count), 0)).where(
             LoginFailure.username == username[:64],
             LoginFailure.reason == "unknown",
-            LoginFailure.window_start == window,
+            LoginFailure.window_start >= previous,
         )
     )
     return int(total or 0)
@@ -289,7 +295,7 @@ def login(
     with db.read() as session:
         user = session.scalars(select(User).where(User.username == username)).first()
         unknown_failures = (
-            0 if user is not None else _unknown_name_failures(session, username, window)
+            0 if user is not None else _unknown_name_failures(session, username, window, lockout_s)
         )
     locked = (
         user.locked_until is not None and as_utc(user.locked_until) > now

@@ -165,6 +165,27 @@ def test_unknown_wrong_and_locked_logins_do_the_same_work(
     assert answers == {"clinician_a": (429, 1), "ghost_user": (429, 1)}
 
 
+def test_an_unknown_name_stays_locked_across_a_counting_window_boundary(
+    sqlite_world: World, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Five failures of an unknown name just before a window boundary, the sixth attempt just
+    after it: still locked (429 with Retry-After). Counting the current window alone let it
+    through, which made the test above fail when it ran across a boundary."""
+    import app.services.accounts as accounts_module
+
+    width = max(60.0, sqlite_world.app.state.settings.login_lockout_s)
+    boundary = (time.time() // width + 1) * width
+    clock = {"t": boundary - 2.0}
+    monkeypatch.setattr(accounts_module, "_now", lambda: datetime.fromtimestamp(clock["t"], UTC))
+    client = TestClient(sqlite_world.app)
+    for _ in range(5):
+        client.post("/api/auth/login", json={"username": "ghost_2", "password": "wrong one!!"})
+    clock["t"] = boundary + 1.0
+    late = client.post("/api/auth/login", json={"username": "ghost_2", "password": "wrong one!!"})
+    assert late.status_code == 429, late.text
+    assert int(late.headers["Retry-After"]) >= 1
+
+
 # --- finding 9: origins of the served port --------------------------------------------------
 def test_allowed_origins_default_to_the_served_port(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("KNEEBRACE_ALLOWED_ORIGINS", raising=False)
