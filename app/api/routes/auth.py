@@ -7,11 +7,37 @@ from fastapi.responses import RedirectResponse
 from starlette.concurrency import run_in_threadpool
 
 from app.api.deps import CurrentPrincipal, DatabaseDep, SettingsDep
+from app.core.config import Settings
+from app.db.session import Database
 from app.schemas import LoginIn, MeOut, PasswordChangeIn
 from app.security import Principal, clinic_name, origin_allowed
 from app.services import accounts
 
 router = APIRouter(prefix="/auth", tags=["auth"])
+
+
+async def _checked_login(
+    request: Request, db: Database, settings: Settings, username: str, password: str
+) -> accounts.LoginResult:
+    """One password check with the per-address limit first (429 with ``Retry-After``): sign-in
+    and the password change share it, so neither is a way around the other's limit."""
+    address = request.client.host if request.client is not None else ""
+    wait_s = request.app.state.login_limiter.hit(address)
+    if wait_s is not None:
+        raise HTTPException(
+            status_code=429,
+            detail="too many login attempts from your address; try again later",
+            headers={"Retry-After": str(max(1, math.ceil(wait_s)))},
+        )
+    return await run_in_threadpool(
+        accounts.login,
+        db,
+        username,
+        password,
+        max_failures=settings.login_max_failures,
+        lockout_s=settings.login_lockout_s,
+        address=address,
+    )
 
 
 def _me(db: DatabaseDep, principal: Principal) -> dict[str, object]:
@@ -39,23 +65,7 @@ async def login(
         request
     ):
         raise HTTPException(status_code=403, detail="request origin not allowed")
-    address = request.client.host if request.client is not None else ""
-    wait_s = request.app.state.login_limiter.hit(address)
-    if wait_s is not None:
-        raise HTTPException(
-            status_code=429,
-            detail="too many login attempts from your address; try again later",
-            headers={"Retry-After": str(max(1, math.ceil(wait_s)))},
-        )
-    result = await run_in_threadpool(
-        accounts.login,
-        db,
-        body.username,
-        body.password,
-        max_failures=settings.login_max_failures,
-        lockout_s=settings.login_lockout_s,
-        address=address,
-    )
+    result = await _checked_login(request, db, settings, body.username, body.password)
     if result.locked:
         raise HTTPException(
             status_code=429,
@@ -98,22 +108,8 @@ async def change_password(
             status_code=422,
             detail=f"the new password needs at least {accounts.MIN_PASSWORD_LENGTH} characters",
         )
-    address = request.client.host if request.client is not None else ""
-    wait_s = request.app.state.login_limiter.hit(address)
-    if wait_s is not None:
-        raise HTTPException(
-            status_code=429,
-            detail="too many attempts from your address; try again later",
-            headers={"Retry-After": str(max(1, math.ceil(wait_s)))},
-        )
-    check = await run_in_threadpool(
-        accounts.login,
-        db,
-        principal.display_name,
-        body.current_password,
-        max_failures=settings.login_max_failures,
-        lockout_s=settings.login_lockout_s,
-        address=address,
+    check = await _checked_login(
+        request, db, settings, principal.display_name, body.current_password
     )
     if check.token is None:
         raise HTTPException(status_code=401, detail="the current password is wrong")
@@ -131,7 +127,7 @@ async def change_password(
         body.new_password,
         max_failures=settings.login_max_failures,
         lockout_s=settings.login_lockout_s,
-        address=address,
+        address=request.client.host if request.client is not None else "",
     )
     if result.token is None or result.principal is None:
         raise HTTPException(status_code=401, detail="sign in again with the new password")
