@@ -16,6 +16,18 @@ from app.services import accounts
 router = APIRouter(prefix="/auth", tags=["auth"])
 
 
+def _set_session_cookie(response: Response, settings: Settings, token: str) -> None:
+    """The browser session cookie: HttpOnly, SameSite=Strict, Secure where configured."""
+    response.set_cookie(
+        settings.session_cookie_name,
+        token,
+        httponly=True,
+        samesite="strict",
+        secure=settings.cookie_secure,
+        path="/",
+    )
+
+
 async def _checked_login(
     request: Request, db: Database, settings: Settings, username: str, password: str
 ) -> accounts.LoginResult:
@@ -74,14 +86,7 @@ async def login(
         )
     if result.token is None or result.principal is None:
         raise HTTPException(status_code=401, detail="wrong username or password")
-    response.set_cookie(
-        settings.session_cookie_name,
-        result.token,
-        httponly=True,
-        samesite="strict",
-        secure=settings.cookie_secure,
-        path="/",
-    )
+    _set_session_cookie(response, settings, result.token)
     return _me(db, result.principal)
 
 
@@ -131,14 +136,7 @@ async def change_password(
     )
     if result.token is None or result.principal is None:
         raise HTTPException(status_code=401, detail="sign in again with the new password")
-    response.set_cookie(
-        settings.session_cookie_name,
-        result.token,
-        httponly=True,
-        samesite="strict",
-        secure=settings.cookie_secure,
-        path="/",
-    )
+    _set_session_cookie(response, settings, result.token)
     return _me(db, result.principal)
 
 
