@@ -77,6 +77,7 @@ nav:
       - datasets: reference/kneebrace.datasets.md
       - errors: reference/kneebrace.errors.md
       - experiments: reference/kneebrace.experiments.md
+      - extrapolation: reference/kneebrace.extrapolation.md
       - gait: reference/kneebrace.gait.md
       - gait_c3d: reference/kneebrace.gait_c3d.md
       - gait_import: reference/kneebrace.gait_import.md

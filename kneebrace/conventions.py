@@ -19,6 +19,7 @@ from __future__ import annotations
 from typing import Final, Literal
 
 __all__ = [
+    "AP_LOAD_HARD_LIMIT_N",
     "AP_LOAD_LIMIT_N",
     "DEFAULT_BODY_WEIGHT_KG",
     "DISPLACEMENT_UNIT",
@@ -27,7 +28,9 @@ __all__ = [
     "FLEXION_MIN_DEG",
     "GRAVITY_M_PER_S2",
     "IE_TORQUE_LIMIT_NMM",
+    "IE_TORQUE_HARD_LIMIT_NMM",
     "KNEES",
+    "LOAD_HARD_LIMIT",
     "LOAD_LIMIT",
     "LOAD_UNIT",
     "PAM_MAX_FORCE_N",
@@ -50,10 +53,21 @@ Knee = Literal["intact", "deficient"]
 FLEXION_MIN_DEG: Final = 0.0
 FLEXION_MAX_DEG: Final = 90.0
 
-#: Operating load range of the knee model (thesis Sec. 3.7): AP force within +-400 N,
-#: IE torque within +-12 500 N*mm. Queries outside it raise :class:`OperatingRangeError`.
+#: The thesis's operating load range (Sec. 3.6.2, 3.7): AP force within +-400 N, IE torque
+#: within +-12 500 N*mm. The thesis checked its extrapolation of the cadaver data (measured to
+#: +-99.8 N and +-5 159.7 N*mm) up to these loads and allowed no more. Here they span the laxity
+#: curves' knot tables; loads beyond them are extrapolated further, up to the hard limit below.
 AP_LOAD_LIMIT_N: Final = 400.0
 IE_TORQUE_LIMIT_NMM: Final = 12_500.0
+
+#: Hard limit of the knee model (our choice, ``docs/model.md``): twice the thesis's operating
+#: range. External loads beyond it raise :class:`~kneebrace.errors.OperatingRangeError`. Up to
+#: it every laxity curve is continued with its end stiffness; there the implied displacements
+#: are already about twice those at the thesis's limits (e.g. -31 mm posterior at -800 N,
+#: 30 deg flexion), and beyond it a linear knee stops meaning anything (the ligaments stiffen
+#: and then fail, thesis Sec. 3.7). The normative gait reaches it at 175 kg.
+AP_LOAD_HARD_LIMIT_N: Final = 800.0
+IE_TORQUE_HARD_LIMIT_NMM: Final = 25_000.0
 
 #: Maximum PAM force (thesis Sec. 2.6.1, Ganesh 2020b).
 PAM_MAX_FORCE_N: Final = 80.0
@@ -68,6 +82,10 @@ KNEES: Final[tuple[Knee, ...]] = ("intact", "deficient")
 DISPLACEMENT_UNIT: Final[dict[str, str]] = {"ap": "mm", "ie": "deg"}
 LOAD_UNIT: Final[dict[str, str]] = {"ap": "N", "ie": "N*mm"}
 LOAD_LIMIT: Final[dict[str, float]] = {"ap": AP_LOAD_LIMIT_N, "ie": IE_TORQUE_LIMIT_NMM}
+LOAD_HARD_LIMIT: Final[dict[str, float]] = {
+    "ap": AP_LOAD_HARD_LIMIT_N,
+    "ie": IE_TORQUE_HARD_LIMIT_NMM,
+}
 
 
 def as_dof(value: str) -> Dof:

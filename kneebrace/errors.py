@@ -73,5 +73,8 @@ class KneebraceDataError(ValueError):
 
 
 class OperatingRangeError(ValueError):
-    """A query outside the model's operating range (flexion 0-90 deg, AP +-400 N,
-    IE +-12 500 N*mm; thesis Sec. 3.7). The model never extrapolates silently."""
+    """A query outside what the model answers: flexion outside 0-90 deg; an external load on
+    the plant or the loop beyond the hard limit (AP +-800 N, IE +-25 000 N*mm,
+    ``docs/model.md``); a direct laxity-curve query beyond the knot tables (AP +-400 N,
+    IE +-12 500 N*mm; thesis Sec. 3.7). The model never extrapolates silently: the plant
+    counts every extrapolated sample (:mod:`kneebrace.extrapolation`)."""

@@ -16,9 +16,11 @@ C926B_R (Sec. 4.3, Fig. 4.3). Neither data set ships with this project, so
   OrthoLoad, so that they scale linearly with body weight. The *timing* of the load peaks is our
   synthesis, not measured data (see ``docs/gait.md``).
 
-Because the loads scale linearly with body weight, patients heavier than
-:func:`normative_max_body_weight_kg` (about 87.5 kg) exceed the model's +-400 N AP operating range
-(Sec. 3.7); :meth:`GaitProfile.check_operating_range` reports this before the plant refuses.
+Because the loads scale linearly with body weight, patients heavier than 87.5 kg leave the
+thesis's +-400 N AP operating range (Sec. 3.7): the knee model extrapolates there and counts the
+samples (:mod:`kneebrace.extrapolation`). Patients heavier than
+:func:`normative_max_body_weight_kg` (175 kg) exceed the model's hard limit (+-800 N);
+:meth:`GaitProfile.check_operating_range` reports this before the plant refuses.
 
 The thesis sets the ILC iteration time by hand (Ch. 7 lists gait-cycle detection as missing);
 :func:`estimate_stride_time_s` and :func:`detect_heel_strikes` estimate it from flexion.
@@ -38,11 +40,13 @@ from scipy import optimize, signal
 from scipy.interpolate import PchipInterpolator
 
 from kneebrace.conventions import (
+    AP_LOAD_HARD_LIMIT_N,
     AP_LOAD_LIMIT_N,
     DEFAULT_BODY_WEIGHT_KG,
     FLEXION_MAX_DEG,
     FLEXION_MIN_DEG,
     GRAVITY_M_PER_S2,
+    IE_TORQUE_HARD_LIMIT_NMM,
     IE_TORQUE_LIMIT_NMM,
 )
 from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
@@ -236,11 +240,18 @@ def normative_at_phase(
     )
 
 
-def normative_max_body_weight_kg() -> float:
-    """Heaviest body weight (kg) whose normative loads stay inside the operating range."""
+def normative_max_body_weight_kg(*, thesis_range: bool = False) -> float:
+    """Heaviest body weight (kg) whose normative loads stay within the knee model's hard limit
+    (AP +-800 N, IE +-25 000 N*mm: 175 kg), or with ``thesis_range`` within the thesis's
+    operating range (+-400 N, +-12 500 N*mm: 87.5 kg, Sec. 3.7)."""
+    ap_limit, ie_limit = (
+        (AP_LOAD_LIMIT_N, IE_TORQUE_LIMIT_NMM)
+        if thesis_range
+        else (AP_LOAD_HARD_LIMIT_N, IE_TORQUE_HARD_LIMIT_NMM)
+    )
     ap_per_kg = abs(AP_POSTERIOR_PEAK_PCT_BW) / 100.0 * GRAVITY_M_PER_S2
     ie_per_kg = IE_INTERNAL_PEAK_PCT_BW_M / 100.0 * GRAVITY_M_PER_S2 * 1000.0
-    return min(AP_LOAD_LIMIT_N / ap_per_kg, IE_TORQUE_LIMIT_NMM / ie_per_kg)
+    return min(ap_limit / ap_per_kg, ie_limit / ie_per_kg)
 
 
 def _read_only(values: npt.ArrayLike, name: str) -> FloatArray:
@@ -354,20 +365,22 @@ class GaitProfile:
         return np.cumsum(wraps).astype(np.intp)
 
     def check_operating_range(self) -> None:
-        """Raise :class:`OperatingRangeError` if any sample is outside the model's operating
-        range (flexion 0-90 deg, AP +-400 N, IE +-12 500 N*mm; thesis Sec. 3.7).
+        """Raise :class:`OperatingRangeError` if any sample is outside what the knee model runs:
+        flexion 0-90 deg, loads within the hard limit (AP +-800 N, IE +-25 000 N*mm;
+        :func:`kneebrace.plant.check_operating_range`). Loads beyond the measured range inside
+        it are extrapolated and counted, not refused.
 
         The normative loads scale linearly with body weight; the message names the heaviest body
         weight at which this profile's loads would fit.
         """
         checks = (
             ("flexion_deg", self.flexion_deg, FLEXION_MIN_DEG, FLEXION_MAX_DEG, "deg"),
-            ("ap_force_n", self.ap_force_n, -AP_LOAD_LIMIT_N, AP_LOAD_LIMIT_N, "N"),
+            ("ap_force_n", self.ap_force_n, -AP_LOAD_HARD_LIMIT_N, AP_LOAD_HARD_LIMIT_N, "N"),
             (
                 "ie_torque_nmm",
                 self.ie_torque_nmm,
-                -IE_TORQUE_LIMIT_NMM,
-                IE_TORQUE_LIMIT_NMM,
+                -IE_TORQUE_HARD_LIMIT_NMM,
+                IE_TORQUE_HARD_LIMIT_NMM,
                 "N*mm",
             ),
         )
@@ -388,8 +401,9 @@ class GaitProfile:
             messages.append(message)
         if messages:
             raise OperatingRangeError(
-                f"gait profile {self.source!r} leaves the model's operating range (thesis "
-                f"Sec. 3.7): " + "; ".join(messages)
+                f"gait profile {self.source!r} leaves the knee model's hard limit (twice the "
+                "thesis's operating range; beyond it the extrapolated knee stops being "
+                "meaningful): " + "; ".join(messages)
             )
 
 

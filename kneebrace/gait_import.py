@@ -30,11 +30,11 @@ import pandas as pd
 from scipy.interpolate import PchipInterpolator
 
 from kneebrace.conventions import (
-    AP_LOAD_LIMIT_N,
+    AP_LOAD_HARD_LIMIT_N,
     DEFAULT_BODY_WEIGHT_KG,
     FLEXION_MAX_DEG,
     FLEXION_MIN_DEG,
-    IE_TORQUE_LIMIT_NMM,
+    IE_TORQUE_HARD_LIMIT_NMM,
     KneeSide,
 )
 from kneebrace.errors import DataProblem, KneebraceDataError
@@ -154,12 +154,12 @@ def _check_range(
     problems: list[DataProblem],
     *,
     what: str,
+    limit: str = "the operating range",
 ) -> None:
     for i in np.flatnonzero(np.isfinite(values) & ((values < low) | (values > high))):
         problems.append(
             DataProblem(
-                f"{what} {values[i]:g} {unit} is outside the operating range "
-                f"[{low:g}, {high:g}] {unit} (thesis Sec. 3.7)",
+                f"{what} {values[i]:g} {unit} is outside {limit} [{low:g}, {high:g}] {unit}",
                 file=file,
                 row=int(i) + 1,
                 column=column,
@@ -176,12 +176,22 @@ def _check_signals(
     """Range checks on signals in model units; ``columns`` maps signal -> column in the file."""
     limits = {
         "flexion_deg": (FLEXION_MIN_DEG, FLEXION_MAX_DEG, "deg", "flexion"),
-        "ap_force_n": (-AP_LOAD_LIMIT_N, AP_LOAD_LIMIT_N, "N", "AP force"),
-        "ie_torque_nmm": (-IE_TORQUE_LIMIT_NMM, IE_TORQUE_LIMIT_NMM, "N*mm", "IE torque"),
+        "ap_force_n": (-AP_LOAD_HARD_LIMIT_N, AP_LOAD_HARD_LIMIT_N, "N", "AP force"),
+        "ie_torque_nmm": (
+            -IE_TORQUE_HARD_LIMIT_NMM,
+            IE_TORQUE_HARD_LIMIT_NMM,
+            "N*mm",
+            "IE torque",
+        ),
     }
     for name, values in signals.items():
         low, high, unit, what = limits[name]
-        _check_range(values, low, high, unit, columns[name], file, problems, what=what)
+        limit = "the operating range" if name == "flexion_deg" else _HARD_LIMIT
+        _check_range(values, low, high, unit, columns[name], file, problems, what=what, limit=limit)
+
+
+#: How a load beyond the hard limit is named (``docs/model.md``, departure 3).
+_HARD_LIMIT = "the knee model's hard limit (twice the thesis's operating range)"
 
 
 def _resample(

@@ -30,6 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from kneebrace.control.inverse_plant import InversePlantTables
+from kneebrace.extrapolation import ExtrapolationCount
 from kneebrace.gait import CONTROL_RATE_HZ, GaitCycle
 from kneebrace.geometry import (
     BraceGeometry,
@@ -67,7 +68,7 @@ KEEP_CYCLES = 1000
 #: Settings changes kept in the history.
 KEEP_SETTINGS_CHANGES = 1000
 #: What a live run records of the loop per sample.
-_RECORDED = ("braced_ap_mm", "braced_ie_deg", "medial_n", "lateral_n")
+_RECORDED = ("braced_ap_mm", "braced_ie_deg", "medial_n", "lateral_n", "extrapolated")
 
 
 @dataclass(frozen=True)
@@ -75,7 +76,9 @@ class StepBatch:
     """Consecutive samples of the loop (arrays of one length; units in the names).
 
     ``f_medial_n``/``f_lateral_n`` are the forces the PAMs delivered (after the supervisor and
-    the PAM model); ``intact_*`` is the reference (the ACL-intact knee under the same loads).
+    the PAM model); ``intact_*`` is the reference (the ACL-intact knee under the same loads);
+    ``extrapolated`` flags the samples where the knee model extrapolated beyond the measured
+    laxity data (:mod:`kneebrace.extrapolation`).
     """
 
     time_s: Array
@@ -91,6 +94,7 @@ class StepBatch:
     braced_ie_deg: Array
     f_medial_n: Array
     f_lateral_n: Array
+    extrapolated: npt.NDArray[np.bool_]
 
     def __len__(self) -> int:
         return int(self.time_s.shape[0])
@@ -129,6 +133,7 @@ class _Ring:
         self.capacity = capacity
         self._data = {name: np.zeros(capacity) for name in FIELDS}
         self._data["cycle"] = np.zeros(capacity, dtype=np.int64)
+        self._data["extrapolated"] = np.zeros(capacity, dtype=np.bool_)
         self._end = 0
         self._count = 0
 
@@ -174,7 +179,9 @@ class LiveRun:
     Raises
     ------
     KneebraceDataError, OperatingRangeError
-        If the patient's stored data cannot be used (the message says why).
+        If the patient's stored data cannot be used, or its loads are beyond the knee model's
+        hard limit (the message says why); loads beyond the measured range inside it are
+        extrapolated and counted (:meth:`extrapolation`).
     """
 
     sample_rate_hz = CONTROL_RATE_HZ
@@ -255,6 +262,7 @@ class LiveRun:
             self.cycle = 0
             self._history.clear()
             self.recovery = RecoveryAccumulator(keep_cycles=self._keep_cycles)
+            self._extrapolation = ExtrapolationCount(0, 0, 0)
             self.latest: StepBatch | None = None
 
     @property
@@ -389,6 +397,10 @@ class LiveRun:
             braced_ie_deg=recorded["braced_ie_deg"],  # type: ignore[arg-type]
             f_medial_n=recorded["medial_n"],  # type: ignore[arg-type]
             f_lateral_n=recorded["lateral_n"],  # type: ignore[arg-type]
+            extrapolated=recorded["extrapolated"],  # type: ignore[arg-type]
+        )
+        self._extrapolation += ExtrapolationCount.from_flags(
+            batch.extrapolated, batch.ap_force_n, batch.ie_torque_nmm
         )
         self.latest = batch
         self._history.append(batch)
@@ -408,6 +420,17 @@ class LiveRun:
         """The most recent samples (all kept, or the last ``last_samples``), oldest first."""
         with self.lock:
             return self._history.last(last_samples)
+
+    def extrapolation(self, *, last_samples: int | None = None) -> ExtrapolationCount:
+        """How much the knee model extrapolated (:mod:`kneebrace.extrapolation`): over the whole
+        run since the last reset, or over the last ``last_samples`` kept samples."""
+        with self.lock:
+            if last_samples is None:
+                return self._extrapolation
+            h = self._history.last(last_samples)
+            return ExtrapolationCount.from_flags(
+                h["extrapolated"], h["ap_force_n"], h["ie_torque_nmm"]
+            )
 
     def completed_cycles(self) -> list[CycleRecovery]:
         """Recovery of every kept completed gait cycle, oldest first."""

@@ -321,7 +321,8 @@ class ClosedLoop:
         Raises
         ------
         OperatingRangeError
-            If flexion or a load is outside the operating range.
+            If flexion is outside 0-90 deg or a load beyond the hard limit
+            (:func:`kneebrace.plant.check_operating_range`).
         """
         return loop_inputs(
             1,
@@ -530,6 +531,12 @@ class ClosedLoop:
     def sample_count(self) -> int:
         """Samples stepped since the loop was built."""
         return int(self._plant_state.sequence[0])
+
+    @property
+    def extrapolated_samples(self) -> int:
+        """Samples stepped so far with the knee model outside its measured load range
+        (:mod:`kneebrace.extrapolation`; the ``extrapolated`` column, counted)."""
+        return int(self._plant_state.extrapolated_samples[0])
 
     @property
     def period_samples(self) -> int:

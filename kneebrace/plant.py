@@ -14,13 +14,16 @@ compliance curves evaluated at the external load. The braced knee is a 2x2 nonli
 (the PAM lines of action move with the tibia), solved by a vectorized Newton iteration started
 from the unbraced deficient knee.
 
-Loads beyond the operating range. External loads must lie within AP +-400 N and IE
-+-12 500 N*mm (thesis Sec. 3.7; :class:`~kneebrace.errors.OperatingRangeError` otherwise). The
-brace adds up to ``2 * f_max`` of posterior pull, so the *total* load on a braced knee can leave
-that range for a moment (a -400 N posterior gait peak plus 160 N of pull). There the plant
-continues each laxity curve linearly with its end-of-range compliance (monotone, C1) and flags
-the samples in :attr:`PlantState.outside_operating_range`, instead of raising mid-run or
-clipping the load. This departure is listed in ``docs/model.md``.
+Loads beyond the measured range. The laxity data cover far less than gait loads (the cadaver:
+AP +-99.8 N, IE +-5 159.7 N*mm); beyond them every laxity curve is its end stiffness continued
+(constant compliance, monotone, C1), for all three knees, up to the hard limit of external loads
+(AP +-800 N, IE +-25 000 N*mm, :data:`~kneebrace.conventions.LOAD_HARD_LIMIT`;
+:class:`~kneebrace.errors.OperatingRangeError` beyond). The thesis allowed external loads only
+within +-400 N / +-12 500 N*mm (Sec. 3.7); lifting that wall is listed in ``docs/model.md``.
+:attr:`PlantState.outside_measured_range` flags the extrapolated samples
+(:mod:`kneebrace.extrapolation`) and :attr:`PlantState.outside_operating_range` those whose
+braced-knee load (external plus brace) leaves +-400 N / +-12 500 N*mm, the span of the fitted
+knot tables.
 
 Examples
 --------
@@ -44,14 +47,15 @@ import numpy as np
 import numpy.typing as npt
 
 from kneebrace.conventions import (
-    AP_LOAD_LIMIT_N,
+    AP_LOAD_HARD_LIMIT_N,
     FLEXION_MAX_DEG,
     FLEXION_MIN_DEG,
-    IE_TORQUE_LIMIT_NMM,
+    IE_TORQUE_HARD_LIMIT_NMM,
     LOAD_LIMIT,
     Dof,
 )
 from kneebrace.errors import OperatingRangeError
+from kneebrace.extrapolation import LoadRange, outside_load_range
 
 __all__ = [
     "BraceModel",
@@ -81,6 +85,8 @@ class LaxityModel(Protocol):
     def displacement_and_compliance(
         self, dof: Literal["ap", "ie"], load: ArrayLike, flexion_deg: ArrayLike
     ) -> tuple[Array, Array]: ...
+
+    def measured_load_range(self, dof: Literal["ap", "ie"]) -> LoadRange: ...
 
 
 class LoadDerivatives(Protocol):
@@ -168,6 +174,10 @@ class LinearKnee:
         load_arr, _ = np.broadcast_arrays(np.asarray(load, dtype=float), np.asarray(flexion_deg))
         return offset + load_arr / stiffness, np.full(load_arr.shape, 1.0 / stiffness)
 
+    def measured_load_range(self, dof: Dof) -> LoadRange:
+        """An analytic knee holds at every load: nothing is extrapolated."""
+        return -np.inf, np.inf
+
     def _constants(self, dof: Dof) -> tuple[float, float]:
         if dof == "ap":
             return self.ap_stiffness_n_per_mm, self.ap_offset_mm
@@ -243,13 +253,18 @@ class PlantState:
     brace_ap_force_n: Array
     brace_ie_torque_nmm: Array
     outside_operating_range: npt.NDArray[np.bool_]
+    """The braced knee's load (external plus brace) beyond +-400 N / +-12 500 N*mm."""
+    outside_measured_range: npt.NDArray[np.bool_]
+    """Extrapolated: a knee's load outside the measured range (:mod:`kneebrace.extrapolation`)."""
 
     def as_dict(self) -> dict[str, Array]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 class _ExtendedKnee:
-    """A laxity model continued linearly (C1) beyond the operating range; see module doc."""
+    """A laxity model continued linearly (C1) beyond its knot tables (+-400 N, +-12 500 N*mm);
+    beyond the measured range the curves are already linear, so this continues the end
+    stiffness (module doc)."""
 
     def __init__(self, model: LaxityModel) -> None:
         self.model = model
@@ -275,22 +290,48 @@ _QUADRATIC_STEP = 1e-5
 def check_operating_range(
     flexion_deg: Array, ap_force_n: Array, ie_torque_nmm: Array, *, what: str = "external load"
 ) -> None:
-    """Raise :class:`OperatingRangeError` naming the first offending sample, if any."""
+    """Raise :class:`OperatingRangeError` naming the first sample outside flexion 0-90 deg or
+    beyond the hard load limit (AP +-800 N, IE +-25 000 N*mm; ``docs/model.md``), if any.
+
+    Loads between the measured range and the hard limit are extrapolated and counted
+    (:mod:`kneebrace.extrapolation`), not refused.
+    """
     checks = (
-        ("flexion_deg", flexion_deg, FLEXION_MIN_DEG, FLEXION_MAX_DEG, "deg"),
-        ("ap_force_n", ap_force_n, -AP_LOAD_LIMIT_N, AP_LOAD_LIMIT_N, "N"),
-        ("ie_torque_nmm", ie_torque_nmm, -IE_TORQUE_LIMIT_NMM, IE_TORQUE_LIMIT_NMM, "N*mm"),
+        ("flexion_deg", flexion_deg, FLEXION_MIN_DEG, FLEXION_MAX_DEG, "deg", "the model's range"),
+        (
+            "ap_force_n",
+            ap_force_n,
+            -AP_LOAD_HARD_LIMIT_N,
+            AP_LOAD_HARD_LIMIT_N,
+            "N",
+            _HARD_LIMIT_REASON,
+        ),
+        (
+            "ie_torque_nmm",
+            ie_torque_nmm,
+            -IE_TORQUE_HARD_LIMIT_NMM,
+            IE_TORQUE_HARD_LIMIT_NMM,
+            "N*mm",
+            _HARD_LIMIT_REASON,
+        ),
     )
-    for name, values, low, high, unit in checks:
+    for name, values, low, high, unit, reason in checks:
         values = np.asarray(values, dtype=float)
         bad = ~np.isfinite(values) | (values < low) | (values > high)
         if np.any(bad):
             index = int(np.flatnonzero(bad.ravel())[0])
             value = float(values.ravel()[index])
             raise OperatingRangeError(
-                f"{what}: {name} = {value:g} {unit} at sample {index} is outside the model's "
-                f"operating range [{low:g}, {high:g}] {unit} (thesis Sec. 3.7)"
+                f"{what}: {name} = {value:g} {unit} at sample {index} is outside "
+                f"[{low:g}, {high:g}] {unit}, {reason}"
             )
+
+
+#: Why the hard limit is where it is, in the words of its error message.
+_HARD_LIMIT_REASON = (
+    "the knee model's hard limit (twice the thesis's +-400 N / +-12 500 N*mm): beyond it the "
+    "extrapolated knee stops being meaningful"
+)
 
 
 class KneeBracePlant:
@@ -323,6 +364,7 @@ class KneeBracePlant:
         self.intact = intact
         self.deficient = deficient
         self.brace = brace
+        self._intact = _ExtendedKnee(intact)
         self._deficient = _ExtendedKnee(deficient)
         self.tolerance_mm = tolerance_mm
         self.tolerance_deg = tolerance_deg
@@ -344,7 +386,7 @@ class KneeBracePlant:
             Knee flexion, deg, within 0-90.
         ap_force_n, ie_torque_nmm:
             External AP load (N, + anterior) and IE torque (N*mm, + internal), within the
-            operating range.
+            hard limit (:func:`check_operating_range`).
         f_medial_n, f_lateral_n:
             PAM forces (N, >= 0) acting on the braced knee.
         """
@@ -360,12 +402,16 @@ class KneeBracePlant:
         if np.any(medial < 0) or np.any(lateral < 0):
             raise ValueError("PAM forces pull only: f_medial_n and f_lateral_n must be >= 0")
 
-        intact_ap = self.intact.ap_displacement_mm(ap_force, flexion)
-        intact_ie = self.intact.ie_rotation_deg(ie_torque, flexion)
-        deficient_ap = self.deficient.ap_displacement_mm(ap_force, flexion)
-        deficient_ie = self.deficient.ie_rotation_deg(ie_torque, flexion)
+        intact_ap = self._intact.evaluate("ap", ap_force, flexion)[0]
+        intact_ie = self._intact.evaluate("ie", ie_torque, flexion)[0]
+        deficient_ap = self._deficient.evaluate("ap", ap_force, flexion)[0]
+        deficient_ie = self._deficient.evaluate("ie", ie_torque, flexion)[0]
         braced_ap, braced_ie, brace_ap, brace_ie, outside = self._solve_braced(
             flexion, ap_force, ie_torque, medial, lateral, deficient_ap, deficient_ie
+        )
+        measured = (self.measured_load_range("ap"), self.measured_load_range("ie"))
+        extrapolated = outside_load_range(ap_force, ie_torque, *measured) | outside_load_range(
+            ap_force + brace_ap, ie_torque + brace_ie, *measured
         )
         return PlantState(
             intact_ap_mm=intact_ap,
@@ -377,7 +423,16 @@ class KneeBracePlant:
             brace_ap_force_n=brace_ap,
             brace_ie_torque_nmm=brace_ie,
             outside_operating_range=outside,
+            outside_measured_range=extrapolated,
         )
+
+    def measured_load_range(self, dof: Dof) -> LoadRange:
+        """Loads (N or N*mm) at which both knees were measured: the intersection of their
+        :meth:`~kneebrace.laxity.KneeLaxityModel.measured_load_range` (the cadaver: AP
+        +-99.764 N, IE +-5 159.7 N*mm). Outside it a sample counts as extrapolated."""
+        intact = self.intact.measured_load_range(dof)
+        deficient = self.deficient.measured_load_range(dof)
+        return max(intact[0], deficient[0]), min(intact[1], deficient[1])
 
     def solve_braced(
         self,
@@ -394,8 +449,8 @@ class KneeBracePlant:
                 for v in (flexion_deg, ap_force_n, ie_torque_nmm, f_medial_n, f_lateral_n)
             )
         )
-        x0 = self.deficient.ap_displacement_mm(ap_force, flexion)
-        phi0 = self.deficient.ie_rotation_deg(ie_torque, flexion)
+        x0 = self._deficient.evaluate("ap", ap_force, flexion)[0]
+        phi0 = self._deficient.evaluate("ie", ie_torque, flexion)[0]
         ap, ie, _, _, _ = self._solve_braced(
             flexion, ap_force, ie_torque, medial, lateral, x0, phi0
         )

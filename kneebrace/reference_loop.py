@@ -26,7 +26,8 @@ import pandas as pd
 from kneebrace.actuators import PamActuators
 from kneebrace.control.controller import ControllerOutput, ThesisController
 from kneebrace.control.inverse_plant import InversePlantTables
-from kneebrace.conventions import LOAD_LIMIT
+from kneebrace.conventions import DOFS, LOAD_LIMIT
+from kneebrace.extrapolation import outside_load_range
 from kneebrace.geometry import BraceGeometry
 from kneebrace.loop import COLUMNS, Sensor, pam_limits_for, safety_limits_for
 from kneebrace.plant import _QUADRATIC_STEP, KneeBracePlant
@@ -55,11 +56,13 @@ class ReferencePlant:
             dof: tuple(a.tolist() for a in knee.displacement_tables(dof))  # type: ignore[attr-defined]
             for dof in _DOFS
         }
+        #: The knee's total load (N, N*mm) at the last Newton evaluation of :meth:`step_braced`.
+        self.last_load = (0.0, 0.0)
 
     def curve(self, dof: str, load: float, flexion_deg: float) -> tuple[float, float, bool]:
         """Displacement, compliance and outside-range flag of the knee's ``dof`` at ``load``:
         the displacement-mode blend between fitted angles, continued linearly (C1) beyond the
-        operating load range (``kneebrace.plant``, "Loads beyond the operating range")."""
+        knot tables (``kneebrace.plant``, "Loads beyond the measured range")."""
         limit = LOAD_LIMIT[dof]
         clipped = min(max(load, -limit), limit)
         angles, knots, disp, comp = self._tables[dof]
@@ -144,8 +147,10 @@ class ReferencePlant:
             x, phi = start
         for _ in range(p.max_iterations):
             d = self.loads_with_derivatives(flexion_deg, x, phi, medial_n, lateral_n)
-            x_new, cx, _ = self.curve("ap", ap_force_n + d[0], flexion_deg)
-            phi_new, cphi, _ = self.curve("ie", ie_torque_nmm + d[1], flexion_deg)
+            # The knee's total load of this evaluation (what the extrapolation count reads).
+            self.last_load = (ap_force_n + d[0], ie_torque_nmm + d[1])
+            x_new, cx, _ = self.curve("ap", self.last_load[0], flexion_deg)
+            phi_new, cphi, _ = self.curve("ie", self.last_load[1], flexion_deg)
             r1, r2 = x - x_new, phi - phi_new
             if abs(r1) < p.tolerance_mm and abs(r2) < p.tolerance_deg:
                 return x, phi
@@ -182,6 +187,7 @@ class StepResult:
     braced_ap_mm: float
     braced_ie_deg: float
     fault: str | None
+    extrapolated: bool
 
 
 class ReferenceLoop:
@@ -282,6 +288,11 @@ class ReferenceLoop:
             flexion_deg, ap_force_n, ie_torque_nmm, medial, lateral, start=self._pose
         )
         self._pose = (ap, ie)
+        measured = [self.knee.plant.measured_load_range(dof) for dof in DOFS]
+        extrapolated = bool(
+            outside_load_range(ap_force_n, ie_torque_nmm, *measured)
+            or outside_load_range(*self.knee.last_load, *measured)
+        )
         return StepResult(
             request=request,
             commanded_medial_n=commanded[0],
@@ -294,6 +305,7 @@ class ReferenceLoop:
             braced_ap_mm=ap,
             braced_ie_deg=ie,
             fault=None if command.fault is None else command.fault.kind,
+            extrapolated=extrapolated,
         )
 
 
@@ -337,6 +349,7 @@ def run_reference(
                 out.pressure_lateral_kpa,
                 out.reachable,
                 out.fault,
+                out.extrapolated,
             )
         )
     names = [name if name != "fault_kind" else "fault" for name in COLUMNS]

@@ -20,7 +20,9 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG
+from kneebrace.conventions import DOFS, FLEXION_MAX_DEG, FLEXION_MIN_DEG
+from kneebrace.datasets import COLUMNS
+from kneebrace.extrapolation import ExtrapolationCount
 from kneebrace.gait import CONTROL_RATE_HZ, GaitProfile, estimate_stride_time_s
 from kneebrace.geometry import BraceGeometry
 from kneebrace.loop import (
@@ -57,7 +59,7 @@ MIN_ORACLE_RECOVERY_PCT = 5.0
 #: Default duration of a batch run, s (thesis Ch. 5 runs 12 s).
 DEFAULT_DURATION_S = 12.0
 #: What a batch run records of the loop (the series keeps all but ``reachable``, which is
-#: counted).
+#: counted; ``extrapolated`` is kept and counted, :mod:`kneebrace.extrapolation`).
 RECORDED = (
     "braced_ap_mm",
     "braced_ie_deg",
@@ -73,6 +75,7 @@ RECORDED = (
     "learned_ie_n",
     "saturation_state",
     "reachable",
+    "extrapolated",
 )
 
 
@@ -133,6 +136,18 @@ class RunSummary:
         Largest delivered force per PAM, N.
     unreachable_samples:
         Samples where a PAM could not deliver the commanded force (pressure or contraction).
+    extrapolated_samples, outside_measured_range_pct:
+        Samples where the knee model extrapolated beyond the measured laxity data, and their
+        share of the run in % (:mod:`kneebrace.extrapolation`).
+    beyond_thesis_range_samples, beyond_thesis_range_pct:
+        Samples whose external load is beyond the thesis's operating range (+-400 N,
+        +-12 500 N*mm; Sec. 3.7), and their share in %.
+    extrapolation_notice:
+        The clinician's line, e.g. "outside the measured cadaver range: 57 % of samples,
+        extrapolated" (empty if nothing was extrapolated).
+    measured_load_range:
+        The measured load range the count refers to: ``{"ap_force_n": [low, high],
+        "ie_torque_nmm": [low, high]}`` (N, N*mm), empty for a plant given without data.
     oracle:
         The oracle bound, or None if not computed.
     pct_of_oracle:
@@ -156,6 +171,12 @@ class RunSummary:
     per_cycle: list[CycleRecovery]
     peak_force_n: dict[str, float]
     unreachable_samples: int
+    extrapolated_samples: int
+    outside_measured_range_pct: float
+    beyond_thesis_range_samples: int
+    beyond_thesis_range_pct: float
+    extrapolation_notice: str
+    measured_load_range: dict[str, list[float]] = field(default_factory=dict)
     oracle: OracleSummary | None = None
     pct_of_oracle: dict[str, float | None] = field(default_factory=dict)
     pct_of_oracle_reason: dict[str, str | None] = field(default_factory=dict)
@@ -169,6 +190,13 @@ class RunSummary:
     def recovery_ie_pct(self) -> float | None:
         """Last-window IE recovery, %."""
         return self.last_window.recovery_ie_pct
+
+    @property
+    def extrapolation(self) -> ExtrapolationCount:
+        """The extrapolation counts as one :class:`~kneebrace.extrapolation.ExtrapolationCount`."""
+        return ExtrapolationCount(
+            self.n_samples, self.extrapolated_samples, self.beyond_thesis_range_samples
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready nested dict (non-finite numbers become None)."""
@@ -333,6 +361,7 @@ def simulate(
         unreachable_samples=unreachable,
         sources=sources,
         patient=patient,
+        measured_load_range={COLUMNS[dof][1]: list(plant.measured_load_range(dof)) for dof in DOFS},
     )
     if with_oracle:
         summary = with_oracle_bound(summary, plant, series)
@@ -362,7 +391,8 @@ def simulate_patient(
     KneebraceDataError
         An uploaded file that cannot be read or fitted (naming file, row and column).
     OperatingRangeError
-        Gait loads outside the model's operating range.
+        Gait loads beyond the knee model's hard limit (loads beyond the measured range inside
+        it are extrapolated and counted in the summary).
     """
     plant, geometry = patient_plant(patient)
     cycle = patient.gait_cycle(CONTROL_RATE_HZ)
@@ -429,6 +459,7 @@ def summarize(
     unreachable_samples: int,
     sources: dict[str, DataSource],
     patient: Patient | None,
+    measured_load_range: dict[str, list[float]] | None = None,
 ) -> RunSummary:
     """The :class:`RunSummary` of a run's time series (without the oracle)."""
     last, first = _windows(series)
@@ -443,6 +474,11 @@ def summarize(
         deficient_ie=series["deficient_ie_deg"].to_numpy(),
     )
     t = series["time_s"].to_numpy()
+    count = ExtrapolationCount.from_flags(
+        series["extrapolated"].to_numpy(),
+        series["ap_force_n"].to_numpy(),
+        series["ie_torque_nmm"].to_numpy(),
+    )
     return RunSummary(
         software_version=__version__,
         settings=settings.to_dict(),
@@ -468,6 +504,12 @@ def summarize(
             "lateral": float(series["lateral_n"].max()),
         },
         unreachable_samples=int(unreachable_samples),
+        extrapolated_samples=count.extrapolated_samples,
+        outside_measured_range_pct=count.extrapolated_pct,
+        beyond_thesis_range_samples=count.beyond_thesis_range_samples,
+        beyond_thesis_range_pct=count.beyond_thesis_range_pct,
+        extrapolation_notice=count.notice(),
+        measured_load_range=measured_load_range or {},
     )
 
 

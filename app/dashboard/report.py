@@ -74,6 +74,25 @@ def safety_summary(fault_log: list[dict[str, Any]]) -> tuple[list[str], list[dic
     return lines, serious
 
 
+def extrapolation_lines(summary: dict[str, Any]) -> list[str]:
+    """The report's lines on where the knee model extrapolated (``DashboardSession.
+    extrapolation``): the whole session since the last reset, and the last step."""
+    extrapolation = summary.get("extrapolation") or {}
+    lines = []
+    for key, when in (("session", "Whole session"), ("last_step", "Last step")):
+        count = extrapolation.get(key)
+        if count is None:
+            continue
+        notice = count["notice"] or "every sample inside the measured cadaver range"
+        lines.append(f"{when} ({count['samples']} samples): {notice}.")
+    if lines:
+        lines.append(
+            "Beyond the measured laxity data the knee model continues the measured end "
+            "stiffness (docs/model.md); loads beyond +-800 N / +-25 N*m are refused."
+        )
+    return lines
+
+
 def _text_page(fig: Figure, y: float, lines: list[tuple[str, float, str]]) -> float:
     """Write (text, size, weight) lines top-down from ``y`` (figure fraction); the new y."""
     for text, size, weight in lines:
@@ -143,6 +162,9 @@ def build_pdf(
                     )
                     for name, src in sources.items()
                 ],
+                ("", 6, "normal"),
+                ("Knee model", 12, "bold"),
+                *[(f"- {text}", 9, "normal") for text in extrapolation_lines(summary)],
             ],
         )  # fmt: skip
         rec_ax = page.add_axes((0.1, max(0.05, y - 0.2), 0.62, 0.16))

@@ -376,6 +376,17 @@ class DashboardSession:
             for name, source in self.run.sources().items()
         }
 
+    def extrapolation(self) -> dict[str, dict[str, Any]]:
+        """How much the knee model extrapolated beyond the measured laxity data
+        (:mod:`kneebrace.extrapolation`): over the last gait cycle (``last_step``, what the
+        status shows) and since the last reset (``session``, what the reports show)."""
+        with self._lock:
+            stride = self.run.cycle_data.stride_samples
+            return {
+                "last_step": self.run.extrapolation(last_samples=stride).to_dict(),
+                "session": self.run.extrapolation().to_dict(),
+            }
+
     def state_dict(self) -> dict[str, Any]:
         """What the REST layer reports for this session (JSON-ready)."""
         with self._lock:
@@ -400,6 +411,7 @@ class DashboardSession:
                 },
                 "forces": None,
                 "fault": None if fault is None else fault.as_dict(),
+                "extrapolation": self.extrapolation(),
             }
             if latest is not None:
                 state["forces"] = {

@@ -148,6 +148,7 @@ def status_html(
             )
         body = "".join(rows)
     forces = state.get("forces") or {"f_medial_n": 0.0, "f_lateral_n": 0.0}
+    extrapolation = extrapolation_html(state.get("extrapolation"))
     fault = state.get("fault")
     fault_line = (
         f'<div style="color:#c00000;font-weight:bold">SAFETY FAULT: '
@@ -160,7 +161,18 @@ def status_html(
         '<div style="font-size:0.85em;color:#555">Recovery: 100 % = moves like the healthy '
         "knee, 0 % = as without the brace, below 0 = worse than without the brace.</div>"
         f"{body}<div>Muscle pull: medial {forces['f_medial_n']:.0f} N, lateral "
-        f"{forces['f_lateral_n']:.0f} N</div>{fault_line}</div>"
+        f"{forces['f_lateral_n']:.0f} N</div>{extrapolation}{fault_line}</div>"
+    )
+
+
+def extrapolation_html(extrapolation: dict[str, Any] | None) -> str:
+    """The extrapolation notice of the last step (``DashboardSession.extrapolation``), or ""."""
+    notice = (extrapolation or {}).get("last_step", {}).get("notice", "")
+    if not notice:
+        return ""
+    return (
+        f'<div class="kb-extrapolation" style="color:#8a6d00;margin:2px 0">&#9432; Knee model, '
+        f"last step: {html.escape(notice)}.</div>"
     )
 
 

@@ -221,4 +221,6 @@ def _text(summary: Any) -> str:
         lines.append(
             f"oracle bound: AP {_pct(best.recovery_ap_pct)}, IE {_pct(best.recovery_ie_pct)}"
         )
+    if summary.extrapolation_notice:
+        lines.append(f"knee model: {summary.extrapolation_notice}")
     return "\n".join(lines)

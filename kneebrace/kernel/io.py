@@ -20,7 +20,12 @@ __all__ = [
 ]
 
 #: Columns kept as integers or booleans (the kernel records float64).
-_TYPED_COLUMNS = {"saturation_state": np.int8, "fault_kind": np.int8, "reachable": np.bool_}
+_TYPED_COLUMNS = {
+    "saturation_state": np.int8,
+    "fault_kind": np.int8,
+    "reachable": np.bool_,
+    "extrapolated": np.bool_,
+}
 
 
 def _rows(name: str, values: npt.ArrayLike, n_runs: int, n: int | None, dtype: type) -> np.ndarray:
@@ -51,7 +56,8 @@ def loop_inputs(
     Raises
     ------
     OperatingRangeError
-        If flexion or a load is outside the operating range.
+        If flexion is outside 0-90 deg or a load beyond the hard limit
+        (:func:`kneebrace.plant.check_operating_range`).
     ValueError
         On mismatched shapes or non-finite references.
     """

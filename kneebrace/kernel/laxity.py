@@ -4,9 +4,10 @@ The same arithmetic, operation for operation, as :class:`kneebrace.laxity.KneeLa
 interpolation mode the default plant uses (thesis Sec. 3.3.5-3.3.6; the Sec. 3.6.2 fix): each
 fitted angle is a C1 piecewise-quadratic curve x(F) with piecewise-linear compliance on one load
 knot grid, and between fitted angles the displacement is blended,
-``x(F, theta) = (1 - w) x_a(F) + w x_b(F)``. Beyond the operating load range the plant continues
-each curve linearly with its end compliance (:mod:`kneebrace.plant`, "Loads beyond the operating
-range").
+``x(F, theta) = (1 - w) x_a(F) + w x_b(F)``. Beyond the knot tables (+-400 N, +-12 500 N*mm) the
+plant continues each curve linearly with its end compliance, up to the hard limit of the inputs
+(:mod:`kneebrace.plant`, "Loads beyond the measured range"); :func:`outside_measured` says where
+the measured data end (:mod:`kneebrace.extrapolation`).
 
 Tables come from :mod:`kneebrace.kernel.pack` (:class:`~kneebrace.kernel.pack.LaxityArrays`):
 ``dof`` 0 is AP (load N, displacement mm), 1 is IE (load N*mm, rotation deg); ``m`` picks the
@@ -27,6 +28,7 @@ __all__ = [
     "displacement_range",
     "extended_forward",
     "flexion_weights",
+    "outside_measured",
     "weights",
 ]
 
@@ -80,6 +82,19 @@ def extended_forward(tables, m, dof, load, a, w):
     if clipped != load:
         return x + c * (load - clipped), c, True
     return x, c, False
+
+
+@kernel_function
+def outside_measured(tables, m, ap_force_n, ie_torque_nmm):
+    """True if the AP force (N) or the IE torque (N*mm) lies outside model ``m``'s measured load
+    range (``kneebrace.extrapolation.outside_load_range``, ends inside)."""
+    measured = tables.measured_load[m]
+    return (
+        ap_force_n < measured[AP, 0]
+        or ap_force_n > measured[AP, 1]
+        or ie_torque_nmm < measured[IE, 0]
+        or ie_torque_nmm > measured[IE, 1]
+    )
 
 
 @kernel_function

@@ -13,7 +13,10 @@ Sec. 4.2-4.5):
 4. the PAMs take that command, and only that one, and apply their range, slew and Eq. 2.2
    pressure at their current lengths (:mod:`kneebrace.kernel.pam`);
 5. the plant solves the braced knee's equilibrium under the delivered forces
-   (:mod:`kneebrace.kernel.plant`).
+   (:mod:`kneebrace.kernel.plant`), and the sample is counted as extrapolated if a knee's load
+   (the external one, or the braced knee's external plus brace) lies outside the measured range
+   (:mod:`kneebrace.extrapolation`; ``state.plant.extrapolated_samples``, column
+   ``extrapolated``).
 
 :func:`run_span` is the one compiled entry point of the loop: it steps runs ``first .. last - 1``
 over ``n`` samples (one run for a live loop's chunk, a range of runs for one task of a batch that
@@ -39,7 +42,7 @@ import numpy.typing as npt
 from kneebrace.kernel._jit import TRUE, code, kernel_function
 from kneebrace.kernel.brace import cos_sin_deg, pam_lengths_mm
 from kneebrace.kernel.control import controller_step
-from kneebrace.kernel.laxity import AP, IE
+from kneebrace.kernel.laxity import AP, IE, outside_measured
 from kneebrace.kernel.pam import pam_step_pair
 from kneebrace.kernel.plant import CONVERGED, step_braced, unbraced_pose
 from kneebrace.kernel.state import PLANT_NOT_CONVERGED, RUNNING, UNSUPERVISED
@@ -72,11 +75,12 @@ COLUMNS: Final = (
     "pressure_lateral_kpa",
     "reachable",
     "fault_kind",
+    "extrapolated",
 )
 (
     BRACED_AP, BRACED_IE, REQUESTED_M, REQUESTED_L, SATURATION, FEEDFORWARD_AP, FEEDFORWARD_IE,
     LEARNED_AP, LEARNED_IE, COMMANDED_M, COMMANDED_L, MEDIAL, LATERAL, PRESSURE_M, PRESSURE_L,
-    REACHABLE, FAULT_KIND,
+    REACHABLE, FAULT_KIND, EXTRAPOLATED,
 ) = (code(i) for i in range(len(COLUMNS)))  # fmt: skip
 
 
@@ -133,7 +137,7 @@ def loop_sample(
     plant = state.plant
     if not plant.has_pose[r]:  # before the first sample the knee sits with the brace off
         x0, phi0 = unbraced_pose(model, m, flexion, force, torque)
-        x, phi, status = step_braced(model, m, flexion, force, torque, 0.0, 0.0, x0, phi0)
+        x, phi, status, _, _ = step_braced(model, m, flexion, force, torque, 0.0, 0.0, x0, phi0)
         if status != CONVERGED:
             return PLANT_NOT_CONVERGED
         plant.pose[r, AP] = x
@@ -175,13 +179,18 @@ def loop_sample(
     )
     if not taken:
         return UNSUPERVISED
-    ap, ie, status = step_braced(
+    ap, ie, status, load_ap, load_ie = step_braced(
         model, m, flexion, force, torque, medial, lateral, pose_ap, pose_ie
     )
     if status != CONVERGED:
         return PLANT_NOT_CONVERGED
     plant.pose[r, AP] = ap
     plant.pose[r, IE] = ie
+    extrapolated = outside_measured(model.deficient, m, force, torque) or outside_measured(
+        model.deficient, m, load_ap, load_ie
+    )
+    if extrapolated:
+        plant.extrapolated_samples[r] += 1
 
     if j >= window:
         error_sums[r, AP] += abs(ap - ref_ap)
@@ -204,6 +213,7 @@ def loop_sample(
         _record(recorded, column_slot, r, PRESSURE_L, j, pressure_l)
         _record(recorded, column_slot, r, REACHABLE, j, 1.0 if reachable else 0.0)
         _record(recorded, column_slot, r, FAULT_KIND, j, float(state.supervisor.fault_kind[r]))
+        _record(recorded, column_slot, r, EXTRAPOLATED, j, 1.0 if extrapolated else 0.0)
     return RUNNING
 
 

@@ -23,6 +23,7 @@ from kneebrace.actuators import DEFAULT_PAM_MODEL, PamLimits, PamModel
 from kneebrace.control.ilc import _check_period  # the ILC's own period validation
 from kneebrace.control.inverse_plant import InversePlantTables, check_relaxation
 from kneebrace.conventions import AP_LOAD_LIMIT_N, IE_TORQUE_LIMIT_NMM
+from kneebrace.conventions import DOFS as KNEE_DOFS
 from kneebrace.geometry import BraceGeometry, GeometricBrace
 from kneebrace.kernel.inverse_plant import InversePlantArrays, pack_inverse_plant
 from kneebrace.laxity import KneeLaxityModel
@@ -78,7 +79,10 @@ class LaxityArrays(NamedTuple):
     compliance: Array
     """[M, 2, A, K] compliance at the knots, mm/N or deg/(N*mm)."""
     load_limit: Array
-    """[2] operating load range, N and N*mm (thesis Sec. 3.7)."""
+    """[2] the knot tables' load range, N and N*mm (the thesis's operating range, Sec. 3.7)."""
+    measured_load: Array
+    """[M, 2, 2] lowest and highest load of the plant's measured range per DoF, N and N*mm
+    (:meth:`~kneebrace.plant.KneeBracePlant.measured_load_range`: both knees)."""
 
 
 class BraceArrays(NamedTuple):
@@ -191,6 +195,10 @@ def pack_models(models: Sequence[LoopModel]) -> ModelArrays:
         displacement=np.zeros((n_models, 2, n_angles, n_knots)),
         compliance=np.zeros((n_models, 2, n_angles, n_knots)),
         load_limit=np.array([AP_LOAD_LIMIT_N, IE_TORQUE_LIMIT_NMM]),
+        measured_load=np.array(
+            [[m.plant.measured_load_range(dof) for dof in KNEE_DOFS] for m in models],
+            dtype=np.float64,
+        ),
     )
     for m, per_dof in enumerate(tables):
         for d, (angles, knots, disp, comp) in enumerate(per_dof):

@@ -10,6 +10,8 @@ vectorised :meth:`kneebrace.plant.KneeBracePlant.solve_braced` reaches the same 
 
 from __future__ import annotations
 
+import math
+
 from kneebrace.kernel._jit import kernel_function
 from kneebrace.kernel.brace import brace_loads_with_derivatives, cos_sin_deg
 from kneebrace.kernel.laxity import AP, IE, extended_forward, weights
@@ -39,7 +41,9 @@ def unbraced_pose(model, m, flexion_deg, ap_force_n, ie_torque_nmm):
 
 @kernel_function
 def step_braced(model, m, flexion_deg, ap_force_n, ie_torque_nmm, f_medial_n, f_lateral_n, x, phi):
-    """Equilibrium ``(ap_mm, ie_deg, status)`` of the braced knee, started from ``(x, phi)``.
+    """Equilibrium ``(ap_mm, ie_deg, status, ap_load_n, ie_load_nmm)`` of the braced knee,
+    started from ``(x, phi)``; the loads are the knee's total (external plus brace) at the last
+    Newton evaluation, what the laxity curves were evaluated at.
 
     Stops when both residuals are below the plant's tolerances, or after a Newton step below
     ``quadratic_step`` (the residual is then of order step^2, below the tolerances). ``status`` is
@@ -57,12 +61,14 @@ def step_braced(model, m, flexion_deg, ap_force_n, ie_torque_nmm, f_medial_n, f_
         brace_ap, brace_ie, dap_dap, dap_die, die_dap, die_die = brace_loads_with_derivatives(
             model.brace, m, c, s, x, phi, f_medial_n, f_lateral_n
         )
-        x_new, cx, _ = extended_forward(knee, m, AP, ap_force_n + brace_ap, a_ap, w_ap)
-        phi_new, cphi, _ = extended_forward(knee, m, IE, ie_torque_nmm + brace_ie, a_ie, w_ie)
+        load_ap = ap_force_n + brace_ap
+        load_ie = ie_torque_nmm + brace_ie
+        x_new, cx, _ = extended_forward(knee, m, AP, load_ap, a_ap, w_ap)
+        phi_new, cphi, _ = extended_forward(knee, m, IE, load_ie, a_ie, w_ie)
         r1 = x - x_new
         r2 = phi - phi_new
         if abs(r1) < tolerance_mm and abs(r2) < tolerance_deg:
-            return x, phi, CONVERGED
+            return x, phi, CONVERGED, load_ap, load_ie
         j11 = 1.0 - cx * dap_dap
         j12 = -cx * dap_die
         j21 = -cphi * die_dap
@@ -73,5 +79,5 @@ def step_braced(model, m, flexion_deg, ap_force_n, ie_torque_nmm, f_medial_n, f_
         x -= dx
         phi -= dphi
         if abs(dx) < quadratic_step and abs(dphi) < quadratic_step:
-            return x, phi, CONVERGED
-    return x, phi, NOT_CONVERGED
+            return x, phi, CONVERGED, load_ap, load_ie
+    return x, phi, NOT_CONVERGED, math.nan, math.nan

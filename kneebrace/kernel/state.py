@@ -58,6 +58,9 @@ class PlantStateArrays(NamedTuple):
     """[R] :data:`RUNNING` or the failure code that stopped the run."""
     status_sample: IntArray
     """[R] sample (of the call) at which the run stopped."""
+    extrapolated_samples: IntArray
+    """[R] samples with a laxity curve evaluated outside the measured load range
+    (:mod:`kneebrace.extrapolation`), since the run started."""
 
 
 class ControllerStateArrays(NamedTuple):
@@ -205,6 +208,7 @@ def new_state(period_samples: npt.ArrayLike, *, log_size: int) -> StateArrays:
             sequence=np.zeros(n_runs, dtype=np.int64),
             status=np.zeros(n_runs, dtype=np.int64),
             status_sample=np.zeros(n_runs, dtype=np.int64),
+            extrapolated_samples=np.zeros(n_runs, dtype=np.int64),
         ),
         controller=controller,
         supervisor=new_supervisor_state(n_runs, log_size=log_size),

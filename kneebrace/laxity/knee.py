@@ -357,6 +357,17 @@ class KneeLaxityModel:
         reference = None if self.reference is None else self.reference.with_interpolation(mode)
         return replace(self, interpolation=mode, reference=reference)
 
+    def measured_load_range(self, dof: Dof) -> tuple[float, float]:
+        """Lowest and highest load (N or N*mm) of the laxity data behind this knee's ``dof``
+        curves, over all fitted angles: beyond them each curve is its end stiffness continued
+        (:mod:`kneebrace.extrapolation`). An injured knee's posterior/external branch is its
+        reference's curve, so its lower end is the reference's data."""
+        angles = self.data.flexion_angles_deg(dof)
+        loads = np.concatenate([self.data.block(dof, a)[0] for a in angles])
+        if self.reference is None:
+            return float(loads.min()), float(loads.max())
+        return self.reference.measured_load_range(dof)[0], float(loads.max())
+
     def displacement_tables(
         self, dof: Dof
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -289,19 +289,30 @@ def test_profile_soft_limits_reach_the_supervisor_and_restrain() -> None:
     assert np.mean(a.braced_ap_mm) < np.mean(b.braced_ap_mm) - 0.5
 
 
-def test_a_body_weight_the_model_cannot_run_is_refused_and_changes_nothing() -> None:
+def test_a_heavy_patient_runs_extrapolated_and_only_the_hard_limit_is_refused() -> None:
     session = _session()
     cycle = session.run.cycle_data
-    with pytest.raises(SettingRefused, match="operating range"):
-        session.set_value("body_weight_kg", 95.0)
+    # 200 kg: the normative gait's -914 N posterior peak is beyond the +-800 N hard limit.
+    with pytest.raises(SettingRefused, match=r"hard limit.*fit up to 175\.\d kg|hard limit"):
+        session.set_value("body_weight_kg", 200.0)
     assert session.patient.body_weight_kg == 87.5
     assert session.run.cycle_data is cycle
     assert session.fault_log()[-1]["kind"] == "setting_refused"
+    # 110 kg leaves the thesis's +-400 N range: it runs, extrapolated and counted.
+    assert session.set_value("body_weight_kg", 110.0) == 110.0
+    assert_close(session.run.cycle_data.ap_force_n.min(), cycle.ap_force_n.min() * 110.0 / 87.5)
+    session.advance(2 * cycle.stride_samples)
+    last = session.state_dict()["extrapolation"]["last_step"]
+    assert last["samples"] == cycle.stride_samples
+    assert 0 < last["extrapolated_pct"] < 100 and last["beyond_thesis_range_pct"] > 0
+    assert last["notice"].startswith("outside the measured cadaver range: ")
+    summary = session.summary()
+    assert summary["extrapolation"]["session"]["samples"] == 2 * cycle.stride_samples
     assert session.set_value("body_weight_kg", 60.0) == 60.0  # lighter is fine: loads rescale
-    assert_close(session.run.cycle_data.ap_force_n.min(), cycle.ap_force_n.min() * 60.0 / 87.5)
-    # A stored profile that cannot run is refused loudly, with the reason, not run otherwise.
-    with pytest.raises(SessionRefused, match="operating range"):
-        DashboardSession(_context(body_weight_kg=120.0))
+    # A stored profile beyond the hard limit is refused loudly, with the reason; 120 kg runs.
+    with pytest.raises(SessionRefused, match="hard limit"):
+        DashboardSession(_context(body_weight_kg=250.0))
+    assert DashboardSession(_context(body_weight_kg=120.0)).patient.body_weight_kg == 120.0
 
 
 def test_slew_setting_limits_the_force_rate_from_the_next_sample() -> None:

@@ -6,6 +6,7 @@ import math
 import time
 
 from tests.app.conftest import World
+from tests.utils import assert_close
 
 WRITE = "A:read-write"
 
@@ -50,6 +51,35 @@ def test_sync_and_background_simulation(sqlite_world: World) -> None:
         headers=world.key_headers("A:read"),
     )
     assert read_only.status_code == 403
+
+
+def test_a_110_kg_patient_runs_and_its_summary_counts_the_extrapolation(
+    sqlite_world: World,
+) -> None:
+    world = sqlite_world
+    headers = world.key_headers(WRITE)
+    profile = {"body_weight_kg": 110.0}
+    created = world.client.post(
+        "/api/patients", json={"code": "P-0110", "profile": profile}, headers=headers
+    )
+    assert created.status_code == 201, created.text
+    request = {"duration_s": 2.2}
+    sync = world.client.post("/api/patients/P-0110/simulations", json=request, headers=headers)
+    assert sync.status_code == 200, sync.text
+    summary, series = sync.json()["summary"], sync.json()["series"]
+    assert summary["patient"]["body_weight_kg"] == 110.0
+    assert 0 < summary["extrapolated_samples"] < summary["n_samples"]
+    assert_close(
+        summary["outside_measured_range_pct"],
+        100 * summary["extrapolated_samples"] / summary["n_samples"],
+    )
+    assert summary["beyond_thesis_range_samples"] > 0  # -503 N: beyond the thesis's -400 N
+    assert summary["extrapolation_notice"].startswith("outside the measured cadaver range: ")
+    assert summary["measured_load_range"] == {
+        "ap_force_n": [-99.764, 99.764],
+        "ie_torque_nmm": [-5159.7, 5159.7],
+    }
+    assert set(series["extrapolated"]) == {0, 1}
 
 
 def test_jobs_survive_a_pool_restart_and_a_stop_fails_unfinished_jobs_at_once(

@@ -171,12 +171,15 @@ def test_invalid_options_are_rejected() -> None:
             normative_gait(**options)
 
 
-def test_heavy_patient_exceeds_operating_range_and_is_told_so() -> None:
+def test_heavy_patient_beyond_the_hard_limit_is_told_so() -> None:
+    thesis_kg = normative_max_body_weight_kg(thesis_range=True)
+    assert 87.5 <= thesis_kg < 88.0  # the thesis patient is at the +-400 N edge
     limit_kg = normative_max_body_weight_kg()
-    assert 87.5 <= limit_kg < 88.0  # the thesis patient is at the +-400 N edge
+    assert_close(limit_kg, 2 * thesis_kg)  # the hard limit is twice the thesis's range
     normative_gait(body_weight_kg=limit_kg - 0.01, duration_s=2.0).check_operating_range()
-    heavy = normative_gait(body_weight_kg=120.0, duration_s=2.0)
-    with pytest.raises(OperatingRangeError, match=r"ap_force_n.*fit up to 87\.\d kg"):
+    normative_gait(body_weight_kg=150.0, duration_s=2.0).check_operating_range()
+    heavy = normative_gait(body_weight_kg=200.0, duration_s=2.0)
+    with pytest.raises(OperatingRangeError, match=r"ap_force_n.*fit up to 175\.\d kg"):
         heavy.check_operating_range()
 
 
@@ -305,10 +308,10 @@ def test_cli_warns_for_heavy_patient_and_rejects_bad_options(
 ) -> None:
     out = tmp_path / "heavy.csv"
     assert (
-        main(["gait", "--body-weight", "130", "--duration", "1.2", "--out", str(out)], GAIT_ONLY)
+        main(["gait", "--body-weight", "200", "--duration", "1.2", "--out", str(out)], GAIT_ONLY)
         == 0
     )
-    assert "operating range" in capsys.readouterr().err
+    assert "hard limit" in capsys.readouterr().err
     assert pd.read_csv(out)["ap_force_n"].min() < -AP_LOAD_LIMIT_N
     assert main(["gait", "--rate", "-5"], commands=GAIT_ONLY) == 2
     assert "rate_hz" in capsys.readouterr().err

@@ -211,13 +211,13 @@ def test_csv_percent_column_needs_body_weight_and_not_both_units() -> None:
         read_gait_csv(io.StringIO(both), body_weight_kg=80.0)
 
 
-def test_csv_loads_outside_operating_range_are_reported() -> None:
+def test_csv_loads_beyond_the_hard_limit_are_reported() -> None:
     time_s = np.linspace(0.0, 0.3, 4)
     text = _csv(
         time_s,
         flexion_deg=np.full(4, 10.0),
-        ap_force_n=np.array([0.0, -450.0, 0.0, 0.0]),
-        ie_torque_nmm=np.array([0.0, 0.0, 0.0, 13_000.0]),
+        ap_force_n=np.array([0.0, -850.0, 0.0, 0.0]),
+        ie_torque_nmm=np.array([0.0, 0.0, 0.0, 26_000.0]),
     )
     with pytest.raises(KneebraceDataError) as error:
         read_gait_csv(io.StringIO(text), file_name="heavy.csv")
@@ -226,7 +226,7 @@ def test_csv_loads_outside_operating_range_are_reported() -> None:
     pct = _csv(
         time_s,
         flexion_deg=np.full(4, 10.0),
-        ap_force_pct_bw=np.array([0.0, -60.0, 0.0, 0.0]),
+        ap_force_pct_bw=np.array([0.0, -100.0, 0.0, 0.0]),
         ie_torque_nmm=np.zeros(4),
     )
     with pytest.raises(KneebraceDataError) as error:

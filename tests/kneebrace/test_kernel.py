@@ -104,9 +104,11 @@ class Conditions:
         return {k: v[a:b] for k, v in self.inputs.items()}
 
 
-def _conditions(flexion: float | str, *, duration_s: float = 6.0) -> Conditions:
+def _conditions(
+    flexion: float | str, *, duration_s: float = 6.0, body_weight_kg: float = 87.5
+) -> Conditions:
     plant, geometry = default_plant()
-    gait = normative_gait(duration_s=duration_s)
+    gait = normative_gait(duration_s=duration_s, body_weight_kg=body_weight_kg)
     if flexion == "gait":
         flexion_deg = np.asarray(gait.flexion_deg, dtype=float)
         grid = None
@@ -167,14 +169,19 @@ RUN_CASES = {
         {},
     ),
     "f_max 50 N": ("gait", BraceSettings(f_max_n=50.0, gamma_ie_n_per_deg=3.0), {}),
+    "130 kg, extrapolated": ("gait", BraceSettings(), {"body_weight_kg": 130.0}),
 }
 
 
 @pytest.mark.parametrize("case", list(RUN_CASES))
 def test_kernel_is_the_reference_loop_bit_for_bit(case, gait_conditions, fixed_conditions) -> None:
     flexion, brace_settings, options = RUN_CASES[case]
-    if "duration_s" in options:
-        c = _conditions(flexion, duration_s=options["duration_s"])
+    if "duration_s" in options or "body_weight_kg" in options:
+        c = _conditions(
+            flexion,
+            duration_s=options.get("duration_s", 6.0),
+            body_weight_kg=options.get("body_weight_kg", 87.5),
+        )
     else:
         c = gait_conditions if flexion == "gait" else fixed_conditions
     relaxation = options.get("relaxation", 0.5)
@@ -188,6 +195,11 @@ def test_kernel_is_the_reference_loop_bit_for_bit(case, gait_conditions, fixed_c
         assert kinds >= {"soft_limit_ap", "soft_limit_ie"}
     if case.startswith("slew"):
         assert any(e["kind"] == "slew_limited" for e in loop.fault_log())
+    # Every run counts the samples the knee model extrapolated, as the column records them.
+    assert loop.extrapolated_samples == int(np.count_nonzero(kernel["extrapolated"]))
+    if case.startswith("130 kg"):  # loads beyond +-400 N and the measured range both occur
+        assert np.abs(c.inputs["ap_force_n"]).max() > 400.0
+        assert 0 < loop.extrapolated_samples < c.n
 
 
 # -- sensor faults and noise -------------------------------------------------------------------

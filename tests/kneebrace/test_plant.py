@@ -86,10 +86,11 @@ def test_pose_dependent_brace_matches_a_general_root_finder() -> None:
         assert_close([float(state.braced_ap_mm), float(state.braced_ie_deg)], expected, atol=1e-6)
 
 
-def test_external_load_outside_the_operating_range_raises() -> None:
+def test_external_load_beyond_the_hard_limit_raises() -> None:
     plant = KneeBracePlant(intact=KNEE, deficient=LAX_KNEE, brace=LinearBrace(lever_arm_mm=40.0))
-    with pytest.raises(OperatingRangeError, match="ap_force_n"):
-        plant.solve(30.0, [0.0, 450.0], 0.0, 0.0, 0.0)
+    plant.solve(30.0, [0.0, 450.0, -800.0], 0.0, 0.0, 0.0)  # beyond +-400 N: extrapolated
+    with pytest.raises(OperatingRangeError, match=r"ap_force_n = 850 N .*hard limit"):
+        plant.solve(30.0, [0.0, 850.0], 0.0, 0.0, 0.0)
     with pytest.raises(OperatingRangeError, match="flexion_deg"):
         plant.solve(95.0, 0.0, 0.0, 0.0, 0.0)
     with pytest.raises(OperatingRangeError, match="ie_torque_nmm"):
@@ -140,7 +141,7 @@ def test_the_per_sample_solve_matches_the_vectorized_solve_on_the_real_knee() ->
         args = (packed, 0, flexion[k], ap[k], ie[k], fm[k], fl[k])
         start = unbraced_pose(packed, 0, flexion[k], ap[k], ie[k])
         for x0, phi0 in (start, (3.0, -2.0)):
-            x, phi, status = step_braced(*args, x0, phi0)
+            x, phi, status, _, _ = step_braced(*args, x0, phi0)
             assert status == CONVERGED
             assert_close([x, phi], [ap_vec[k], ie_vec[k]], atol=1e-6)
 

@@ -61,6 +61,26 @@ def test_simulate_json_has_the_documented_keys(capsys) -> None:
     assert summary["flexion"] == "gait"  # the REST default too
     assert [c["cycle"] for c in summary["per_cycle"]] == [0, 1, 2]
     assert 0.0 <= summary["peak_force_n"]["medial"] <= 80.0
+    # 87.5 kg: inside the thesis's +-400 N range, but beyond the cadaver's measured +-99.8 N.
+    assert summary["beyond_thesis_range_samples"] == 0 and summary["beyond_thesis_range_pct"] == 0
+    assert 0 < summary["extrapolated_samples"] < summary["n_samples"]
+    assert summary["extrapolation_notice"] == (
+        f"outside the measured cadaver range: {summary['outside_measured_range_pct']:.0f} % of "
+        "samples, extrapolated"
+    )
+
+
+def test_simulate_json_of_a_110_kg_patient_counts_the_extrapolation(capsys) -> None:
+    code = main(["simulate", "--duration", "2.2", "--json", "--body-weight", "110"])
+    assert code == 0, capsys.readouterr().err
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["patient"]["body_weight_kg"] == 110.0
+    assert summary["beyond_thesis_range_pct"] > 0 and summary["outside_measured_range_pct"] > 0
+    assert "% beyond the loads the thesis simulated" in summary["extrapolation_notice"]
+    assert main(["simulate", "--duration", "2.2", "--body-weight", "110"]) == 0
+    assert "knee model: outside the measured cadaver range: " in capsys.readouterr().out
+    assert main(["simulate", "--duration", "1.1", "--json", "--body-weight", "200"]) != 0
+    assert "hard limit" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("sign", [-1.0, 1.0])
