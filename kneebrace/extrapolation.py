@@ -122,7 +122,7 @@ class ExtrapolationCount:
         if self.beyond_thesis_range_samples:
             text += (
                 f" ({_pct(self.beyond_thesis_range_pct)} % beyond the loads the thesis "
-                "simulated, +-400 N and +-12.5 N*m)"
+                "simulated, \u00b1400 N and \u00b112.5 N\u00b7m)"
             )
         return text
 

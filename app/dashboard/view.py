@@ -171,8 +171,8 @@ def extrapolation_html(extrapolation: dict[str, Any] | None) -> str:
     if not notice:
         return ""
     return (
-        f'<div class="kb-extrapolation" style="color:#8a6d00;margin:2px 0">&#9432; Knee model, '
-        f"last step: {html.escape(notice)}.</div>"
+        '<div class="kb-extrapolation" style="color:#8a6d00;margin:2px 0">Knee model, last '
+        f"step: {html.escape(notice)}.</div>"
     )
 
 
@@ -504,6 +504,8 @@ class DashboardView:
 
         @handle.on_update
         def _(_: Any) -> None:
+            if handle.value == self.session.settings_dict()[name]:
+                return  # the applied value written back (after a refusal): nothing to do
             try:
                 applied = self.session.set_value(name, handle.value)
             except SettingRefused as refused:

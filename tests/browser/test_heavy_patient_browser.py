@@ -42,7 +42,8 @@ def _set_body_weight(page: Any, kg: float) -> None:
     )
     box = row.locator("input:not([type=hidden])").last
     box.fill(f"{kg:g}")
-    box.press("Tab")
+    box.press("Enter")
+    box.evaluate("element => element.blur()")  # no focus left on the next control
 
 
 def test_a_110_kg_patient_runs_with_the_extrapolation_notice(fresh_app: LiveApp) -> None:
@@ -86,6 +87,13 @@ def test_a_110_kg_patient_runs_with_the_extrapolation_notice(fresh_app: LiveApp)
                 timeout=60_000
             )
             assert "% of samples, extrapolated" in notice.inner_text()
+            # One script (the status is re-rendered as the run goes on, so no element handle).
+            page.evaluate(
+                "document.evaluate(\"//*[contains(text(), 'outside the measured cadaver')]\","
+                " document, null, XPathResult.FIRST_ORDERED_NODE_TYPE, null)"
+                ".singleNodeValue.scrollIntoView({block: 'center'})"
+            )
+            page.wait_for_timeout(500)
             ARTIFACTS.mkdir(exist_ok=True)
             page.screenshot(
                 path=str(ARTIFACTS / f"clinician_{SIZE[0]}x{SIZE[1]}_110kg_extrapolated.png"),

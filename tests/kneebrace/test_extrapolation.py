@@ -154,9 +154,7 @@ def test_a_live_run_counts_its_extrapolated_samples() -> None:
     last = run.extrapolation(last_samples=STRIDE)
     assert last.samples == STRIDE and 0 < last.extrapolated_pct < 100
     assert last.notice().startswith("outside the measured cadaver range: ")
-    assert last.notice().endswith(
-        "% beyond the loads the thesis simulated, +-400 N and +-12.5 N*m)"
-    )
+    assert last.notice().endswith("% beyond the loads the thesis simulated, ±400 N and ±12.5 N·m)")
 
 
 def test_the_count_and_its_notice() -> None:
