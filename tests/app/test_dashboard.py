@@ -18,6 +18,7 @@ from typing import Any
 
 import msgspec
 import numpy as np
+import pypdf
 import pytest
 from starlette.requests import Request as StarletteRequest
 
@@ -308,6 +309,12 @@ def test_a_heavy_patient_runs_extrapolated_and_only_the_hard_limit_is_refused() 
     assert last["notice"].startswith("outside the measured cadaver range: ")
     summary = session.summary()
     assert summary["extrapolation"]["session"]["samples"] == 2 * cycle.stride_samples
+    # The clinical report says it too, for the session and the last step.
+    page = pypdf.PdfReader(io.BytesIO(session.export_pdf())).pages[0].extract_text()
+    assert "Knee model" in page and page.count("outside the measured cadaver range:") == 2
+    with zipfile.ZipFile(io.BytesIO(session.export_report())) as raw:
+        assert json.loads(raw.read("summary.json"))["extrapolation"] == summary["extrapolation"]
+        assert "extrapolated" in raw.read("timeseries.csv").decode().splitlines()[0]
     assert session.set_value("body_weight_kg", 60.0) == 60.0  # lighter is fine: loads rescale
     # A stored profile beyond the hard limit is refused loudly, with the reason; 120 kg runs.
     with pytest.raises(SessionRefused, match="hard limit"):
