@@ -116,6 +116,7 @@ nav:
       - profile: reference/kneebrace.profile.md
       - reference: reference/kneebrace.reference.md
       - reference_loop: reference/kneebrace.reference_loop.md
+      - reference_supervisor: reference/kneebrace.reference_supervisor.md
       - safety: reference/kneebrace.safety.md
       - settings: reference/kneebrace.settings.md
       - simulation: reference/kneebrace.simulation.md

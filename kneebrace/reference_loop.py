@@ -7,7 +7,7 @@ tests check the kernel against this loop sample for sample (to the last bit), an
 
 It is the loop written the plainest way, from the reference objects: the controller
 (:class:`~kneebrace.control.controller.ThesisController`), the supervisor
-(:class:`~kneebrace.safety.SafetySupervisor`, whose sealed :class:`~kneebrace.safety.
+(:class:`~kneebrace.reference_supervisor.SafetySupervisor`, whose sealed :class:`~kneebrace.safety.
 SupervisedCommand` is the only thing :class:`~kneebrace.actuators.PamActuators` is driven by)
 and, for the braced knee, a scalar Newton solve (:class:`ReferencePlant`) on the fitted knee's
 displacement-mode tables and the brace geometry's PAM lines, in the same expressions, in the same
@@ -30,7 +30,8 @@ from kneebrace.conventions import LOAD_LIMIT
 from kneebrace.geometry import BraceGeometry
 from kneebrace.loop import COLUMNS, Sensor, pam_limits_for, safety_limits_for
 from kneebrace.plant import _QUADRATIC_STEP, KneeBracePlant
-from kneebrace.safety import Measurement, SafetySupervisor, forces_from_supervised
+from kneebrace.reference_supervisor import SafetySupervisor
+from kneebrace.safety import Measurement, forces_from_supervised
 from kneebrace.settings import BraceSettings
 
 __all__ = ["ReferenceLoop", "ReferencePlant", "StepResult", "run_reference"]

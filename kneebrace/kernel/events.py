@@ -1,7 +1,8 @@
 """Safety events of the compiled supervisor: codes, log records, and their rendering.
 
 The compiled supervisor (:mod:`kneebrace.kernel.supervisor`) logs every event as one float64
-record in one of two bounded rings per run, as :class:`kneebrace.safety.SafetySupervisor` keeps
+record in one of two bounded rings per run, as the reference
+:class:`~kneebrace.reference_supervisor.SafetySupervisor` keeps
 two logs (faults and info events; limit events), so frequent limit events never push a fault out.
 This module names the codes and turns records back into the reference's
 :class:`~kneebrace.safety.SafetyEvent` (same kind, severity, detail text and values), so

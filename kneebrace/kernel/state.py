@@ -82,7 +82,7 @@ class ControllerStateArrays(NamedTuple):
 
 
 class SupervisorStateArrays(NamedTuple):
-    """The safety supervisor (``kneebrace.safety.SafetySupervisor``'s private state)."""
+    """The safety supervisor (the reference ``SafetySupervisor``'s private state)."""
 
     output_n: Array
     """[R, 2] last supervised medial and lateral force, N."""

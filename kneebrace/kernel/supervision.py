@@ -74,7 +74,7 @@ def _as_float(value: object) -> float:
 
 class KernelSupervisor:
     """Per-sample force supervisor on the compiled kernel; the interface and guarantees of
-    :class:`kneebrace.safety.SafetySupervisor` (see ``docs/safety.md``).
+    :class:`kneebrace.reference_supervisor.SafetySupervisor` (see ``docs/safety.md``).
 
     Parameters
     ----------
@@ -143,7 +143,7 @@ class KernelSupervisor:
         command_lateral_n: float,
         measurement: Measurement | None,
     ) -> SupervisedCommand:
-        """Supervise one sample (see :meth:`kneebrace.safety.SafetySupervisor.step`)."""
+        """Supervise one sample (the reference's ``SafetySupervisor.step``)."""
         with self._lock:
             real = _is_real(command_medial_n) and _is_real(command_lateral_n)
             medial = _as_float(command_medial_n) if real else math.nan
@@ -174,7 +174,7 @@ class KernelSupervisor:
 
     def reset(self) -> bool:
         """Clinician reset: clears the latched fault only if the last sample's inputs were
-        valid; returns whether it cleared (:meth:`kneebrace.safety.SafetySupervisor.reset`)."""
+        valid; returns whether it cleared (``SafetySupervisor.reset``)."""
         with self._lock:
             first = int(self._state.n_events[0])
             cleared = bool(reset_fault(self._state, 0, self._dt_s))
@@ -184,7 +184,7 @@ class KernelSupervisor:
     def update_limits(self, new_limits: SafetyLimits | Mapping[str, object]) -> SafetyLimits:
         """Apply new settings (a :class:`SafetyLimits` or a mapping of fields to change);
         invalid ones raise ValueError and change nothing, non-finite ones also latch a fault
-        (:meth:`kneebrace.safety.SafetySupervisor.update_limits`)."""
+        (``SafetySupervisor.update_limits``)."""
         with self._lock:
             try:
                 if isinstance(new_limits, SafetyLimits):
@@ -234,7 +234,7 @@ class KernelSupervisor:
             return out
 
     def status(self) -> dict[str, object]:
-        """Current state as a JSON-safe dict (:meth:`kneebrace.safety.SafetySupervisor.status`)."""
+        """Current state as a JSON-safe dict (``SafetySupervisor.status``)."""
         with self._lock:
             s = self._state
             k = int(s.sample_index[0])

@@ -1,7 +1,7 @@
 """Compiled safety supervisor: limits, slew, faults, watchdog, soft limits (``docs/safety.md``).
 
 Per sample and run, the same decisions, in the same order, as
-:meth:`kneebrace.safety.SafetySupervisor.step`:
+:meth:`kneebrace.reference_supervisor.SafetySupervisor.step`:
 
 * a command that is not a real number, or is NaN/inf, and a sensor reading that is NaN/inf
   latch a fault; the sensor watchdog latches one after ``watchdog_samples`` samples without

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from kneebrace.kernel import KernelSupervisor
-from kneebrace.safety import SafetySupervisor
+from kneebrace.reference_supervisor import SafetySupervisor
 
 #: Both implementations of the safety supervisor: every behaviour test runs against each.
 SUPERVISORS = {"reference": SafetySupervisor, "kernel": KernelSupervisor}

@@ -53,7 +53,8 @@ from kneebrace.loop import (
 from kneebrace.model import build_plant, default_plant
 from kneebrace.plant import KneeBracePlant
 from kneebrace.reference_loop import ReferenceLoop, ReferencePlant, run_reference
-from kneebrace.safety import Measurement, SafetyLimits, SafetySupervisor, SoftLimits
+from kneebrace.reference_supervisor import SafetySupervisor
+from kneebrace.safety import Measurement, SafetyLimits, SoftLimits
 from kneebrace.settings import BraceSettings
 from tests.kneebrace.test_safety import CI_SETTINGS, _random_stream
 from tests.utils import assert_close

@@ -1,5 +1,6 @@
 """Tests of the safety supervisor: every behaviour test runs against the reference
-(kneebrace.safety.SafetySupervisor) and the compiled kernel's (kneebrace.kernel.KernelSupervisor),
+(kneebrace.reference_supervisor.SafetySupervisor) and the compiled kernel's
+(kneebrace.kernel.KernelSupervisor),
 through the ``supervisor_type`` fixture (tests/kneebrace/conftest.py)."""
 
 from __future__ import annotations
@@ -19,12 +20,11 @@ from kneebrace.control.ilc import ArimotoILC
 from kneebrace.conventions import PAM_MAX_FORCE_N
 from kneebrace.model import default_plant
 from kneebrace.reference_loop import ReferencePlant
+from kneebrace.reference_supervisor import ActuatorPath, SafetySupervisor
 from kneebrace.safety import (
     MAX_SLEW_RATE_N_PER_S,
-    ActuatorPath,
     Measurement,
     SafetyLimits,
-    SafetySupervisor,
     SoftLimits,
     SupervisedCommand,
     UnsupervisedCommandError,

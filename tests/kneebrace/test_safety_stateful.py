@@ -12,12 +12,12 @@ from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, pr
 
 from kneebrace.conventions import PAM_MAX_FORCE_N
 from kneebrace.kernel import KernelSupervisor
+from kneebrace.reference_supervisor import SafetySupervisor
 from kneebrace.safety import (
     FAULT_KINDS,
     MAX_SLEW_RATE_N_PER_S,
     Measurement,
     SafetyLimits,
-    SafetySupervisor,
     SoftLimits,
     SupervisedCommand,
 )
