@@ -30,6 +30,13 @@ MESH_DIR = Path(__file__).resolve().parent.parent / "assets" / "meshes"
 
 #: Gap between the femoral condyles and the tibial plateau at zero load, mm (cartilage).
 JOINT_GAP_MM = 4.0
+#: Mesh resolution: icosphere subdivisions of the ellipsoids (320 faces each) and sections of the
+#: surfaces of revolution. Smooth shading hides the facets at this size; in software WebGL (a
+#: clinic PC without a GPU) the frame time grows with the triangle count, and subdivision 3 with
+#: 40 sections (14 000 bone triangles instead of 4 100) halved the dashboard's frame rate
+#: (docs/dashboard.md, "Rendering cost").
+SPHERE_SUBDIVISIONS = 2
+REVOLVE_SECTIONS = 28
 #: Bone length drawn above and below the joint, mm.
 FEMUR_LENGTH_MM = 260.0
 TIBIA_LENGTH_MM = 280.0
@@ -38,7 +45,7 @@ TIBIA_LENGTH_MM = 280.0
 def _ellipsoid(
     radii_mm: tuple[float, float, float], centre_mm: tuple[float, float, float]
 ) -> trimesh.Trimesh:
-    mesh = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    mesh = trimesh.creation.icosphere(subdivisions=SPHERE_SUBDIVISIONS, radius=1.0)
     mesh.apply_scale(radii_mm)
     mesh.apply_translation(centre_mm)
     return mesh
@@ -49,7 +56,7 @@ def _revolved(
 ) -> trimesh.Trimesh:
     """A closed surface of revolution about z from a (radius, height) profile, radius 0 at both
     ends; its cross-section scaled by ``scale_xy`` (an elliptic bone)."""
-    mesh = trimesh.creation.revolve(np.asarray(profile_rz_mm, dtype=float), sections=40)
+    mesh = trimesh.creation.revolve(np.asarray(profile_rz_mm, dtype=float), sections=REVOLVE_SECTIONS)
     mesh.apply_scale((scale_xy[0], scale_xy[1], 1.0))
     return mesh
 

@@ -79,10 +79,41 @@ _decoder = msgspec.msgpack.Decoder()
 PAGE_TITLE = "kneebrace"
 
 
-def retitled(page: bytes) -> bytes:
-    """Viser's ``index.html`` with the dashboard's title (its scripts, and so their CSP hashes,
-    are unchanged)."""
-    return page.replace(b"<title>Viser</title>", f"<title>{PAGE_TITLE}</title>".encode(), 1)
+#: Drawing resolution of the 3D view (device pixels per CSS pixel) where WebGL runs in software
+#: (no GPU: SwiftShader, llvmpipe; the renderers viser's own "Software WebGL" notice names).
+#: A software renderer's frame time grows with the pixels drawn; at 0.5 the running dashboard
+#: draws 2x the frames of full resolution on a 2-core machine (docs/dashboard.md, "Rendering
+#: cost"). With a GPU the page is left as viser serves it (its adaptive resolution).
+SOFTWARE_GL_PIXEL_RATIO = 0.5
+
+#: Runs before viser's client reads its URL parameters: on a software renderer it sets viser's
+#: ``fixedDpr`` parameter (unless the address already gives one).
+SOFTWARE_GL_SCRIPT = f"""(function () {{
+  var query = new URLSearchParams(window.location.search);
+  if (query.has("fixedDpr")) return;
+  var renderer = "";
+  try {{
+    var canvas = document.createElement("canvas");
+    var gl = canvas.getContext("webgl2") || canvas.getContext("webgl");
+    var info = gl && gl.getExtension("WEBGL_debug_renderer_info");
+    renderer = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
+    var lose = gl && gl.getExtension("WEBGL_lose_context");
+    if (lose) lose.loseContext();
+  }} catch (e) {{}}
+  if (/swiftshader|llvmpipe|softpipe|software/i.test(renderer)) {{
+    query.set("fixedDpr", "{SOFTWARE_GL_PIXEL_RATIO:g}");
+    window.history.replaceState(null, "", window.location.pathname + "?" + query.toString() +
+      window.location.hash);
+  }}
+}})();"""
+
+
+def dashboard_page(page: bytes) -> bytes:
+    """Viser's ``index.html`` as the dashboard serves it: the dashboard's title, and
+    :data:`SOFTWARE_GL_SCRIPT` first in the head (viser's own scripts are unchanged; the CSP
+    allows the page's inline scripts by hash, :func:`page_script_hashes`)."""
+    page = page.replace(b"<title>Viser</title>", f"<title>{PAGE_TITLE}</title>".encode(), 1)
+    return page.replace(b"<head>", f"<head>\n<script>{SOFTWARE_GL_SCRIPT}</script>".encode(), 1)
 
 
 @cache
@@ -92,7 +123,7 @@ def page_script_hashes() -> tuple[str, ...]:
     and the sign-in page."""
     index = Path(viser.__file__).parent / "client" / "build" / "index.html"
     return tuple(
-        inline_script_hashes(index.read_text(encoding="utf-8"))
+        inline_script_hashes(dashboard_page(index.read_bytes()).decode("utf-8"))
         + [*inline_script_hashes(sign_in_page())]
     )
 
@@ -227,7 +258,7 @@ def build_router(
             return Response(status_code=404)
         page = path in ("", "index.html")
         gzip_ok = "gzip" in request.headers.get("accept-encoding", "")
-        accept = "gzip" if gzip_ok and not page else "identity"  # the page is re-titled
+        accept = "gzip" if gzip_ok and not page else "identity"  # the page is rewritten
         async with httpx.AsyncClient(base_url=upstream_http, timeout=10.0) as client:
             upstream_request = client.build_request(
                 "GET", "/" + path, headers={"accept-encoding": accept}
@@ -242,7 +273,7 @@ def build_router(
         }
         headers["cache-control"] = "no-store"
         if page and headers.get("content-encoding", "identity") == "identity":
-            body = retitled(body)
+            body = dashboard_page(body)
         return Response(body, status_code=upstream.status_code, headers=headers)
 
     async def viser_ws(websocket: WebSocket) -> None:

@@ -225,6 +225,15 @@ class DashboardView:
         scene.set_up_direction("+z")
         # No shadow maps: in software WebGL every shadow-casting light renders the scene again.
         scene.configure_default_lights(enabled=True, cast_shadow=False)
+        # No image-based lighting: in software WebGL the environment map's per-pixel lookups
+        # halved the running frame rate (docs/dashboard.md, "Rendering cost"). A hemisphere
+        # light (sky above, warm ground below) gives the ambient light it gave, and a key light
+        # from the camera's side the relief; the default directional lights stay.
+        scene.configure_environment_map(hdri=None)
+        scene.add_light_hemisphere(
+            "/lights/ambient", sky_color=(255, 255, 255), ground_color=(120, 105, 90), intensity=1.6
+        )
+        scene.add_light_directional("/lights/key", intensity=1.5, position=(0.6, -0.5, 0.4))
         self.client.camera.position = (0.33, -0.27, 0.06)
         self.client.camera.look_at = (0.0, 0.0, -0.03)
         left = s.patient.knee_side == "left"

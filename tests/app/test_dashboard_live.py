@@ -33,6 +33,8 @@ import zstandard
 from viser import _messages
 
 from app.core.config import Settings
+from app.core.headers import inline_script_hashes, script_hash
+from app.dashboard.proxy import SOFTWARE_GL_SCRIPT
 from app.security import Principal
 from app.services import accounts
 from tests.utils import assert_close
@@ -727,6 +729,12 @@ def test_websocket_needs_a_session_and_an_allowed_origin(live: Live) -> None:
     with live.rest("clinician_a") as http:
         page = http.get("/viser/")
     assert page.status_code == 200 and b'<div id="root">' in page.content
+    # Every inline script of the page as served (viser's bootstrap and the dashboard's
+    # software-WebGL resolution script) is allowed by the page's CSP, by hash.
+    scripts = inline_script_hashes(page.text)
+    assert len(scripts) >= 2 and script_hash(SOFTWARE_GL_SCRIPT) in scripts
+    policy = page.headers["content-security-policy"]
+    assert all(h in policy for h in scripts)
 
 
 def test_dockerfile_runs_what_make_run_runs() -> None:

@@ -100,6 +100,9 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             page.wait_for_selector("canvas", timeout=30_000)
             assert page.title() == "kneebrace"
             assert page.request.get(f"{base}/api/auth/me").json()["must_change_password"] is False
+            # Software WebGL (this headless Chromium has no GPU): the page asked viser for the
+            # reduced drawing resolution before viser's client started.
+            assert "fixedDpr=0.5" in page.url
 
             # Plain labels, hints, the closed engineering folder, signed in as.
             for text in ("Priority: rotation", "Start learning again", "Body weight [kg]",
