@@ -77,6 +77,13 @@ nav:
       - datasets: reference/kneebrace.datasets.md
       - errors: reference/kneebrace.errors.md
       - experiments: reference/kneebrace.experiments.md
+      - experiments.registry: reference/kneebrace.experiments.registry.md
+      - experiments.chapter5: reference/kneebrace.experiments.chapter5.md
+      - experiments.runner: reference/kneebrace.experiments.runner.md
+      - experiments.chatter: reference/kneebrace.experiments.chatter.md
+      - experiments.claims: reference/kneebrace.experiments.claims.md
+      - experiments.report: reference/kneebrace.experiments.report.md
+      - experiments.results: reference/kneebrace.experiments.results.md
       - gait: reference/kneebrace.gait.md
       - gait_c3d: reference/kneebrace.gait_c3d.md
       - gait_import: reference/kneebrace.gait_import.md

@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         print(f"report: {args.out / 'report.md'}")
         return {}
     plan = [run for run in experiment_plan() if run.key in FAST_RUNS]
-    results = run_plan(plan, duration_s=12.0, workers=1, progress=None)
+    results = run_plan(plan, duration_s=12.0, workers=1, progress=False)
     ours: dict[str, float] = {}
     print(f"{'run':14s} {'DOF':3s} {'kneebrace':>10s} {'thesis':>8s}   (recovery, last 2 s)")
     for key in FAST_RUNS:

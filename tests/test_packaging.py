@@ -20,7 +20,6 @@ ROOT = Path(__file__).resolve().parents[1]
 PRODUCT_PACKAGES = ("fastapi", "viser", "sqlalchemy", "uvicorn", "pydantic", "alembic", "app")
 #: Modules of the controller work of issue 14's phase 1 (they get ``__all__`` when it lands).
 NOT_YET = {
-    "kneebrace.experiments",
     "kneebrace.gait",
     "kneebrace.oracle",
     "kneebrace.control.controller",
@@ -57,6 +56,7 @@ def test_the_install_without_extras_is_the_science_library() -> None:
         "matplotlib",
         "packaging",
         "c3d",
+        "tqdm",
     }
     app = {
         d.split(">")[0].split("<")[0].split("[")[0] for d in project["optional-dependencies"]["app"]

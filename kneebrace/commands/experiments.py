@@ -17,12 +17,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="folder for report.md and figures")
     parser.add_argument("--duration", type=float, default=12.0, help="seconds per run (default 12)")
     parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bar on stderr (default: only if stderr is a terminal)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     payload = run_experiments(
-        args.out, duration_s=args.duration, workers=args.workers, progress=not args.no_progress
+        args.out, duration_s=args.duration, workers=args.workers, progress=args.progress
     )
     claims = payload["claims"]
     assert isinstance(claims, dict)

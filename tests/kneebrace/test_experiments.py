@@ -8,11 +8,14 @@ import pytest
 from kneebrace.experiments import (
     THESIS_SETTINGS,
     Run,
+    RunResult,
     check_claims,
     experiment_plan,
     ilc_alternation,
     run_plan,
+    write_report,
 )
+from kneebrace.reference import thesis_value
 
 DURATION_S = 6.6  # six strides of 1.1 s: enough for the trends, short enough for CI
 
@@ -31,45 +34,38 @@ def results():
         Run("ilc_r0_gie8", 30.0, ILC.replace(priority_r=0.0, gamma_ie_n_per_deg=8.0)),
         Run("gait_r1", "gait", FULL.replace(priority_r=1.0)),
     ]
-    return run_plan(plan, duration_s=DURATION_S, workers=1, progress=None)
-
-
-def _rec(result, dof, first=False):
-    return result.summary["first_window" if first else "last_window"][f"recovery_{dof}_pct"]
-
-
-def _oracle(result, dof):
-    return result.summary["oracle"]["last_window"][f"recovery_{dof}_pct"]
+    return run_plan(plan, duration_s=DURATION_S, workers=1, progress=False)
 
 
 def test_learning_raises_recovery_from_the_first_to_the_last_window(results) -> None:
     for key in ("ilc_r1", "ip_r1", "gait_r1"):
-        assert _rec(results[key], "ap") > _rec(results[key], "ap", first=True) + 10.0, key
+        assert results[key].recovery("ap") > results[key].recovery("ap", first=True) + 10.0, key
 
 
 def test_ap_priority_gives_more_ap_and_less_ie_recovery_than_ie_priority(results) -> None:
-    assert _rec(results["ilc_r1"], "ap") > _rec(results["ilc_r0"], "ap")
-    assert _rec(results["ilc_r1"], "ie") < _rec(results["ilc_r0"], "ie")
-    assert _rec(results["ip_r1"], "ap") > _rec(results["ip_r0"], "ap")
-    assert _rec(results["ip_r1"], "ie") < _rec(results["ip_r0"], "ie")
+    assert results["ilc_r1"].recovery("ap") > results["ilc_r0"].recovery("ap")
+    assert results["ilc_r1"].recovery("ie") < results["ilc_r0"].recovery("ie")
+    assert results["ip_r1"].recovery("ap") > results["ip_r0"].recovery("ap")
+    assert results["ip_r1"].recovery("ie") < results["ip_r0"].recovery("ie")
 
 
 def test_inverse_plant_gives_a_head_start(results) -> None:
     # Thesis Sec. 5.4: the feedforward acts from t = 0, so the first window recovers more.
-    assert _rec(results["ip_r1"], "ap", first=True) > _rec(results["ilc_r1"], "ap", first=True)
+    head_start = results["ip_r1"].recovery("ap", first=True)
+    assert head_start > results["ilc_r1"].recovery("ap", first=True)
 
 
 def test_slower_pams_lower_ap_recovery(results) -> None:
-    assert _rec(results["ip_r1_slew1"], "ap") < _rec(results["ip_r1"], "ap") - 10.0
+    assert results["ip_r1_slew1"].recovery("ap") < results["ip_r1"].recovery("ap") - 10.0
 
 
 def test_no_controller_beats_the_oracle_in_its_priority(results) -> None:
     for key, result in results.items():
         r = result.summary["settings"]["priority_r"]
         if r == 1.0:
-            assert _rec(result, "ap") <= _oracle(result, "ap") + 0.5, key
+            assert result.recovery("ap") <= result.oracle_recovery("ap") + 0.5, key
         if r == 0.0:
-            assert _rec(result, "ie") <= _oracle(result, "ie") + 0.5, key
+            assert result.recovery("ie") <= result.oracle_recovery("ie") + 0.5, key
 
 
 def test_large_gamma_ie_learns_fast_then_zig_zags_where_the_knee_is_compliant(results) -> None:
@@ -86,8 +82,6 @@ def test_large_gamma_ie_learns_fast_then_zig_zags_where_the_knee_is_compliant(re
 
 
 def test_claim_checks_read_the_same_numbers() -> None:
-    from kneebrace.experiments import RunResult
-
     def fake(ap, ie, first_ap=0.0, chatter=0.0):
         return RunResult(
             key="x",
@@ -128,8 +122,6 @@ def test_ilc_alternation_flags_a_zig_zag_only() -> None:
 
 
 def test_report_puts_ours_beside_the_thesis_and_the_oracle(tmp_path) -> None:
-    from kneebrace.experiments import THESIS, RunResult, write_report
-
     def fake(run: Run) -> RunResult:
         return RunResult(
             key=run.key,
@@ -141,6 +133,7 @@ def test_report_puts_ours_beside_the_thesis_and_the_oracle(tmp_path) -> None:
                     "first_window": {"recovery_ap_pct": 84.0, "recovery_ie_pct": 34.0},
                 },
                 "settings": {"priority_r": run.settings.priority_r},
+                "rate_hz": 1000.0,
             },
             seconds=0.0,
             chatter={
@@ -156,14 +149,10 @@ def test_report_puts_ours_beside_the_thesis_and_the_oracle(tmp_path) -> None:
     results = {run.key: fake(run) for run in experiment_plan()}
     text = write_report(results, tmp_path, duration_s=12.0).read_text()
     # Every thesis number stands in a row beside ours (42.0 / 17.0) and the oracle's.
-    assert (
-        f"| 5.2 ILC only, r = 1: AP | 42.0 | {THESIS['ilc_only_r1']['ap']:.1f} | 84.0 | 50 |"
-        in text
-    )
-    assert (
-        f"| 5.3 ILC only, r = 0: IE | 17.0 | {THESIS['ilc_only_r0']['ie']:.1f} | 34.0 | 50 |"
-        in text
-    )
+    ilc_r1_ap = thesis_value("recovery_last_2s", "ilc_only_r1", "ap")
+    ilc_r0_ie = thesis_value("recovery_last_2s", "ilc_only_r0", "ie")
+    assert f"| 5.2 ILC only, r = 1: AP | 42.0 | {ilc_r1_ap:.1f} | 84.0 | 50 |" in text
+    assert f"| 5.3 ILC only, r = 0: IE | 17.0 | {ilc_r0_ie:.1f} | 34.0 | 50 |" in text
     assert "| gait_r0 | 42.0 | 42.0, 42.0 | 17.0 | 17.0, 17.0 |" in text
     assert "IE 32.0-33.0 %" in text
     assert (tmp_path / "fig_5_9.png").is_file()

@@ -7,8 +7,6 @@ from pathlib import Path
 
 import pytest
 
-from kneebrace.experiments import THESIS
-from kneebrace.laxity_report import THESIS_DEFICIENT_FIT_RMSE_LOAD, THESIS_INTACT_RMSE
 from kneebrace.reference import (
     REFERENCE_COLUMNS,
     thesis_by_angle,
@@ -62,12 +60,18 @@ def test_every_number_is_printed_in_its_table_or_section() -> None:
         assert printed in window, (r, printed)
 
 
-def test_laxity_report_and_experiments_use_the_same_numbers() -> None:
-    assert THESIS_INTACT_RMSE == thesis_by_angle("fit_rmse", "intact")
-    assert THESIS_DEFICIENT_FIT_RMSE_LOAD == thesis_by_angle("fit_rmse_load", "deficient")
-    assert THESIS_INTACT_RMSE["ie"]["30"] == 1.35
-    # experiments.THESIS switches to the CSV in phase 2 of issue 14; until then they agree.
-    assert thesis_recoveries() == THESIS
+def test_the_grouped_lookups_read_the_same_rows() -> None:
+    # thesis_recoveries feeds the experiments' report and results.json, thesis_by_angle the
+    # validation report; both are views of thesis_reference().
+    recoveries = thesis_recoveries()
+    assert recoveries["gait_r1"] == {"first_ap": 60.5, "first_ie": 16.1, "ap": 75.5, "ie": 19.5}
+    assert all({"ap", "ie"} <= set(numbers) for numbers in recoveries.values())
+    assert thesis_by_angle("fit_rmse", "intact")["ie"] == {
+        "0": 0.06,
+        "30": 1.35,
+        "60": 1.06,
+        "90": 1.16,
+    }
 
 
 def test_lookups_refuse_ambiguous_or_missing_values() -> None:
