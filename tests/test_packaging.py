@@ -131,3 +131,16 @@ def test_every_module_declares_all_and_defines_it() -> None:
         assert hasattr(module, "__all__"), name
         for public in module.__all__:
             assert hasattr(module, public), (name, public)
+
+
+def test_every_data_file_is_package_data() -> None:
+    # `pip install .` (not editable) ships only what package-data names: the laxity tables, the
+    # thesis's numbers, the experiments' report template and prose, ...
+    package = ROOT / "kneebrace"
+    patterns = _pyproject()["tool"]["setuptools"]["package-data"]["kneebrace"]
+    shipped = {path for pattern in patterns for path in package.glob(pattern)}
+    data = {
+        p for p in (package / "data").rglob("*") if p.is_file() and "__pycache__" not in p.parts
+    }
+    assert data <= shipped, sorted(str(p.relative_to(package)) for p in data - shipped)
+    assert (package / "data" / "experiments" / "report.md") in shipped

@@ -49,6 +49,7 @@ REPLICATES = 2
 
 @EXPERIMENTS.add("ilc_only", section="Sec. 5.2-5.3", title="ILC only at 30 deg")
 def ilc_only() -> Iterator[Run]:
+    """Sec. 5.2-5.3: the ILC alone at 30 deg, AP priority (Figs. 5.1/5.2) and IE (5.4/5.5)."""
     yield Run(
         "ilc_only_r1",
         30.0,
@@ -74,6 +75,7 @@ def ilc_only() -> Iterator[Run]:
     figure="fig_5_3_gamma_ap.png",
 )
 def gamma_ap(gamma: float) -> Run:
+    """Fig. 5.3 left: the AP learning gain, N/mm, at r = 1."""
     return Run(
         f"gamma_ap_{gamma:g}", 30.0, ILC_ONLY.replace(priority_r=1.0, gamma_ap_n_per_mm=gamma)
     )
@@ -88,6 +90,7 @@ def gamma_ap(gamma: float) -> Run:
     figure="fig_5_3_gamma_ie.png",
 )
 def gamma_ie(gamma: float) -> Run:
+    """Fig. 5.3 right: the IE learning gain, N/deg, at r = 0."""
     return Run(
         f"gamma_ie_{gamma:g}", 30.0, ILC_ONLY.replace(priority_r=0.0, gamma_ie_n_per_deg=gamma)
     )
@@ -102,11 +105,13 @@ def gamma_ie(gamma: float) -> Run:
     figure="fig_5_6_priority.png",
 )
 def priority(r: float) -> Run:
+    """Fig. 5.6: the AP-IE priority r of the saturation handler (Appendix E)."""
     return Run(f"priority_{r:g}", 30.0, ILC_ONLY.replace(priority_r=r))
 
 
 @EXPERIMENTS.add("inverse_plant", section="Sec. 5.4", title="Inverse plant + ILC at 30 deg")
 def inverse_plant() -> Iterator[Run]:
+    """Sec. 5.4: the inverse-plant feedforward added to the ILC (Figs. 5.7/5.8)."""
     yield Run(
         "inverse_plant_r1",
         30.0,
@@ -129,6 +134,7 @@ def inverse_plant() -> Iterator[Run]:
     table="force_steps",
 )
 def literal_inverse_plant() -> Iterator[Run]:
+    """Eq. 4.1 as printed (alpha = 1) beside the relaxed form we run (docs/controller.md)."""
     yield replace(EXPERIMENTS.run("inverse_plant_r1"), label="relaxed (alpha = 0.5)")
     yield Run(
         "inverse_plant_literal_r1",
@@ -149,6 +155,7 @@ def literal_inverse_plant() -> Iterator[Run]:
     figure="fig_5_9.png",
 )
 def slew(rate_nmax_per_s: float) -> Run:
+    """Fig. 5.9: slower PAMs, the slew rate in N_max/s."""
     return Run(
         f"slew_{rate_nmax_per_s:g}",
         30.0,
@@ -161,6 +168,7 @@ def slew(rate_nmax_per_s: float) -> Run:
     "gait", section="Sec. 5.6", title="Table 5.1: gait, first and last 2 s", table="windows"
 )
 def gait() -> Iterator[Run]:
+    """Sec. 5.6, Table 5.1: the normative gait at AP and IE priority (Figs. 5.10/5.11)."""
     yield Run(
         "gait_r1",
         "gait",
@@ -184,7 +192,8 @@ def gait() -> Iterator[Run]:
     table="replicates",
 )
 def sensitivity() -> Iterator[Run]:
-    """Each base run, then its replicates (the table reads them in this order)."""
+    """Ours: each gait run, then its replicates with round-off-level load noise (the table
+    reads them in this order)."""
     for key in SENSITIVITY_RUNS:
         base = EXPERIMENTS.run(key)
         yield base
@@ -196,6 +205,7 @@ def sensitivity() -> Iterator[Run]:
     "chatter", section="Sec. 5.2", title="Where the fixed-gain ILC chatters", table="chatter"
 )
 def chatter() -> Iterator[Run]:
+    """Where the learned signal zig-zags, for the runs the claims and docs/controller.md cite."""
     for key in ("ilc_only_r1", "gamma_ap_8", "gamma_ie_8", "inverse_plant_r1", "gait_r1"):
         yield EXPERIMENTS.run(key)
 
