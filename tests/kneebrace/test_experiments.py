@@ -156,3 +156,14 @@ def test_report_puts_ours_beside_the_thesis_and_the_oracle(tmp_path) -> None:
     assert "| gait_r0 | 42.0 | 42.0, 42.0 | 17.0 | 17.0, 17.0 |" in text
     assert "IE 32.0-33.0 %" in text
     assert (tmp_path / "fig_5_9.png").is_file()
+
+
+def test_progress_shows_on_stderr_only_when_asked_or_interactive(capsys) -> None:
+    plan = [Run("one", 30.0, ILC.replace(priority_r=1.0))]
+    run_plan(plan, duration_s=2.2, workers=1, progress=False)
+    assert capsys.readouterr().err == ""
+    run_plan(plan, duration_s=2.2, workers=1, progress=None)  # captured stderr: not a terminal
+    assert capsys.readouterr().err == ""
+    run_plan(plan, duration_s=2.2, workers=1, progress=True)
+    err = capsys.readouterr().err
+    assert "Chapter 5" in err and "1/1" in err
