@@ -1,5 +1,9 @@
 """Brace geometry: the two PAM lines of action and the loads they put on the tibia.
 
+One module of about 650 lines on purpose: the frames defined below are used by the loads, their
+derivatives and the drawing's poses alike, through the same private trigonometry; split, the
+frame conventions would be stated in two places.
+
 The brace has one pneumatic artificial muscle (PAM) on the medial and one on the lateral side of
 the knee (thesis Sec. 2.6.1, 3.4). Each PAM is a straight line of action between an attachment
 point on the femur cuff and one on the tibia cuff, rigidly fixed to the bones (Sec. 3.4.1-3.4.2:

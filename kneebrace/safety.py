@@ -1,6 +1,9 @@
 """The safety supervisor's specification and vocabulary: what passes between every controller
 and the PAMs.
 
+One module of about 530 lines on purpose: every limit, its valid range and the event it raises
+are read together when auditing what the brace may do (``docs/safety.md`` follows it).
+
 A brace pulls on a person's leg, so whatever controller is active and whatever the dashboard or
 the REST API asks, every force command passes the safety supervisor once per sample before it
 reaches a PAM. The supervisor runs in the compiled kernel (:mod:`kneebrace.kernel.supervisor`,
