@@ -87,6 +87,7 @@ nav:
       - gait: reference/kneebrace.gait.md
       - gait_c3d: reference/kneebrace.gait_c3d.md
       - gait_import: reference/kneebrace.gait_import.md
+      - gait_strides: reference/kneebrace.gait_strides.md
       - geometry: reference/kneebrace.geometry.md
       - kernel: reference/kneebrace.kernel.md
       - kernel._jit: reference/kneebrace.kernel._jit.md

@@ -10,10 +10,10 @@ taken from :func:`~kneebrace.gait.normative_at_phase` at the imported profile's 
 the model with the synthesized loads of thesis Sec. 4.3.
 
 The gait phase comes from the stride time (given, or estimated from flexion with
-:func:`~kneebrace.gait.estimate_stride_time_s`) and the heel strikes found by
-:func:`~kneebrace.gait.detect_heel_strikes`, linear in time between heel strikes. If the stride
-cannot be found (e.g. a single cycle, and no ``stride_time_s``), ``stride_time_s`` is None and
-the phase is NaN. If no heel strike is found, the file is taken to start at heel strike.
+:func:`~kneebrace.gait_strides.estimate_stride_time_s`) and the heel strikes found by
+:func:`~kneebrace.gait_strides.detect_heel_strikes`, linear in time between heel strikes. If the
+stride cannot be found (e.g. a single cycle, and no ``stride_time_s``), ``stride_time_s`` is None
+and the phase is NaN. If no heel strike is found, the file is taken to start at heel strike.
 """
 
 from __future__ import annotations
@@ -44,13 +44,12 @@ from kneebrace.gait import (
     FloatArray,
     GaitCycle,
     GaitProfile,
-    detect_heel_strikes,
-    estimate_stride_time_s,
     normative_at_phase,
     pct_bw_m_to_nmm,
     pct_bw_to_n,
 )
 from kneebrace.gait_c3d import ANGLE_LABELS, c3d_knee_sides, read_c3d_knee
+from kneebrace.gait_strides import detect_heel_strikes, estimate_stride_time_s
 
 __all__ = [
     "BINARY_GAIT_FORMATS",
@@ -737,8 +736,8 @@ def read_gait_file(
     * a file shorter than two strides is one stride, from its first to its last row (the last
       row is the start of the next stride);
     * a longer file keeps its complete strides, from the first detected heel strike to the last
-      (:func:`~kneebrace.gait.detect_heel_strikes`); the partial strides before and after are
-      left out and the strides play in their recorded order;
+      (:func:`~kneebrace.gait_strides.detect_heel_strikes`); the partial strides before and after
+      are left out and the strides play in their recorded order;
     * every stride must last 0.5-3 s.
 
     Parameters

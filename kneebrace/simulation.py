@@ -21,7 +21,8 @@ import numpy.typing as npt
 import pandas as pd
 
 from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG
-from kneebrace.gait import CONTROL_RATE_HZ, GaitProfile, estimate_stride_time_s
+from kneebrace.gait import CONTROL_RATE_HZ, GaitProfile
+from kneebrace.gait_strides import estimate_stride_time_s
 from kneebrace.geometry import BraceGeometry
 from kneebrace.loop import (
     Sensor,

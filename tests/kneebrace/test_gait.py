@@ -18,14 +18,13 @@ from kneebrace.errors import KneebraceDataError, OperatingRangeError
 from kneebrace.gait import (
     GAIT_COLUMNS,
     GaitProfile,
-    detect_heel_strikes,
-    estimate_stride_time_s,
     normative_at_phase,
     normative_flexion_deg,
     normative_gait,
     normative_max_body_weight_kg,
     smooth_bump,
 )
+from kneebrace.gait_strides import detect_heel_strikes, estimate_stride_time_s
 from tests.utils import assert_close
 
 REFERENCE_FLEXION = Path("/work/shared/data/external/normal_gait_knee_flexion.csv")
