@@ -1,4 +1,4 @@
-"""Gait profiles: the normative walking profile and the gait cycle a loop repeats (thesis 3.3.2, 4.3).
+"""Gait profiles: the normative walking profile and the gait cycle a loop repeats (Sec. 3.3.2, 4.3).
 
 The thesis drives the knee model with the knee flexion of Bovi et al. (2011, adult, natural
 speed; Sec. 3.3.2) and the AP force and IE torque of OrthoLoad patient K1L walking at 4 km/h
