@@ -77,10 +77,18 @@ nav:
       - datasets: reference/kneebrace.datasets.md
       - errors: reference/kneebrace.errors.md
       - experiments: reference/kneebrace.experiments.md
+      - experiments.registry: reference/kneebrace.experiments.registry.md
+      - experiments.chapter5: reference/kneebrace.experiments.chapter5.md
+      - experiments.runner: reference/kneebrace.experiments.runner.md
+      - experiments.chatter: reference/kneebrace.experiments.chatter.md
+      - experiments.claims: reference/kneebrace.experiments.claims.md
+      - experiments.report: reference/kneebrace.experiments.report.md
+      - experiments.results: reference/kneebrace.experiments.results.md
       - extrapolation: reference/kneebrace.extrapolation.md
       - gait: reference/kneebrace.gait.md
       - gait_c3d: reference/kneebrace.gait_c3d.md
       - gait_import: reference/kneebrace.gait_import.md
+      - gait_strides: reference/kneebrace.gait_strides.md
       - geometry: reference/kneebrace.geometry.md
       - kernel: reference/kneebrace.kernel.md
       - kernel._jit: reference/kneebrace.kernel._jit.md
@@ -117,6 +125,7 @@ nav:
       - profile: reference/kneebrace.profile.md
       - reference: reference/kneebrace.reference.md
       - reference_loop: reference/kneebrace.reference_loop.md
+      - reference_supervisor: reference/kneebrace.reference_supervisor.md
       - safety: reference/kneebrace.safety.md
       - settings: reference/kneebrace.settings.md
       - simulation: reference/kneebrace.simulation.md

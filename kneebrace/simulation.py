@@ -23,7 +23,8 @@ import pandas as pd
 from kneebrace.conventions import DOFS, FLEXION_MAX_DEG, FLEXION_MIN_DEG
 from kneebrace.datasets import COLUMNS
 from kneebrace.extrapolation import ExtrapolationCount
-from kneebrace.gait import CONTROL_RATE_HZ, GaitProfile, estimate_stride_time_s
+from kneebrace.gait import CONTROL_RATE_HZ, GaitProfile
+from kneebrace.gait_strides import estimate_stride_time_s
 from kneebrace.geometry import BraceGeometry
 from kneebrace.loop import (
     Sensor,

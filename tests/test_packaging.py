@@ -20,7 +20,6 @@ ROOT = Path(__file__).resolve().parents[1]
 PRODUCT_PACKAGES = ("fastapi", "viser", "sqlalchemy", "uvicorn", "pydantic", "alembic", "app")
 #: Modules of the controller work of issue 14's phase 1 (they get ``__all__`` when it lands).
 NOT_YET = {
-    "kneebrace.experiments",
     "kneebrace.gait",
     "kneebrace.oracle",
     "kneebrace.control.controller",
@@ -57,6 +56,7 @@ def test_the_install_without_extras_is_the_science_library() -> None:
         "matplotlib",
         "packaging",
         "c3d",
+        "tqdm",
     }
     app = {
         d.split(">")[0].split("<")[0].split("[")[0] for d in project["optional-dependencies"]["app"]
@@ -131,3 +131,16 @@ def test_every_module_declares_all_and_defines_it() -> None:
         assert hasattr(module, "__all__"), name
         for public in module.__all__:
             assert hasattr(module, public), (name, public)
+
+
+def test_every_data_file_is_package_data() -> None:
+    # `pip install .` (not editable) ships only what package-data names: the laxity tables, the
+    # thesis's numbers, the experiments' report template and prose, ...
+    package = ROOT / "kneebrace"
+    patterns = _pyproject()["tool"]["setuptools"]["package-data"]["kneebrace"]
+    shipped = {path for pattern in patterns for path in package.glob(pattern)}
+    data = {
+        p for p in (package / "data").rglob("*") if p.is_file() and "__pycache__" not in p.parts
+    }
+    assert data <= shipped, sorted(str(p.relative_to(package)) for p in data - shipped)
+    assert (package / "data" / "experiments" / "report.md") in shipped
