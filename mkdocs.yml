@@ -88,6 +88,8 @@ nav:
       - gait: reference/kneebrace.gait.md
       - gait_c3d: reference/kneebrace.gait_c3d.md
       - gait_import: reference/kneebrace.gait_import.md
+      - gait_motion: reference/kneebrace.gait_motion.md
+      - gait_reading: reference/kneebrace.gait_reading.md
       - gait_strides: reference/kneebrace.gait_strides.md
       - geometry: reference/kneebrace.geometry.md
       - kernel: reference/kneebrace.kernel.md

@@ -34,7 +34,8 @@ from kneebrace.datasets import (
     read_laxity_csv,
 )
 from kneebrace.gait import CONTROL_RATE_HZ, GaitCycle, normative_cycle
-from kneebrace.gait_import import GAIT_FORMATS, FlexionSign, GaitFormat, read_gait_file
+from kneebrace.gait_import import GAIT_FORMATS, GaitFormat, read_gait_file
+from kneebrace.gait_reading import FlexionSign
 from kneebrace.laxity import KneeLaxityModel, default_knee_models
 from kneebrace.settings import BODY_WEIGHT
 

@@ -41,7 +41,8 @@ from app.services.errors import InvalidData, ServiceError
 from kneebrace.assessment import RecoveryVerdict, judge_cycle
 from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
 from kneebrace.gait import NORMATIVE_GAIT_NAME
-from kneebrace.gait_import import FlexionSign, gait_format
+from kneebrace.gait_import import gait_format
+from kneebrace.gait_reading import FlexionSign
 from kneebrace.live import LiveRun, StepBatch
 from kneebrace.patient import InputFile, Patient, sha256_hex
 from kneebrace.plots import plot_forces, plot_motion, plot_recovery_per_cycle

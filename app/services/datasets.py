@@ -24,7 +24,8 @@ from kneebrace.conventions import KneeSide
 from kneebrace.datasets import read_laxity_csv
 from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
 from kneebrace.gait import GaitCycle
-from kneebrace.gait_import import BINARY_GAIT_FORMATS, FlexionSign, GaitFormat, read_gait_file
+from kneebrace.gait_import import BINARY_GAIT_FORMATS, GaitFormat, read_gait_file
+from kneebrace.gait_reading import FlexionSign
 from kneebrace.patient import InputFile, Patient
 from kneebrace.profile import patient_from_profile
 

@@ -15,7 +15,8 @@ from kneebrace.cli import main
 from kneebrace.errors import KneebraceDataError
 from kneebrace.gait import normative_at_phase, normative_gait
 from kneebrace.gait_c3d import c3d_knee_sides, read_c3d_knee
-from kneebrace.gait_import import gait_format, read_c3d, read_gait_file
+from kneebrace.gait_import import gait_format, read_gait_file
+from kneebrace.gait_motion import read_c3d
 from kneebrace.patient import InputFile, Patient
 from tests.c3d_files import knee_angles, one_stride_c3d, write_c3d
 from tests.utils import assert_close

@@ -14,7 +14,8 @@ from hypothesis import strategies as st
 
 from kneebrace.errors import KneebraceDataError
 from kneebrace.gait import GaitProfile, normative_at_phase, normative_gait
-from kneebrace.gait_import import read_gait_csv, read_opensim_mot
+from kneebrace.gait_import import read_gait_csv
+from kneebrace.gait_motion import read_opensim_mot
 from tests.utils import assert_close
 
 OPENSIM_NORMAL_GAIT = Path("/work/shared/data/external/normal_gait.mot")

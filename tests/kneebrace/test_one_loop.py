@@ -16,7 +16,8 @@ import pytest
 
 from kneebrace.errors import KneebraceDataError
 from kneebrace.gait import GaitCycle, normative_cycle, normative_gait
-from kneebrace.gait_import import detect_flexion_sign, read_gait_file
+from kneebrace.gait_import import read_gait_file
+from kneebrace.gait_motion import detect_flexion_sign
 from kneebrace.live import LiveRun
 from kneebrace.metrics import RecoveryAccumulator, recovery_pct
 from kneebrace.patient import InputFile, Patient
