@@ -1,5 +1,9 @@
 """Gait profiles: the normative walking profile and the gait cycle a loop repeats (Sec. 3.3.2, 4.3).
 
+One module of about 650 lines on purpose: the normative profile's synthesis and the types it
+produces (:class:`GaitProfile`, :class:`GaitCycle`) share the body-weight scaling and the load
+range checks; stride detection, the one separable topic, is :mod:`kneebrace.gait_strides`.
+
 The thesis drives the knee model with the knee flexion of Bovi et al. (2011, adult, natural
 speed; Sec. 3.3.2) and the AP force and IE torque of OrthoLoad patient K1L walking at 4 km/h
 (file ``k1l_180908_1_15p``), given in %BW and scaled to the 87.5 kg body weight of cadaver

@@ -1,5 +1,10 @@
 """The one closed loop of the brace, and the one place it is built from a patient and settings.
 
+One module of about 580 lines on purpose: the translation of settings into limits, plant and
+inverse plant and the loop they run in are the one place where settings become a running
+brace; split, a reader could not check in one sitting that every interface runs what the
+profile says.
+
 One sample of :class:`ClosedLoop` is the same for a batch run (:func:`kneebrace.simulation.
 simulate`), a REST job, the CLI, the Chapter 5 experiments and the live dashboard
 (:class:`kneebrace.live.LiveRun`), because they all step the one compiled implementation of it,

@@ -1,5 +1,9 @@
 """Batch closed-loop runs and their summary (thesis Ch. 5).
 
+One module of about 590 lines on purpose: :class:`RunSummary` (what every interface reports)
+is defined beside the code that computes each of its fields from a run, so that a field and
+its computation are read together.
+
 :func:`simulate` runs a plant through a gait profile with one :class:`~kneebrace.loop.ClosedLoop`
 (built by :func:`kneebrace.loop.build_closed_loop`, the same compiled loop a live dashboard
 session steps, here in one call over the whole gait); :func:`simulate_patient` does so for a
