@@ -27,7 +27,7 @@ samples (:mod:`kneebrace.extrapolation`). Patients heavier than
 :meth:`GaitProfile.check_operating_range` reports this before the plant refuses.
 
 The thesis sets the ILC iteration time by hand (Ch. 7 lists gait-cycle detection as missing);
-:func:`estimate_stride_time_s` and :func:`detect_heel_strikes` estimate it from flexion.
+:mod:`kneebrace.gait_strides` estimates it from flexion.
 """
 
 from __future__ import annotations
