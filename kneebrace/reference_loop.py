@@ -59,6 +59,8 @@ class ReferencePlant:
         }
         #: The knee's total load (N, N*mm) at the last Newton evaluation of :meth:`step_braced`.
         self.last_load = (0.0, 0.0)
+        #: Loads at which both knees were measured, per DOF (read once: the models are frozen).
+        self.measured_load_range = [plant.measured_load_range(dof) for dof in DOFS]
 
     def curve(self, dof: str, load: float, flexion_deg: float) -> tuple[float, float, bool]:
         """Displacement, compliance and outside-range flag of the knee's ``dof`` at ``load``:
@@ -289,7 +291,7 @@ class ReferenceLoop:
             flexion_deg, ap_force_n, ie_torque_nmm, medial, lateral, start=self._pose
         )
         self._pose = (ap, ie)
-        measured = [self.knee.plant.measured_load_range(dof) for dof in DOFS]
+        measured = self.knee.measured_load_range
         extrapolated = bool(
             outside_load_range(ap_force_n, ie_torque_nmm, *measured)
             or outside_load_range(*self.knee.last_load, *measured)
