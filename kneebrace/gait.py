@@ -82,6 +82,38 @@ FLEXION_KEY_POINTS: Final = (
     (97.0, 4.5),
 )
 
+__all__ = [
+    "AP_ANTERIOR_BUMPS",
+    "AP_ANTERIOR_PEAK_PCT_BW",
+    "AP_POSTERIOR_BUMPS",
+    "AP_POSTERIOR_PEAK_PCT_BW",
+    "CONTROL_RATE_HZ",
+    "FLEXION_HARMONICS",
+    "FLEXION_KEY_POINTS",
+    "GAIT_COLUMNS",
+    "IE_EXTERNAL_BUMPS",
+    "IE_EXTERNAL_PEAK_PCT_BW_M",
+    "IE_INTERNAL_BUMPS",
+    "IE_INTERNAL_PEAK_PCT_BW_M",
+    "NORMATIVE_GAIT_NAME",
+    "STRIDE_RANGE_S",
+    "FloatArray",
+    "GaitCycle",
+    "GaitProfile",
+    "NormativeGaitSpec",
+    "body_weight_n",
+    "normative_ap_force_pct_bw",
+    "normative_at_phase",
+    "normative_cycle",
+    "normative_flexion_deg",
+    "normative_gait",
+    "normative_ie_torque_pct_bw_m",
+    "normative_max_body_weight_kg",
+    "pct_bw_m_to_nmm",
+    "pct_bw_to_n",
+    "smooth_bump",
+]
+
 #: Harmonics kept in the flexion Fourier series (enough to hold every key point within 0.5 deg).
 FLEXION_HARMONICS: Final = 10
 

@@ -31,6 +31,12 @@ import numpy.typing as npt
 
 from kneebrace.conventions import PAM_MAX_FORCE_N
 
+__all__ = [
+    "WEIGHT_FLOOR",
+    "OracleSolution",
+    "oracle_forces",
+]
+
 Array = npt.NDArray[np.float64]
 
 WEIGHT_FLOOR = 1e-3

@@ -18,13 +18,6 @@ from kneebrace import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 PRODUCT_PACKAGES = ("fastapi", "viser", "sqlalchemy", "uvicorn", "pydantic", "alembic", "app")
-#: Modules of the controller work of issue 14's phase 1 (they get ``__all__`` when it lands).
-NOT_YET = {
-    "kneebrace.gait",
-    "kneebrace.oracle",
-    "kneebrace.control.controller",
-    "kneebrace.control.inverse_plant",
-}
 
 
 def _pyproject() -> dict:
@@ -123,7 +116,7 @@ def test_every_module_declares_all_and_defines_it() -> None:
     modules = [
         m.name
         for m in pkgutil.walk_packages(kneebrace.__path__, "kneebrace.")
-        if m.name not in NOT_YET and not m.name.endswith("__main__")
+        if not m.name.endswith("__main__")
     ]
     assert len(modules) > 30
     for name in modules:

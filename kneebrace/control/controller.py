@@ -15,6 +15,11 @@ from kneebrace.control.inverse_plant import InversePlantFeedforward, InversePlan
 from kneebrace.control.saturation import actuator_saturation_handler, split_components
 from kneebrace.settings import BraceSettings
 
+__all__ = [
+    "ControllerOutput",
+    "ThesisController",
+]
+
 
 @dataclass(frozen=True)
 class ControllerOutput:

@@ -35,6 +35,14 @@ import numpy.typing as npt
 
 from kneebrace.conventions import PAM_MAX_FORCE_N
 
+__all__ = [
+    "THESIS_FLEXION_GRID_DEG",
+    "InversePlantFeedforward",
+    "InversePlantTables",
+    "check_relaxation",
+    "identify_inverse_plant",
+]
+
 Array = npt.NDArray[np.float64]
 
 THESIS_FLEXION_GRID_DEG = (0.0, 30.0, 60.0, 90.0)
