@@ -79,12 +79,15 @@ _decoder = msgspec.msgpack.Decoder()
 PAGE_TITLE = "kneebrace"
 
 
-#: Drawing resolution of the 3D view (device pixels per CSS pixel) where WebGL runs in software
-#: (no GPU: SwiftShader, llvmpipe; the renderers viser's own "Software WebGL" notice names).
-#: A software renderer's frame time grows with the pixels drawn; at 0.5 the running dashboard
-#: draws 2x the frames of full resolution on a 2-core machine (docs/dashboard.md, "Rendering
-#: cost"). With a GPU the page is left as viser serves it (its adaptive resolution).
-SOFTWARE_GL_PIXEL_RATIO = 0.5
+#: Where WebGL runs in software (no GPU: SwiftShader, llvmpipe; the renderers viser's own
+#: "Software WebGL" notice names) the 3D view is drawn at a reduced resolution: device pixels
+#: per CSS pixel such that the browser window would hold this many device pixels, at most
+#: :data:`SOFTWARE_GL_MAX_PIXEL_RATIO`. A software renderer's frame time grows with the pixels
+#: drawn (docs/dashboard.md, "Rendering cost"): 512 x 512 gives 0.5 at 1366x768 (26-28 fps
+#: running on a 2-core machine) and 0.36 at 1920x1080. With a GPU the page is left as viser
+#: serves it (its adaptive resolution).
+SOFTWARE_GL_PIXEL_BUDGET = 512 * 512
+SOFTWARE_GL_MAX_PIXEL_RATIO = 0.5
 
 #: Runs before viser's client reads its URL parameters: on a software renderer it sets viser's
 #: ``fixedDpr`` parameter (unless the address already gives one).
@@ -101,7 +104,10 @@ SOFTWARE_GL_SCRIPT = f"""(function () {{
     if (lose) lose.loseContext();
   }} catch (e) {{}}
   if (/swiftshader|llvmpipe|softpipe|software/i.test(renderer)) {{
-    query.set("fixedDpr", "{SOFTWARE_GL_PIXEL_RATIO:g}");
+    var area = Math.max(1, window.innerWidth * window.innerHeight);
+    var ratio = Math.min(
+      {SOFTWARE_GL_MAX_PIXEL_RATIO:g}, Math.sqrt({SOFTWARE_GL_PIXEL_BUDGET} / area));
+    query.set("fixedDpr", ratio.toFixed(2).replace(/0+$/, ""));
     window.history.replaceState(null, "", window.location.pathname + "?" + query.toString() +
       window.location.hash);
   }}

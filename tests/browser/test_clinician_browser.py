@@ -101,8 +101,9 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             assert page.title() == "kneebrace"
             assert page.request.get(f"{base}/api/auth/me").json()["must_change_password"] is False
             # Software WebGL (this headless Chromium has no GPU): the page asked viser for the
-            # reduced drawing resolution before viser's client started.
-            assert "fixedDpr=0.5" in page.url
+            # reduced drawing resolution before viser's client started (512 x 512 device pixels
+            # over the window, at most 0.5 per CSS pixel).
+            assert "fixedDpr=0.5&" in page.url
 
             # Plain labels, hints, the closed engineering folder, signed in as.
             for text in ("Priority: rotation", "Start learning again", "Body weight [kg]",
@@ -164,6 +165,7 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             sign_in(wide, base, "admin", NEW_PASSWORD)
             wide.get_by_text("Forward shift of the shin bone (AP):").first.wait_for(timeout=60_000)
             _shot(wide, SIZES[1], "running")
+            assert "fixedDpr=0.36&" in wide.url  # sqrt(512 * 512 / (1920 * 1080)) = 0.356
             _set_priority(wide, 0.5)
             wide.get_by_text("WORSE than without the brace", exact=False).first.wait_for(
                 timeout=90_000
