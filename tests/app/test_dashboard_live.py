@@ -560,6 +560,8 @@ def test_patient_and_gait_choice_through_the_gui(live: Live) -> None:
         sid = tab.client_id
         first = live.manager._entries[int(sid)]
         assert first.session.patient_code == "PA-1"
+        upload_label = "Upload gait (CSV, OpenSim .mot/.sto, C3D)"
+        old = {label: tab.component(label)["uuid"] for label in (upload_label, "Walking pattern")}
         await tab.set_value("Patient", "PA-2")
         await _until(lambda: live.manager._entries[int(sid)] is not first)
         state = live.session("clinician_a", sid)
@@ -569,8 +571,11 @@ def test_patient_and_gait_choice_through_the_gui(live: Live) -> None:
         assert len(live.sessions("clinician_a")) == 1  # still one session for the one tab
         # A fresh GUI was drawn for PA-2: use its controls from here on.
         await _until(lambda: tab.component("Patient")["value"] == "PA-2")
+        # The new GUI arrives control by control: wait for its own upload button and gait
+        # choice (the old, removed ones keep their labels in the message log).
+        await _until(lambda: all(tab.component(k)["uuid"] != v for k, v in old.items()))
         session = live.manager._entries[int(sid)].session
-        await tab.upload("Upload gait (CSV, OpenSim .mot/.sto, C3D)", "walk.csv", gait_csv)
+        await tab.upload(upload_label, "walk.csv", gait_csv)
         await _until(lambda: session.gait == "walk.csv")
         await _until(
             lambda: any(
