@@ -680,6 +680,8 @@ def test_rest_uploads_are_what_the_dashboard_runs_and_dashboard_uploads_are_vers
     async def scenario() -> None:
         tab = await _open_tab(live, "clinician_a")
         sid = tab.client_id
+        upload_label = "Upload gait (CSV, OpenSim .mot/.sto, C3D)"
+        old = {label: tab.component(label)["uuid"] for label in (upload_label, "Save to profile")}
         await tab.set_value("Patient", "PA-2")
         await _until(lambda: (live.session("clinician_a", sid) or {}).get("patient_code") == "PA-2")
         state = live.session("clinician_a", sid)
@@ -693,7 +695,9 @@ def test_rest_uploads_are_what_the_dashboard_runs_and_dashboard_uploads_are_vers
         assert session.run.cycle_data.n_strides == 3
         # An upload in the dashboard, then Save: one new version whose diff is that upload.
         await _until(lambda: tab.component("Patient")["value"] == "PA-2")
-        await tab.upload("Upload gait (CSV, OpenSim .mot/.sto, C3D)", "walk2.csv", other_gait)
+        # The new GUI's own controls (the removed ones keep their labels in the message log).
+        await _until(lambda: all(tab.component(k)["uuid"] != v for k, v in old.items()))
+        await tab.upload(upload_label, "walk2.csv", other_gait)
         await _until(lambda: session.gait == "walk2.csv")
         await tab.click("Save to profile")
         await _until(lambda: any("Saved to" in t for t in tab.markdown_texts()))
