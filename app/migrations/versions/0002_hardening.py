@@ -15,30 +15,28 @@ Create Date: 2026-12-18 07:00:00
 
 from __future__ import annotations
 
-import importlib
-
 import sqlalchemy as sa
 from alembic import op
+
+from app.migrations.triggers import append_only_triggers, drop_append_only_triggers
 
 revision = "0002"
 down_revision = "0001"
 branch_labels = None
 depends_on = None
 
-_initial = importlib.import_module("app.migrations.versions.0001_initial_schema")
-
 
 def upgrade() -> None:
     # The append-only triggers are lifted while the existing rows are chained (they are put
     # back in the same transaction; a table rebuilt by batch mode would lose them otherwise).
-    _initial._drop_append_only_triggers()
+    drop_append_only_triggers()
     for name in ("prev_hash", "row_hash"):
         op.add_column(
             "audit_log",
             sa.Column(name, sa.String(length=64), nullable=False, server_default=sa.text("''")),
         )
     _chain_existing_rows()
-    _initial._append_only_triggers()
+    append_only_triggers()
     op.create_table(
         "login_failures",
         sa.Column("id", sa.Integer(), nullable=False),
@@ -71,11 +69,11 @@ def downgrade() -> None:
     with op.batch_alter_table("login_failures", schema=None) as batch_op:
         batch_op.drop_index(batch_op.f("ix_login_failures_window_start"))
     op.drop_table("login_failures")
-    _initial._drop_append_only_triggers()
+    drop_append_only_triggers()
     with op.batch_alter_table("audit_log", schema=None) as batch_op:
         batch_op.drop_column("row_hash")
         batch_op.drop_column("prev_hash")
-    _initial._append_only_triggers()
+    append_only_triggers()
 
 
 def _chain_existing_rows() -> None:
