@@ -11,33 +11,30 @@ What a notebook needs is importable from here::
     patient = kb.Patient(code="P-1", body_weight_kg=70.0)
     result = kb.simulate_patient(patient, kb.BraceSettings(priority_r=0.5), duration_s=12.0)
 
-The names are loaded on first use (``import kneebrace`` and the command line stay quick); each is
-the object of the module named in :data:`PUBLIC_API`.
+Each name is the object of the module named in :data:`PUBLIC_API`, imported here directly
+(``import kneebrace`` therefore loads the science library, about 1.7 s).
 """
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any, Final
+from typing import Final
 
+from kneebrace.control.controller import ThesisController
+from kneebrace.control.ilc import ArimotoILC
+from kneebrace.control.inverse_plant import identify_inverse_plant
+from kneebrace.control.saturation import actuator_saturation_handler
+from kneebrace.conventions import Dof, Knee, KneeSide
+from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
+from kneebrace.gait import GaitCycle, GaitProfile, normative_cycle, normative_gait
+from kneebrace.gait_import import read_gait_file
+from kneebrace.live import LiveRun
+from kneebrace.metrics import recovery_pct
+from kneebrace.model import default_geometry, default_plant
+from kneebrace.oracle import oracle_forces
+from kneebrace.patient import InputFile, Patient
+from kneebrace.settings import BraceSettings
+from kneebrace.simulation import RunSummary, SimulationResult, simulate, simulate_patient
 from kneebrace.version import __version__
-
-if TYPE_CHECKING:
-    from kneebrace.control.controller import ThesisController
-    from kneebrace.control.ilc import ArimotoILC
-    from kneebrace.control.inverse_plant import identify_inverse_plant
-    from kneebrace.control.saturation import actuator_saturation_handler
-    from kneebrace.conventions import Dof, Knee, KneeSide
-    from kneebrace.errors import DataProblem, KneebraceDataError, OperatingRangeError
-    from kneebrace.gait import GaitCycle, GaitProfile, normative_cycle, normative_gait
-    from kneebrace.gait_import import read_gait_file
-    from kneebrace.live import LiveRun
-    from kneebrace.metrics import recovery_pct
-    from kneebrace.model import default_geometry, default_plant
-    from kneebrace.oracle import oracle_forces
-    from kneebrace.patient import InputFile, Patient
-    from kneebrace.settings import BraceSettings
-    from kneebrace.simulation import RunSummary, SimulationResult, simulate, simulate_patient
 
 #: Public name -> the module that defines it.
 PUBLIC_API: Final[dict[str, str]] = {
@@ -101,16 +98,3 @@ __all__ = [
     "simulate",
     "simulate_patient",
 ]
-
-
-def __getattr__(name: str) -> Any:
-    module = PUBLIC_API.get(name)
-    if module is None:
-        raise AttributeError(f"module 'kneebrace' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(__all__)
