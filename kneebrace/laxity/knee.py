@@ -362,8 +362,7 @@ class KneeLaxityModel:
         curves, over all fitted angles: beyond them each curve is its end stiffness continued
         (:mod:`kneebrace.extrapolation`). An injured knee's posterior/external branch is its
         reference's curve, so its lower end is the reference's data."""
-        angles = self.data.flexion_angles_deg(dof)
-        loads = np.concatenate([self.data.block(dof, a)[0] for a in angles])
+        loads = self.data.table(dof)[COLUMNS[dof][1]].to_numpy(dtype=float)  # all angles
         if self.reference is None:
             return float(loads.min()), float(loads.max())
         return self.reference.measured_load_range(dof)[0], float(loads.max())
