@@ -186,7 +186,16 @@ def build_parser(
         command_parser.set_defaults(_load=load)
         if chosen is None or name == chosen:
             load().add_arguments(command_parser)
+            _literal_percent_signs(command_parser)
     return parser
+
+
+def _literal_percent_signs(parser: argparse.ArgumentParser) -> None:
+    """Help texts are plain text written for people ("%BW", "+-10 %"); argparse would read a
+    ``%`` as a format placeholder and fail on ``--help``, so every ``%`` is escaped here once."""
+    for action in parser._actions:
+        if action.help and "%(" not in action.help:
+            action.help = action.help.replace("%", "%%")
 
 
 def main(

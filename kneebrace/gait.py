@@ -88,6 +88,11 @@ __all__ = [
     "AP_POSTERIOR_BUMPS",
     "AP_POSTERIOR_PEAK_PCT_BW",
     "CONTROL_RATE_HZ",
+    "DEFAULT_LOAD_TIMING",
+    "EARLY_STANCE_INTERNAL",
+    "LATE_STANCE_INTERNAL",
+    "LOAD_TIMINGS",
+    "LoadTiming",
     "FLEXION_HARMONICS",
     "FLEXION_KEY_POINTS",
     "GAIT_COLUMNS",
@@ -102,6 +107,8 @@ __all__ = [
     "GaitProfile",
     "NormativeGaitSpec",
     "body_weight_n",
+    "load_timing",
+    "load_timing_suffix",
     "normative_ap_force_pct_bw",
     "normative_at_phase",
     "normative_cycle",
@@ -137,6 +144,63 @@ AP_POSTERIOR_BUMPS: Final = ((25.0, 13.0, 0.55), (46.0, 14.0, 1.0))
 #: Bergmann et al. 2014 report about 10.5 N*m around the stem in walking), none in swing.
 IE_EXTERNAL_BUMPS: Final = ((14.0, 12.0, 1.0),)
 IE_INTERNAL_BUMPS: Final = ((45.0, 15.0, 1.0),)
+
+Bumps = tuple[tuple[float, float, float], ...]
+
+
+@dataclass(frozen=True)
+class LoadTiming:
+    """When in the stride the normative loads act: the bumps of each load (centre %, half-width
+    %, relative amplitude). The extremes (%BW, %BW*m) are the same for every timing."""
+
+    name: str
+    """Identifier (``kneebrace simulate --load-timing``)."""
+    description: str
+    """What the timing is and where it comes from, for people (docs/gait.md has the sources)."""
+    ap_anterior: Bumps
+    ap_posterior: Bumps
+    ie_external: Bumps
+    ie_internal: Bumps
+
+
+#: The default timing: internal torque in terminal stance, anterior shear at loading response
+#: (they never overlap). Our synthesis of the thesis's extremes (docs/gait.md).
+LATE_STANCE_INTERNAL: Final = LoadTiming(
+    name="late_stance_internal",
+    description="internal torque in terminal stance (31-59 % of the stride), anterior shear at "
+    "loading response (0.6-11.5 %): the default synthesis (docs/gait.md)",
+    ap_anterior=AP_ANTERIOR_BUMPS,
+    ap_posterior=AP_POSTERIOR_BUMPS,
+    ie_external=IE_EXTERNAL_BUMPS,
+    ie_internal=IE_INTERNAL_BUMPS,
+)
+#: The early-stance scenario: the internal-torque peak in early stance (0-25 %), overlapping the
+#: anterior shear, the external torque in terminal stance. A scenario for the stance phase where
+#: the thesis sees the ACL-deficient knee's IE deviation (Sec. 5.6: 0 to about 30 % of the
+#: cycle), not measured data (docs/gait.md).
+EARLY_STANCE_INTERNAL: Final = LoadTiming(
+    name="early_stance_internal",
+    description="internal torque in early stance (0-25 % of the stride), overlapping the "
+    "anterior shear; external torque in terminal stance: a scenario after the thesis's "
+    "Sec. 5.6 observation (docs/gait.md)",
+    ap_anterior=AP_ANTERIOR_BUMPS,
+    ap_posterior=AP_POSTERIOR_BUMPS,
+    ie_external=((45.0, 15.0, 1.0),),
+    ie_internal=((12.5, 12.5, 1.0),),
+)
+#: Every load timing by name; the first is the default.
+LOAD_TIMINGS: Final = {t.name: t for t in (LATE_STANCE_INTERNAL, EARLY_STANCE_INTERNAL)}
+DEFAULT_LOAD_TIMING: Final = LATE_STANCE_INTERNAL.name
+
+
+def load_timing(name: str) -> LoadTiming:
+    """The :class:`LoadTiming` called ``name`` (ValueError naming the choices otherwise)."""
+    try:
+        return LOAD_TIMINGS[name]
+    except KeyError:
+        raise ValueError(
+            f"load timing must be one of {', '.join(LOAD_TIMINGS)}, got {name!r}"
+        ) from None
 
 
 def body_weight_n(body_weight_kg: float) -> float:
@@ -205,13 +269,13 @@ def _normalized_extreme(bumps: tuple[tuple[float, float, float], ...]) -> float:
     return max(float(values[i]), -float(result.fun))
 
 
-@lru_cache(maxsize=1)
-def _load_peak_normalizers() -> tuple[float, float, float, float]:
+@lru_cache(maxsize=8)
+def _load_peak_normalizers(timing: LoadTiming) -> tuple[float, float, float, float]:
     return (
-        _normalized_extreme(AP_ANTERIOR_BUMPS),
-        _normalized_extreme(AP_POSTERIOR_BUMPS),
-        _normalized_extreme(IE_EXTERNAL_BUMPS),
-        _normalized_extreme(IE_INTERNAL_BUMPS),
+        _normalized_extreme(timing.ap_anterior),
+        _normalized_extreme(timing.ap_posterior),
+        _normalized_extreme(timing.ie_external),
+        _normalized_extreme(timing.ie_internal),
     )
 
 
@@ -230,20 +294,28 @@ def normative_flexion_deg(gait_phase_pct: npt.ArrayLike) -> FloatArray:
     return np.asarray(np.cos(angles) @ cosine + np.sin(angles) @ sine, dtype=float)
 
 
-def normative_ap_force_pct_bw(gait_phase_pct: npt.ArrayLike) -> FloatArray:
-    """Normative AP force in %BW (positive anterior) at a gait phase (%)."""
-    anterior, posterior, _, _ = _load_peak_normalizers()
-    anterior_shape = _bump_sum(gait_phase_pct, AP_ANTERIOR_BUMPS) / anterior
-    posterior_shape = _bump_sum(gait_phase_pct, AP_POSTERIOR_BUMPS) / posterior
+def normative_ap_force_pct_bw(
+    gait_phase_pct: npt.ArrayLike, *, timing: str = DEFAULT_LOAD_TIMING
+) -> FloatArray:
+    """Normative AP force in %BW (positive anterior) at a gait phase (%), with the load
+    ``timing`` (:data:`LOAD_TIMINGS`)."""
+    bumps = load_timing(timing)
+    anterior, posterior, _, _ = _load_peak_normalizers(bumps)
+    anterior_shape = _bump_sum(gait_phase_pct, bumps.ap_anterior) / anterior
+    posterior_shape = _bump_sum(gait_phase_pct, bumps.ap_posterior) / posterior
     # each shape peaks at exactly 1 and the two never overlap, so the extremes are the constants
     return AP_ANTERIOR_PEAK_PCT_BW * anterior_shape + AP_POSTERIOR_PEAK_PCT_BW * posterior_shape
 
 
-def normative_ie_torque_pct_bw_m(gait_phase_pct: npt.ArrayLike) -> FloatArray:
-    """Normative IE torque in %BW*m (positive internal) at a gait phase (%)."""
-    _, _, external, internal = _load_peak_normalizers()
-    external_shape = _bump_sum(gait_phase_pct, IE_EXTERNAL_BUMPS) / external
-    internal_shape = _bump_sum(gait_phase_pct, IE_INTERNAL_BUMPS) / internal
+def normative_ie_torque_pct_bw_m(
+    gait_phase_pct: npt.ArrayLike, *, timing: str = DEFAULT_LOAD_TIMING
+) -> FloatArray:
+    """Normative IE torque in %BW*m (positive internal) at a gait phase (%), with the load
+    ``timing`` (:data:`LOAD_TIMINGS`)."""
+    bumps = load_timing(timing)
+    _, _, external, internal = _load_peak_normalizers(bumps)
+    external_shape = _bump_sum(gait_phase_pct, bumps.ie_external) / external
+    internal_shape = _bump_sum(gait_phase_pct, bumps.ie_internal) / internal
     return IE_EXTERNAL_PEAK_PCT_BW_M * external_shape + IE_INTERNAL_PEAK_PCT_BW_M * internal_shape
 
 
@@ -258,9 +330,13 @@ def pct_bw_m_to_nmm(pct_bw_m: npt.ArrayLike, body_weight_kg: float) -> FloatArra
 
 
 def normative_at_phase(
-    gait_phase_pct: npt.ArrayLike, *, body_weight_kg: float = DEFAULT_BODY_WEIGHT_KG
+    gait_phase_pct: npt.ArrayLike,
+    *,
+    body_weight_kg: float = DEFAULT_BODY_WEIGHT_KG,
+    load_timing: str = DEFAULT_LOAD_TIMING,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Normative ``(flexion_deg, ap_force_n, ie_torque_nmm)`` at gait phases (%).
+    """Normative ``(flexion_deg, ap_force_n, ie_torque_nmm)`` at gait phases (%), the loads with
+    ``load_timing`` (:data:`LOAD_TIMINGS`).
 
     Examples
     --------
@@ -271,8 +347,8 @@ def normative_at_phase(
     phase = np.asarray(gait_phase_pct, dtype=float)
     return (
         normative_flexion_deg(phase),
-        pct_bw_to_n(normative_ap_force_pct_bw(phase), body_weight_kg),
-        pct_bw_m_to_nmm(normative_ie_torque_pct_bw_m(phase), body_weight_kg),
+        pct_bw_to_n(normative_ap_force_pct_bw(phase, timing=load_timing), body_weight_kg),
+        pct_bw_m_to_nmm(normative_ie_torque_pct_bw_m(phase, timing=load_timing), body_weight_kg),
     )
 
 
@@ -667,8 +743,10 @@ def normative_cycle(
     *,
     rate_hz: float = CONTROL_RATE_HZ,
     stride_time_s: float = 1.1,
+    load_timing: str = DEFAULT_LOAD_TIMING,
 ) -> GaitCycle:
-    """One stride of the normative gait (:func:`normative_gait`) at ``body_weight_kg`` (kg).
+    """One stride of the normative gait (:func:`normative_gait`) at ``body_weight_kg`` (kg), the
+    loads with ``load_timing`` (:data:`LOAD_TIMINGS`).
 
     >>> cycle = normative_cycle()
     >>> cycle.n_samples, cycle.stride_samples
@@ -679,13 +757,23 @@ def normative_cycle(
     )
     n = int(round(spec.stride_time_s * spec.rate_hz))
     phase_pct = 100.0 * np.arange(n) / n
-    flexion, ap, ie = normative_at_phase(phase_pct, body_weight_kg=spec.body_weight_kg)
+    flexion, ap, ie = normative_at_phase(
+        phase_pct, body_weight_kg=spec.body_weight_kg, load_timing=load_timing
+    )
+    timing = load_timing_suffix(load_timing)
     return GaitCycle(
-        name=NORMATIVE_GAIT_NAME,
+        name=NORMATIVE_GAIT_NAME + timing,
         rate_hz=float(spec.rate_hz),
         flexion_deg=flexion,
         ap_force_n=ap,
         ie_torque_nmm=ie,
         body_weight_kg=float(spec.body_weight_kg),
-        details="synthesized from published gait data (docs/gait.md), loads scale with body weight",
+        details="synthesized from published gait data (docs/gait.md), loads scale with body "
+        "weight" + ("" if not timing else f"; {LOAD_TIMINGS[load_timing].description}"),
     )
+
+
+def load_timing_suffix(name: str) -> str:
+    """What a gait's name says about a load timing other than the default (``""`` for it)."""
+    load_timing(name)
+    return "" if name == DEFAULT_LOAD_TIMING else f" ({name.replace('_', ' ')} loads)"

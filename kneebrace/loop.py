@@ -11,7 +11,9 @@ simulate`), a REST job, the CLI, the Chapter 5 experiments and the live dashboar
 :mod:`kneebrace.kernel` (``docs/architecture.md``, "Compiled kernel"):
 
 1. the sensors report the braced knee as it was at the end of the previous sample (a real sensor
-   is one sample old) and the flexion now; a :data:`Sensor` model adds noise, NaN or dropouts;
+   is one sample old) and the flexion now; a :data:`Sensor` model adds noise (to AP, IE and
+   flexion: the controller and the supervisor read the measured flexion, the plant bends at the
+   true one), NaN or dropouts;
 2. the thesis controller (inverse plant, Arimoto ILC, Appendix E; the reference is
    :class:`~kneebrace.control.controller.ThesisController`) turns the reference (the ACL-intact
    knee under the same loads, thesis Sec. 4.3) and that measurement into a request for both PAMs;
@@ -191,6 +193,9 @@ class SensorReadings:
         non-finite (the supervisor latches a fault).
     ie_offset_deg:
         Added to the true IE rotation, deg.
+    flexion_offset_deg:
+        Added to the true flexion the controller and the supervisor read, deg (the plant bends at
+        the true flexion; a missing sample reports no flexion either).
     missing:
         True where the sensor reports nothing (a dropout: the watchdog's path).
     """
@@ -198,6 +203,7 @@ class SensorReadings:
     ap_offset_mm: npt.ArrayLike = 0.0
     ie_offset_deg: npt.ArrayLike = 0.0
     missing: npt.ArrayLike = False
+    flexion_offset_deg: npt.ArrayLike = 0.0
 
 
 #: A sensor model: ``sensor(first_sample, n)`` says what the sensors report over samples
@@ -407,6 +413,7 @@ class ClosedLoop:
             ap_offset_mm=readings.ap_offset_mm,
             ie_offset_deg=readings.ie_offset_deg,
             missing=readings.missing,
+            flexion_offset_deg=readings.flexion_offset_deg,
         )
 
     # -- settings and the knee --------------------------------------------------------------

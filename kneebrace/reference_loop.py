@@ -236,14 +236,18 @@ class ReferenceLoop:
         self.knee = ReferencePlant(plant, geometry)
         self.controller.set_tables(tables)
 
-    def _reading(self, ap_mm: float, ie_deg: float) -> tuple[float | None, float | None]:
+    def _reading(
+        self, ap_mm: float, ie_deg: float, flexion_deg: float
+    ) -> tuple[float | None, float | None, float]:
+        """``(measured AP, measured IE, measured flexion)``; the channels None when missing."""
         if self.sensor is None:
-            return ap_mm, ie_deg
+            return ap_mm, ie_deg, flexion_deg
         readings = self.sensor(self._sequence, 1)
         if bool(np.ravel(readings.missing)[0]):
-            return None, None
+            return None, None, flexion_deg
+        flexion = flexion_deg + float(np.ravel(readings.flexion_offset_deg)[0])
         ap_offset = float(np.ravel(readings.ap_offset_mm)[0])
-        return ap_mm + ap_offset, ie_deg + float(np.ravel(readings.ie_offset_deg)[0])
+        return ap_mm + ap_offset, ie_deg + float(np.ravel(readings.ie_offset_deg)[0]), flexion
 
     def step(
         self,
@@ -257,16 +261,18 @@ class ReferenceLoop:
         """One sample: sensors, controller, supervisor, PAMs, plant (``kneebrace.loop``)."""
         if self._pose is None:
             self._pose = self.knee.step_braced(flexion_deg, ap_force_n, ie_torque_nmm, 0.0, 0.0)
-        measured_ap, measured_ie = self._reading(*self._pose)
+        measured_ap, measured_ie, measured_flexion = self._reading(*self._pose, flexion_deg)
         valid = (
             measured_ap is not None
             and measured_ie is not None
             and math.isfinite(measured_ap)
             and math.isfinite(measured_ie)
+            and math.isfinite(measured_flexion)
         )
         try:
             request = self.controller.step(
-                flexion_deg=flexion_deg,
+                # a non-finite flexion reading latches a fault; nothing is learned from it
+                flexion_deg=measured_flexion if math.isfinite(measured_flexion) else flexion_deg,
                 reference_ap_mm=reference_ap_mm,
                 reference_ie_deg=reference_ie_deg,
                 measured_ap_mm=measured_ap if valid else None,
@@ -277,7 +283,7 @@ class ReferenceLoop:
         measurement = Measurement(
             sequence=self._sequence,
             time_s=self._sequence * self.dt_s,
-            flexion_deg=flexion_deg,
+            flexion_deg=measured_flexion,
             ap_displacement_mm=measured_ap,
             ie_rotation_deg=measured_ie,
         )

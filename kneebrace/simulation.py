@@ -24,6 +24,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from kneebrace.conditions import RunConditions, mismatched_controller_model
 from kneebrace.conventions import DOFS, FLEXION_MAX_DEG, FLEXION_MIN_DEG
 from kneebrace.datasets import COLUMNS
 from kneebrace.extrapolation import ExtrapolationCount
@@ -185,6 +186,7 @@ class RunSummary:
     oracle: OracleSummary | None = None
     pct_of_oracle: dict[str, float | None] = field(default_factory=dict)
     pct_of_oracle_reason: dict[str, str | None] = field(default_factory=dict)
+    conditions: dict[str, Any] = field(default_factory=dict)
 
     @property
     def recovery_ap_pct(self) -> float | None:
@@ -268,6 +270,8 @@ def simulate(
     sources: dict[str, DataSource] | None = None,
     patient: Patient | None = None,
     sensor: Sensor | None = None,
+    controller_model: tuple[KneeBracePlant, BraceGeometry] | None = None,
+    conditions: RunConditions | None = None,
 ) -> SimulationResult:
     """Run the braced knee through ``gait`` with the clinician's settings.
 
@@ -295,6 +299,13 @@ def simulate(
     sensor:
         What the sensors report (:data:`kneebrace.loop.Sensor`: noise, NaN, dropouts); default
         the true pose, exactly.
+    controller_model:
+        The controller's own model of the knee and brace (default: the plant itself); the
+        thesis controller's inverse plant is identified on it (model mismatch,
+        :mod:`kneebrace.conditions`).
+    conditions:
+        What the summary records about the run's conditions (:func:`simulate_patient` passes
+        them; the gait, sensor and controller model above already carry them out).
     """
     settings = settings or BraceSettings()
     n = gait.n_samples
@@ -303,7 +314,8 @@ def simulate(
     ap_force = np.asarray(gait.ap_force_n, dtype=float)
     ie_torque = np.asarray(gait.ie_torque_nmm, dtype=float)
     check_operating_range(flexion_deg, ap_force, ie_torque, what="gait")
-    tables = identify_patient_inverse_plant(plant, flexion_deg=grid)
+    internal = plant if controller_model is None else controller_model[0]
+    tables = identify_patient_inverse_plant(internal, flexion_deg=grid)
     stride = _stride_samples(gait)
     loop = build_closed_loop(
         plant=plant,
@@ -368,6 +380,8 @@ def simulate(
         patient=patient,
         measured_load_range={COLUMNS[dof][1]: list(plant.measured_load_range(dof)) for dof in DOFS},
     )
+    if conditions is not None:
+        summary = dataclasses.replace(summary, conditions=conditions.to_dict())
     if with_oracle:
         summary = with_oracle_bound(summary, plant, series)
     return SimulationResult(
@@ -383,9 +397,14 @@ def simulate_patient(
     flexion: Flexion = "gait",
     with_oracle: bool = True,
     inverse_plant_relaxation: float = 0.5,
+    conditions: RunConditions | None = None,
 ) -> SimulationResult:
     """A batch run of this patient: the loop of :func:`kneebrace.loop.build_closed_loop` on the
     patient's knees, over the patient's gait cycle repeated for ``duration_s`` (s).
+
+    ``conditions`` (:class:`kneebrace.conditions.RunConditions`, default nominal) vary the
+    stride times, add sensor noise, choose the normative load timing or give the controller a
+    mismatched model.
 
     This is the run a REST simulation and ``kneebrace simulate --profile`` make, and the sample
     stream a dashboard session of the patient plays (bit for bit: the unbraced reference is
@@ -399,11 +418,12 @@ def simulate_patient(
         Gait loads beyond the knee model's hard limit (loads beyond the measured range inside
         it are extrapolated and counted in the summary).
     """
+    conditions = conditions or RunConditions()
     plant, geometry = patient_plant(patient)
-    cycle = patient.gait_cycle(CONTROL_RATE_HZ)
-    gait = cycle.profile(duration_s)
+    cycle = conditions.gait_cycle(patient, CONTROL_RATE_HZ)
+    gait = conditions.profile(cycle, duration_s)
     reference = None
-    if flexion == "gait":
+    if flexion == "gait" and not conditions.stride_variability:
         unbraced = plant.solve(cycle.flexion_deg, cycle.ap_force_n, cycle.ie_torque_nmm, 0.0, 0.0)
         at = cycle.sample_index(0, gait.n_samples)
         reference = (
@@ -423,6 +443,11 @@ def simulate_patient(
         reference=reference,
         sources=patient.sources(),
         patient=patient,
+        sensor=conditions.sensor(),
+        controller_model=mismatched_controller_model(patient)
+        if conditions.model_mismatch
+        else None,
+        conditions=conditions,
     )
 
 

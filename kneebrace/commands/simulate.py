@@ -17,8 +17,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from kneebrace.conditions import RunConditions
 from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG, PAM_MAX_FORCE_N
 from kneebrace.errors import KneebraceDataError, OperatingRangeError
+from kneebrace.gait import LOAD_TIMINGS
 from kneebrace.model import LAXITY_FILES
 from kneebrace.patient import InputFile, Patient
 from kneebrace.plots import plot_forces, plot_motion, save_figure
@@ -104,6 +106,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "positive, or auto-detected (default)",
     )
 
+    conditions = parser.add_argument_group(
+        "run conditions (default: nominal; kneebrace.conditions, docs/controller.md)"
+    )
+    for name, flag, default, doc in RunConditions.options():
+        if isinstance(default, bool):
+            conditions.add_argument(flag, dest=name, action="store_true", help=doc)
+        elif name == "load_timing":
+            conditions.add_argument(
+                flag, dest=name, choices=tuple(LOAD_TIMINGS), default=default, help=doc
+            )
+        else:
+            conditions.add_argument(
+                flag,
+                dest=name,
+                type=type(default),
+                default=default,
+                help=f"{doc} (default {default:g})",
+            )
+
     settings = parser.add_argument_group("settings (default: the profile's, or the defaults)")
     settings.add_argument("--controller", choices=CONTROLLER_KINDS, default=None)
     for name, spec in number_specs().items():
@@ -187,7 +208,16 @@ def write_outputs(result: SimulationResult, out: Path, *, title: str) -> list[Pa
 def run(args: argparse.Namespace) -> int:
     try:
         patient, settings = _patient(args)
-        result = simulate_patient(patient, settings, duration_s=args.duration, flexion=args.flexion)
+        conditions = RunConditions(
+            **{name: getattr(args, name) for name, *_ in RunConditions.options()}
+        )
+        result = simulate_patient(
+            patient,
+            settings,
+            duration_s=args.duration,
+            flexion=args.flexion,
+            conditions=conditions,
+        )
     except (KneebraceDataError, OperatingRangeError, ValueError, OSError) as error:
         print(f"kneebrace simulate: {error}", file=sys.stderr)
         return 2

@@ -86,6 +86,7 @@ PERFECT_SENSOR = SensorArrays(
     ap_offset_mm=np.zeros((1, 1)),
     ie_offset_deg=np.zeros((1, 1)),
     missing=np.zeros((1, 1), dtype=np.bool_),
+    flexion_offset_deg=np.zeros((1, 1)),
 )
 
 
@@ -96,6 +97,7 @@ def sensor_arrays(
     ap_offset_mm: npt.ArrayLike = 0.0,
     ie_offset_deg: npt.ArrayLike = 0.0,
     missing: npt.ArrayLike = False,
+    flexion_offset_deg: npt.ArrayLike = 0.0,
 ) -> SensorArrays:
     """:class:`SensorArrays` for ``n_runs`` runs over ``n`` samples: each a scalar (every run and
     sample), ``[n]``/``[1, n]`` (every run) or ``[n_runs, n]``, or ``[n_runs, 1]``."""
@@ -110,6 +112,7 @@ def sensor_arrays(
         ap_offset_mm=checked("ap_offset_mm", ap_offset_mm, np.float64),
         ie_offset_deg=checked("ie_offset_deg", ie_offset_deg, np.float64),
         missing=checked("missing", missing, np.bool_),
+        flexion_offset_deg=checked("flexion_offset_deg", flexion_offset_deg, np.float64),
     )
 
 

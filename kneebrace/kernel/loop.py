@@ -3,9 +3,10 @@
 Per run and sample, as the reference loop (:class:`kneebrace.reference_loop.ReferenceLoop`, thesis
 Sec. 4.2-4.5):
 
-1. the sensors report the braced knee as it was at the end of the previous sample (plus the
-   sensor model's offset; a missing sample reports nothing, a NaN/inf offset a non-finite
-   reading);
+1. the sensors report the braced knee as it was at the end of the previous sample and the
+   flexion now (plus the sensor model's offsets; a missing sample reports nothing, a NaN/inf
+   offset a non-finite reading); the controller and the supervisor read the measured flexion,
+   the plant bends at the true one;
 2. the thesis controller turns the reference and that measurement into a request
    (:mod:`kneebrace.kernel.control`);
 3. the safety supervisor turns the request into the PAM command
@@ -102,6 +103,9 @@ class SensorArrays(NamedTuple):
     ie_offset_deg: npt.NDArray[np.float64]
     missing: npt.NDArray[np.bool_]
     """True where the sensor reports nothing (both channels missing: the watchdog path)."""
+    flexion_offset_deg: npt.NDArray[np.float64]
+    """Added to the true flexion before the controller and the supervisor read it (the plant
+    always bends at the true flexion); NaN/inf gives a non-finite reading."""
 
 
 @kernel_function
@@ -147,29 +151,37 @@ def loop_sample(
     pose_ie = plant.pose[r, IE]
 
     missing = _sensor_at(sensor.missing, r, j)
-    if missing:
+    if missing:  # nothing reported, flexion neither: the supervisor logs the true flexion
+        measured_flexion = flexion
         measured_ap = math.nan
         measured_ie = math.nan
         valid = False
         how = PRESENT  # a Measurement with its channels missing
     else:
+        measured_flexion = flexion + _sensor_at(sensor.flexion_offset_deg, r, j)
         measured_ap = pose_ap + _sensor_at(sensor.ap_offset_mm, r, j)
         measured_ie = pose_ie + _sensor_at(sensor.ie_offset_deg, r, j)
-        valid = math.isfinite(measured_ap) and math.isfinite(measured_ie)
+        valid = (
+            math.isfinite(measured_ap)
+            and math.isfinite(measured_ie)
+            and math.isfinite(measured_flexion)
+        )
         how = PRESENT if valid else NON_FINITE
+    # a non-finite flexion reading latches a fault (the supervisor reads it); nothing learns from it
+    control_flexion = measured_flexion if math.isfinite(measured_flexion) else flexion
 
     ref_ap = _input_at(inputs.reference_ap_mm, r, col)
     ref_ie = _input_at(inputs.reference_ie_deg, r, col)
     req_m, req_l, sat, ff_ap, ff_ie, learned_ap, learned_ie = controller_step(
-        model, m, settings.controller, state.controller, r, flexion, ref_ap, ref_ie, valid,
-        measured_ap, measured_ie,
+        model, m, settings.controller, state.controller, r, control_flexion, ref_ap, ref_ie,
+        valid, measured_ap, measured_ie,
     )  # fmt: skip
 
     sequence = plant.sequence[r]
     plant.sequence[r] = sequence + 1
     supervise(
         settings.supervisor, state.supervisor, r, dt_s, req_m, req_l, TRUE, how,
-        float(sequence), sequence * dt_s, flexion, measured_ap, measured_ie, missing,
+        float(sequence), sequence * dt_s, measured_flexion, measured_ap, measured_ie, missing,
     )  # fmt: skip
 
     c, s = cos_sin_deg(flexion)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from kneebrace.benchmark import run_benchmark
 from kneebrace.cli import main
 from kneebrace.model import default_plant
@@ -48,3 +50,35 @@ def test_benchmark_agrees_with_the_naive_baseline() -> None:
     assert result.max_abs_difference_mm < 1e-6
     assert result.gait_12s_1khz_s > 0 and result.naive_baseline_s > 0
     assert set(result.as_dict()) >= {"gait_12s_1khz_s", "naive_baseline_s", "speedup"}
+
+
+def test_every_command_prints_its_help(capsys) -> None:
+    """Help texts are plain text with % signs ("%BW", "+-10 %"); --help must not fail on them."""
+    from kneebrace import cli
+
+    commands = cli.available_commands()
+    for name in commands:
+        with pytest.raises(SystemExit) as stop:
+            cli.main([name, "--help"], commands)
+        assert stop.value.code == 0
+        assert "usage: kneebrace" in capsys.readouterr().out
+
+
+def test_simulate_runs_under_conditions_and_reports_them(capsys) -> None:
+    from kneebrace import cli
+
+    argv = ["simulate", "--duration", "2.2", "--json", "--stride-variability", "0.1"]
+    argv += ["--noise-flexion-deg", "0.3", "--seed", "4", "--load-timing", "early_stance_internal"]
+    assert cli.main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["conditions"] == {
+        "stride_variability": 0.1,
+        "noise_ap_mm": 0.0,
+        "noise_ie_deg": 0.0,
+        "noise_flexion_deg": 0.3,
+        "seed": 4,
+        "model_mismatch": False,
+        "load_timing": "early_stance_internal",
+    }
+    assert cli.main(["simulate", "--stride-variability", "0.5"]) == 2
+    assert "stride_variability = 0.5 is outside [0, 0.3]" in capsys.readouterr().err

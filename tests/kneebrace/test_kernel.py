@@ -206,23 +206,36 @@ def test_kernel_is_the_reference_loop_bit_for_bit(case, gait_conditions, fixed_c
 # -- sensor faults and noise -------------------------------------------------------------------
 
 
-def _trace(offset_ap: np.ndarray, offset_ie: np.ndarray, missing: np.ndarray):
+def _trace(
+    offset_ap: np.ndarray,
+    offset_ie: np.ndarray,
+    missing: np.ndarray,
+    offset_flexion: np.ndarray | None = None,
+):
     """A recorded sensor model: per-sample offsets and dropouts from sample 0 on."""
 
     def sensor(first: int, n: int) -> SensorReadings:
         at = slice(first, first + n)
-        return SensorReadings(offset_ap[at], offset_ie[at], missing[at])
+        flexion = 0.0 if offset_flexion is None else offset_flexion[at]
+        return SensorReadings(offset_ap[at], offset_ie[at], missing[at], flexion)
 
     return sensor
 
 
-@pytest.mark.parametrize("case", ["nan sample", "dropout", "noise"])
+@pytest.mark.parametrize(
+    "case", ["nan sample", "dropout", "noise", "flexion noise", "nan flexion sample"]
+)
 def test_the_sensor_model_is_the_reference_s(case, gait_conditions) -> None:
     c = gait_conditions
     n = c.n
     rng = np.random.default_rng(7)
     offset_ap, offset_ie, missing = np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool)
-    if case == "nan sample":
+    offset_flexion = np.zeros(n)
+    if case == "flexion noise":  # the controller and supervisor read it, the knee does not
+        offset_flexion[:] = rng.normal(0.0, 0.3, n)
+    elif case == "nan flexion sample":
+        offset_flexion[3000] = math.nan
+    elif case == "nan sample":
         offset_ap[3000] = math.nan  # one garbage reading: fault latched, ramp to zero
     elif case == "dropout":
         missing[3000:3100] = True  # 100 ms without data: the 50-sample watchdog trips
@@ -230,7 +243,7 @@ def test_the_sensor_model_is_the_reference_s(case, gait_conditions) -> None:
         offset_ap[:] = rng.normal(0.0, 0.2, n)
         offset_ie[:] = rng.normal(0.0, 0.3, n)
     settings_ = BraceSettings(priority_r=0.5)
-    sensor = _trace(offset_ap, offset_ie, missing)
+    sensor = _trace(offset_ap, offset_ie, missing, offset_flexion)
     reference = c.reference(settings_)
     reference.sensor = sensor
     expected = run_reference(reference, **c.inputs)
@@ -241,8 +254,11 @@ def test_the_sensor_model_is_the_reference_s(case, gait_conditions) -> None:
     kernel = {k: np.concatenate([chunk[k] for chunk in chunks]) for k in COLUMNS}
     _assert_identical(kernel, expected)
     assert loop.fault_log() == reference.supervisor.fault_log()
-    if case != "noise":
-        kind = "non_finite_measurement" if case == "nan sample" else "watchdog_missing"
+    if case == "flexion noise":
+        perfect = c.kernel(settings_).step(inputs, n)
+        assert not np.array_equal(perfect["requested_medial_n"], kernel["requested_medial_n"])
+    if "noise" not in case:
+        kind = "watchdog_missing" if case == "dropout" else "non_finite_measurement"
         assert loop.fault is not None and loop.fault.kind == kind
         assert kernel["medial_n"][-1] == 0.0 and kernel["lateral_n"][-1] == 0.0
 
