@@ -73,6 +73,7 @@ nav:
       - control.ilc: reference/kneebrace.control.ilc.md
       - control.inverse_plant: reference/kneebrace.control.inverse_plant.md
       - control.saturation: reference/kneebrace.control.saturation.md
+      - conditions: reference/kneebrace.conditions.md
       - conventions: reference/kneebrace.conventions.md
       - datasets: reference/kneebrace.datasets.md
       - errors: reference/kneebrace.errors.md
