@@ -21,19 +21,30 @@ used by batch summaries and by the live dashboard alike.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
 
 __all__ = [
+    "ALTERNATION_THRESHOLD_N",
     "MIN_DEFICIENT_MAE",
+    "SCORING_KINDS",
     "CycleRecovery",
     "RecoveryAccumulator",
+    "ScoringKind",
+    "ScoringWindow",
+    "complete_strides",
+    "first_stride_staying_above",
+    "max_sign_alternating_steps",
     "mean_absolute_error",
     "recovery_over_window",
     "recovery_pct",
     "recovery_per_cycle",
+    "scoring_windows",
+    "weighted_recovery",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -346,3 +357,179 @@ class RecoveryAccumulator:
         """Completed cycles and the one in progress."""
         current = self.in_progress()
         return self.completed() + ([] if current is None else [current])
+
+
+#: How a run is scored: over the last (and first) 2 complete strides (the default, whole gait
+#: cycles, so every phase counts once), or over the last (and first) 2 s as thesis Ch. 5 does
+#: (for reproduction: 2 s is 1.82 strides of 1.1 s and counts part of the cycle twice).
+ScoringKind = Literal["last_2_strides", "thesis_2s"]
+SCORING_KINDS: tuple[str, ...] = get_args(ScoringKind)
+#: Strides per scoring window, and the thesis's window length (s).
+WINDOW_STRIDES = 2
+THESIS_WINDOW_S = 2.0
+#: A force step (N) larger than this counts in :func:`max_sign_alternating_steps`.
+ALTERNATION_THRESHOLD_N = 0.5
+
+
+@dataclass(frozen=True)
+class ScoringWindow:
+    """The samples a recovery is scored over: ``start_s <= t <= end_s`` (both ends included).
+
+    Attributes
+    ----------
+    kind:
+        One of :data:`SCORING_KINDS`.
+    start_s, end_s:
+        The window, s since the start of the run.
+    strides:
+        The stride (gait cycle) numbers in the window: the complete strides scored for
+        ``"last_2_strides"`` (empty if the run has no complete stride: then the window is the
+        whole run), every stride the window touches for ``"thesis_2s"``.
+    """
+
+    kind: str
+    start_s: float
+    end_s: float
+    strides: tuple[int, ...]
+
+    def mask(self, time_s: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+        """Which samples lie in the window."""
+        t = np.asarray(time_s, dtype=np.float64)
+        return (t >= self.start_s) & (t <= self.end_s)
+
+
+def complete_strides(cycle_index: npt.ArrayLike, complete: Sequence[bool]) -> list[int]:
+    """Stride numbers of the complete strides: ``complete[k]`` says whether stride number
+    ``k`` (as in ``cycle_index``) runs from one heel strike to the next within the data.
+
+    Examples
+    --------
+    >>> complete_strides([0, 0, 1, 1, 2], [True, True, False])
+    [0, 1]
+    """
+    cycles = np.unique(np.asarray(cycle_index))
+    if len(complete) != cycles.size:
+        raise ValueError(f"need one flag per stride ({cycles.size}), got {len(complete)}")
+    return [int(c) for c, ok in zip(cycles, complete, strict=True) if ok]
+
+
+def scoring_windows(
+    time_s: npt.ArrayLike,
+    cycle_index: npt.ArrayLike,
+    complete: Sequence[int],
+    kind: ScoringKind = "last_2_strides",
+) -> tuple[ScoringWindow, ScoringWindow]:
+    """The last and the first scoring window of a run.
+
+    Parameters
+    ----------
+    time_s, cycle_index:
+        Sample times (s, increasing) and the stride number of every sample.
+    complete:
+        Stride numbers of the complete strides (:func:`complete_strides`).
+    kind:
+        ``"last_2_strides"``: the last and the first 2 complete strides (fewer if the run has
+        fewer; the whole run if it has none). ``"thesis_2s"``: the last and the first
+        :data:`THESIS_WINDOW_S` seconds (thesis Sec. 5.2-5.6, "[10 12] seconds").
+
+    Examples
+    --------
+    >>> t = np.arange(10) * 0.5
+    >>> last, first = scoring_windows(t, [0, 0, 1, 1, 2, 2, 3, 3, 4, 4], [0, 1, 2, 3])
+    >>> (last.start_s, last.end_s, last.strides), (first.start_s, first.end_s, first.strides)
+    ((2.0, 3.5, (2, 3)), (0.0, 1.5, (0, 1)))
+    """
+    t = np.asarray(time_s, dtype=np.float64)
+    cycles = np.asarray(cycle_index)
+    if t.shape != cycles.shape or t.size == 0:
+        raise ValueError("time_s and cycle_index need one non-empty length")
+    if kind == "thesis_2s":
+        start, end = float(t[0]), float(t[-1])
+        windows = ((end - THESIS_WINDOW_S, end), (start, start + THESIS_WINDOW_S))
+        out = []
+        for lo, hi in windows:
+            inside = (t >= lo) & (t <= hi)
+            out.append(ScoringWindow(kind, lo, hi, tuple(int(c) for c in np.unique(cycles[inside]))))
+        return out[0], out[1]
+    if kind != "last_2_strides":
+        raise ValueError(f"scoring must be one of {SCORING_KINDS}, got {kind!r}")
+    strides = sorted(int(c) for c in complete)
+    if not strides:
+        whole = ScoringWindow(kind, float(t[0]), float(t[-1]), ())
+        return whole, whole
+
+    def over(chosen: list[int]) -> ScoringWindow:
+        inside = np.isin(cycles, chosen)
+        return ScoringWindow(kind, float(t[inside][0]), float(t[inside][-1]), tuple(chosen))
+
+    return over(strides[-WINDOW_STRIDES:]), over(strides[:WINDOW_STRIDES])
+
+
+def weighted_recovery(r: float, recovery_ap_pct: float, recovery_ie_pct: float) -> float:
+    """The Eq.-5.1-consistent objective at priority r: ``J = r Rec_AP + (1 - r) Rec_IE`` (%),
+    with both recoveries over one window (``100 - 100 * mean(r |e_AP| / D_AP + (1 - r) |e_IE| /
+    D_IE)``, which :mod:`kneebrace.oracle` bounds).
+
+    Examples
+    --------
+    >>> weighted_recovery(0.25, 100.0, 20.0)
+    40.0
+    """
+    if not 0.0 <= r <= 1.0:
+        raise ValueError(f"priority r must be in [0, 1], got {r}")
+    return r * recovery_ap_pct + (1.0 - r) * recovery_ie_pct
+
+
+def max_sign_alternating_steps(
+    force_n: npt.ArrayLike, *, threshold_n: float = ALTERNATION_THRESHOLD_N
+) -> int:
+    """Longest run of consecutive sample-to-sample force steps that alternate in sign, each
+    larger than ``threshold_n`` (N): 0 if no two such steps follow each other with opposite
+    signs. Bang-bang chatter (a PAM flipping between rising and falling every sample, e.g. at
+    its slew ceiling) shows as a long run.
+
+    Examples
+    --------
+    >>> max_sign_alternating_steps([0.0, 2.0, 0.0, 2.0, 0.0, 0.1, 5.0, 9.0])
+    4
+    >>> max_sign_alternating_steps([0.0, 1.0, 2.0, 3.0])
+    0
+    """
+    f = np.asarray(force_n, dtype=np.float64)
+    if f.ndim != 1:
+        raise ValueError("force_n must be one-dimensional")
+    d = np.diff(f)
+    big = np.abs(d) > threshold_n
+    # links[i]: steps i and i+1 both big and of opposite signs
+    links = big[:-1] & big[1:] & (np.sign(d[:-1]) != np.sign(d[1:]))
+    if not np.any(links):
+        return 0
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], links.astype(np.int8), [0]])))
+    longest_links = int(np.max(edges[1::2] - edges[::2]))
+    return longest_links + 1
+
+
+def first_stride_staying_above(
+    strides: Sequence[int],
+    values: Sequence[float | None],
+    bounds: Sequence[float | None],
+    fraction: float,
+) -> int | None:
+    """The first stride from which ``value >= fraction * bound`` holds in every later stride
+    (None if the last stride misses it, or a value or bound is undefined from there on).
+
+    Examples
+    --------
+    >>> first_stride_staying_above([0, 1, 2, 3], [10.0, 95.0, 85.0, 92.0], [100.0] * 4, 0.9)
+    3
+    """
+    if not len(strides) == len(values) == len(bounds):
+        raise ValueError("strides, values and bounds need one length")
+    first: int | None = None
+    for stride, value, bound in zip(strides, values, bounds, strict=True):
+        ok = value is not None and bound is not None and value >= fraction * bound
+        if not ok:
+            first = None
+        elif first is None:
+            first = int(stride)
+    return first

@@ -36,16 +36,29 @@ from kneebrace.loop import (
     identify_patient_inverse_plant,
     patient_plant,
 )
-from kneebrace.metrics import CycleRecovery, RecoveryAccumulator, recovery_over_window
-from kneebrace.oracle import OracleSolution, oracle_forces
+from kneebrace.bounds import RunBounds, run_bounds
+from kneebrace.metrics import (
+    CycleRecovery,
+    RecoveryAccumulator,
+    ScoringKind,
+    ScoringWindow,
+    complete_strides,
+    first_stride_staying_above,
+    max_sign_alternating_steps,
+    recovery_over_window,
+    scoring_windows,
+    weighted_recovery,
+)
+from kneebrace.oracle import OracleSolution
 from kneebrace.patient import DataSource, Patient, sha256_hex
 from kneebrace.plant import KneeBracePlant, check_operating_range
 from kneebrace.settings import BraceSettings
 from kneebrace.version import __version__
 
 __all__ = [
+    "CYCLES_TO_FRACTION",
     "MIN_ORACLE_RECOVERY_PCT",
-    "WINDOW_S",
+    "OracleSummary",
     "RecoveryWindow",
     "RunSummary",
     "SimulationResult",
@@ -56,11 +69,11 @@ __all__ = [
 Array = npt.NDArray[np.float64]
 Flexion = float | Literal["gait"]
 
-#: Recovery windows of thesis Ch. 5: the first and the last two seconds.
-WINDOW_S = 2.0
 #: "% of the oracle" is reported only where the oracle's recovery is at least this (%): a ratio
 #: to a bound near zero says nothing.
 MIN_ORACLE_RECOVERY_PCT = 5.0
+#: ``cycles_to_90pct_of_oracle``: the fraction of the bound a stride must reach and keep.
+CYCLES_TO_FRACTION = 0.9
 #: Default duration of a batch run, s (thesis Ch. 5 runs 12 s).
 DEFAULT_DURATION_S = 12.0
 #: What a batch run records of the loop (the series keeps all but ``reachable``, which is
@@ -86,7 +99,8 @@ RECORDED = (
 
 @dataclass(frozen=True)
 class RecoveryWindow:
-    """Recovery (Eq. 5.1) over one time window, both ends included.
+    """Recovery (Eq. 5.1) over one scoring window (:class:`kneebrace.metrics.ScoringWindow`),
+    both ends included.
 
     Attributes
     ----------
@@ -94,20 +108,49 @@ class RecoveryWindow:
         The window, s since the start of the run.
     recovery_ap_pct, recovery_ie_pct:
         Recovery in percent; None where the deficient knee moves like the intact one.
+    kind:
+        How the window was chosen: ``"last_2_strides"`` (whole strides) or ``"thesis_2s"``.
+    strides:
+        The stride numbers in the window (:attr:`kneebrace.metrics.ScoringWindow.strides`).
     """
 
     start_s: float
     end_s: float
     recovery_ap_pct: float | None
     recovery_ie_pct: float | None
+    kind: str
+    strides: tuple[int, ...]
+
+    def scoring_window(self) -> ScoringWindow:
+        """The window without its recoveries."""
+        return ScoringWindow(self.kind, self.start_s, self.end_s, tuple(self.strides))
 
 
 @dataclass(frozen=True)
 class OracleSummary:
-    """The oracle bound of :mod:`kneebrace.oracle` over the same windows as the run."""
+    """The bounds of :mod:`kneebrace.bounds` over the same windows and strides as the run.
 
+    Attributes
+    ----------
+    kind:
+        The bound over ``last_window``: ``"per_sample"`` (the per-sample optimum) or
+        ``"slew_limited"`` (the best trajectory within the PAM slew rate, used where the
+        per-sample optimum steps faster than the slew rate allows).
+    last_window, first_window:
+        The bound's recovery over the run's windows (``first_window``: always per sample).
+    per_cycle:
+        The per-sample bound's recovery per complete stride (each stride's own Eq. 5.1).
+    weighted_recovery_pct:
+        The bound of ``J = r Rec_AP + (1 - r) Rec_IE`` over ``last_window``, %.
+    peak_force_n:
+        Largest force per PAM of the ``last_window`` bound, N.
+    """
+
+    kind: str
     last_window: RecoveryWindow
     first_window: RecoveryWindow
+    per_cycle: list[CycleRecovery]
+    weighted_recovery_pct: float | None
     peak_force_n: dict[str, float]
 
 
@@ -133,10 +176,21 @@ class RunSummary:
         ``"gait"`` (the gait's own flexion) or the fixed flexion angle, deg.
     duration_s, rate_hz, n_samples, stride_samples:
         Length of the run, its sample rate, and the ILC iteration (gait cycle) in samples.
+    scoring:
+        How the windows were chosen (:data:`kneebrace.metrics.SCORING_KINDS`): the last and the
+        first 2 complete strides (default), or the thesis's last and first 2 s.
     last_window, first_window:
-        Recovery over the last and the first :data:`WINDOW_S` seconds (thesis Ch. 5).
+        Recovery over the last and the first scoring window, each naming its kind, time span
+        and strides.
+    weighted_recovery_pct:
+        ``J = r Rec_AP + (1 - r) Rec_IE`` over ``last_window`` (%), None where undefined.
     per_cycle:
-        Recovery of every gait cycle (the last may be partial).
+        Recovery of every gait cycle (the first and the last may be partial).
+    complete_strides:
+        The numbers of the complete strides (heel strike to heel strike inside the run).
+    max_sign_alternating_steps:
+        Per PAM, the longest run of consecutive delivered-force steps that alternate in sign,
+        each larger than 0.5 N (:func:`kneebrace.metrics.max_sign_alternating_steps`).
     peak_force_n:
         Largest delivered force per PAM, N.
     unreachable_samples:
@@ -156,9 +210,18 @@ class RunSummary:
     oracle:
         The oracle bound, or None if not computed.
     pct_of_oracle:
-        The run's last-window recovery as % of the oracle's, per DOF; None with a reason in
-        ``pct_of_oracle_reason`` where the oracle's recovery is below
-        :data:`MIN_ORACLE_RECOVERY_PCT`.
+        The run's last-window recovery as % of the bound's, per DOF, where the bound is one:
+        AP at r = 1, IE at r = 0; None with a reason in ``pct_of_oracle_reason`` otherwise
+        (the other DOF, any DOF at 0 < r < 1, or a bound below
+        :data:`MIN_ORACLE_RECOVERY_PCT`).
+    j_reduction_pct_of_oracle:
+        At 0 < r < 1: the run's ``J`` as % of the bound's ``J`` over ``last_window``; None with
+        ``j_reduction_pct_of_oracle_reason`` otherwise.
+    cycles_to_90pct_of_oracle:
+        The first complete stride from which the prioritised DOF's recovery per stride (``J``
+        at 0 < r < 1) stays at or above 90 % of the bound: each stride's own per-sample bound,
+        or, where the slew rate binds, the ``last_window`` slew-limited bound. None if the
+        last stride misses it or the oracle was not computed.
     """
 
     software_version: str
@@ -171,9 +234,13 @@ class RunSummary:
     rate_hz: float
     n_samples: int
     stride_samples: int
+    scoring: str
     last_window: RecoveryWindow
     first_window: RecoveryWindow
+    weighted_recovery_pct: float | None
     per_cycle: list[CycleRecovery]
+    complete_strides: list[int]
+    max_sign_alternating_steps: dict[str, int]
     peak_force_n: dict[str, float]
     unreachable_samples: int
     extrapolated_samples: int
@@ -185,6 +252,9 @@ class RunSummary:
     oracle: OracleSummary | None = None
     pct_of_oracle: dict[str, float | None] = field(default_factory=dict)
     pct_of_oracle_reason: dict[str, str | None] = field(default_factory=dict)
+    j_reduction_pct_of_oracle: float | None = None
+    j_reduction_pct_of_oracle_reason: str | None = None
+    cycles_to_90pct_of_oracle: int | None = None
 
     @property
     def recovery_ap_pct(self) -> float | None:
@@ -243,6 +313,26 @@ def _cycle_index(gait: GaitProfile, stride_samples: int) -> npt.NDArray[np.intp]
     return (np.arange(gait.n_samples) // stride_samples).astype(np.intp)
 
 
+def _complete_flags(gait: GaitProfile, cycle: npt.NDArray[np.intp], stride_samples: int) -> list[bool]:
+    """Per stride number: does it run from one heel strike to the next inside the gait?
+
+    With a known phase a stride is complete if it starts at a heel strike (the first one only
+    if the gait starts at phase 0) and the next stride starts inside the gait, or, for the last
+    stride, its phase would wrap at the next sample (strides may differ in length). Without a
+    phase (strides of ``stride_samples``), a stride is complete if it has all its samples.
+    """
+    numbers, counts = np.unique(cycle, return_counts=True)
+    if gait.stride_time_s is None:
+        return [bool(c == stride_samples) for c in counts]
+    phase = np.asarray(gait.gait_phase_pct)
+    tail = phase[cycle == numbers[-1]]
+    ends_at_wrap = bool(tail.size >= 2 and tail[-1] + (tail[-1] - tail[-2]) >= 100.0 - 1e-9)
+    flags = [True] * numbers.size
+    flags[0] = bool(phase[0] == 0.0)
+    flags[-1] = flags[-1] and ends_at_wrap
+    return flags
+
+
 def _flexion_series(
     plant: KneeBracePlant, gait: GaitProfile, flexion: Flexion
 ) -> tuple[Array, tuple[float, ...] | None]:
@@ -268,6 +358,7 @@ def simulate(
     sources: dict[str, DataSource] | None = None,
     patient: Patient | None = None,
     sensor: Sensor | None = None,
+    scoring: ScoringKind = "last_2_strides",
 ) -> SimulationResult:
     """Run the braced knee through ``gait`` with the clinician's settings.
 
@@ -284,9 +375,12 @@ def simulate(
         The clinician's settings (default :class:`BraceSettings`); for the thesis's ideal
         actuators use ``slew_rate_n_per_s=5120`` (the supervisor's ceiling).
     with_oracle:
-        Also compute the oracle bound (:mod:`kneebrace.oracle`).
+        Also compute the bounds (:mod:`kneebrace.bounds`).
     inverse_plant_relaxation:
         Research option of the thesis controller (1 = literal Eq. 4.1).
+    scoring:
+        Run option, not a clinician setting: score over whole strides (``"last_2_strides"``,
+        default) or over the thesis's 2 s windows (``"thesis_2s"``, for reproduction).
     reference:
         The unbraced intact and deficient motion per sample ``(intact_ap_mm, intact_ie_deg,
         deficient_ap_mm, deficient_ie_deg)`` if already known (default: solved here).
@@ -335,10 +429,11 @@ def simulate(
     unreachable = int(n - np.count_nonzero(columns.pop("reachable")))
     saturation_state = columns.pop("saturation_state")
 
+    cycle = _cycle_index(gait, stride)
     series = pd.DataFrame(
         {
             "time_s": np.asarray(gait.time_s, dtype=float),
-            "cycle": _cycle_index(gait, stride),
+            "cycle": cycle,
             "flexion_deg": flexion_deg,
             "ap_force_n": ap_force,
             "ie_torque_nmm": ie_torque,
@@ -363,6 +458,8 @@ def simulate(
         flexion=flexion,
         rate_hz=gait.rate_hz,
         stride_samples=stride,
+        scoring=scoring,
+        complete=complete_strides(cycle, _complete_flags(gait, cycle, stride)),
         unreachable_samples=unreachable,
         sources=sources,
         patient=patient,
@@ -383,6 +480,7 @@ def simulate_patient(
     flexion: Flexion = "gait",
     with_oracle: bool = True,
     inverse_plant_relaxation: float = 0.5,
+    scoring: ScoringKind = "last_2_strides",
 ) -> SimulationResult:
     """A batch run of this patient: the loop of :func:`kneebrace.loop.build_closed_loop` on the
     patient's knees, over the patient's gait cycle repeated for ``duration_s`` (s).
@@ -423,10 +521,11 @@ def simulate_patient(
         reference=reference,
         sources=patient.sources(),
         patient=patient,
+        scoring=scoring,
     )
 
 
-def _window(series: pd.DataFrame, start_s: float, end_s: float, prefix: str = "") -> RecoveryWindow:
+def _window(series: pd.DataFrame, window: ScoringWindow, prefix: str = "") -> RecoveryWindow:
     t = series["time_s"].to_numpy()
     values: dict[str, float | None] = {}
     for dof, unit in (("ap", "mm"), ("ie", "deg")):
@@ -436,21 +535,23 @@ def _window(series: pd.DataFrame, start_s: float, end_s: float, prefix: str = ""
                 series[f"{prefix}braced_{dof}_{unit}"].to_numpy(),
                 series[f"intact_{dof}_{unit}"].to_numpy(),
                 series[f"deficient_{dof}_{unit}"].to_numpy(),
-                start_s,
-                end_s,
+                window.start_s,
+                window.end_s,
             )
         except ValueError:
             values[dof] = None
-    return RecoveryWindow(start_s, end_s, values["ap"], values["ie"])
-
-
-def _windows(series: pd.DataFrame, prefix: str = "") -> tuple[RecoveryWindow, RecoveryWindow]:
-    t = series["time_s"].to_numpy()
-    start, end = float(t[0]), float(t[-1])
-    return (
-        _window(series, end - WINDOW_S, end, prefix),
-        _window(series, start, start + WINDOW_S, prefix),
+    return RecoveryWindow(
+        window.start_s, window.end_s, values["ap"], values["ie"], window.kind, window.strides
     )
+
+
+def _weighted(r: float, ap: float | None, ie: float | None) -> float | None:
+    """J (%) from the two recoveries: the prioritised one at r = 1 or 0."""
+    if r == 1.0:
+        return ap
+    if r == 0.0:
+        return ie
+    return None if ap is None or ie is None else weighted_recovery(r, ap, ie)
 
 
 def summarize(
@@ -461,13 +562,18 @@ def summarize(
     flexion: Flexion,
     rate_hz: float,
     stride_samples: int,
+    scoring: ScoringKind,
+    complete: list[int],
     unreachable_samples: int,
     sources: dict[str, DataSource],
     patient: Patient | None,
     measured_load_range: dict[str, list[float]] | None = None,
 ) -> RunSummary:
-    """The :class:`RunSummary` of a run's time series (without the oracle)."""
-    last, first = _windows(series)
+    """The :class:`RunSummary` of a run's time series (without the oracle); ``complete``: the
+    complete strides' numbers, ``scoring``: how the windows are chosen."""
+    t = series["time_s"].to_numpy()
+    windows = scoring_windows(t, series["cycle"].to_numpy(), complete, scoring)
+    last, first = (_window(series, w) for w in windows)
     accumulator = RecoveryAccumulator()
     accumulator.add(
         series["cycle"].to_numpy(),
@@ -478,7 +584,6 @@ def summarize(
         intact_ie=series["intact_ie_deg"].to_numpy(),
         deficient_ie=series["deficient_ie_deg"].to_numpy(),
     )
-    t = series["time_s"].to_numpy()
     count = ExtrapolationCount.from_flags(
         series["extrapolated"].to_numpy(),
         series["ap_force_n"].to_numpy(),
@@ -501,9 +606,18 @@ def summarize(
         rate_hz=float(rate_hz),
         n_samples=int(t.size),
         stride_samples=int(stride_samples),
+        scoring=scoring,
         last_window=last,
         first_window=first,
+        weighted_recovery_pct=_weighted(
+            settings.priority_r, last.recovery_ap_pct, last.recovery_ie_pct
+        ),
         per_cycle=accumulator.cycles(),
+        complete_strides=list(complete),
+        max_sign_alternating_steps={
+            pam: max_sign_alternating_steps(series[f"{pam}_n"].to_numpy())
+            for pam in ("medial", "lateral")
+        },
         peak_force_n={
             "medial": float(series["medial_n"].max()),
             "lateral": float(series["lateral_n"].max()),
@@ -518,27 +632,27 @@ def summarize(
     )
 
 
-def oracle_solution(
-    plant: KneeBracePlant, series: pd.DataFrame, *, priority_r: float, f_max_n: float
-) -> OracleSolution:
-    """The oracle (:func:`kneebrace.oracle.oracle_forces`) for a run's external conditions and
-    reference (the ``series`` of :func:`simulate`): it depends on nothing the controller does, so
-    runs of the same conditions, r and f_max share it."""
-    intact_ap = series["intact_ap_mm"].to_numpy()
-    intact_ie = series["intact_ie_deg"].to_numpy()
-    scale_ap = float(np.mean(np.abs(series["deficient_ap_mm"].to_numpy() - intact_ap)))
-    scale_ie = float(np.mean(np.abs(series["deficient_ie_deg"].to_numpy() - intact_ie)))
-    return oracle_forces(
+def oracle_bounds(plant: KneeBracePlant, series: pd.DataFrame, summary: RunSummary) -> RunBounds:
+    """The bounds (:func:`kneebrace.bounds.run_bounds`) of a run's conditions, windows, r, f_max
+    and slew rate: they depend on nothing the controller does, so runs that share these share
+    them."""
+    settings = summary.settings
+    return run_bounds(
         plant,
-        flexion_deg=series["flexion_deg"].to_numpy(),
-        ap_force_n=series["ap_force_n"].to_numpy(),
-        ie_torque_nmm=series["ie_torque_nmm"].to_numpy(),
-        reference_ap_mm=intact_ap,
-        reference_ie_deg=intact_ie,
-        ap_scale_mm=max(scale_ap, 1e-9),
-        ie_scale_deg=max(scale_ie, 1e-9),
-        priority_r=priority_r,
-        f_max_n=f_max_n,
+        series,
+        last=summary.last_window.scoring_window(),
+        first=summary.first_window.scoring_window(),
+        complete_strides=summary.complete_strides,
+        priority_r=float(settings["priority_r"]),
+        f_max_n=float(settings["f_max_n"]),
+        slew_rate_n_per_s=float(settings["slew_rate_n_per_s"]),
+        rate_hz=summary.rate_hz,
+    )
+
+
+def _bound_frame(series: pd.DataFrame, at: npt.NDArray[np.intp], solution: OracleSolution):
+    return series.iloc[at].assign(
+        oracle_braced_ap_mm=solution.braced_ap_mm, oracle_braced_ie_deg=solution.braced_ie_deg
     )
 
 
@@ -547,41 +661,92 @@ def with_oracle_bound(
     plant: KneeBracePlant,
     series: pd.DataFrame,
     *,
-    solution: OracleSolution | None = None,
+    bounds: RunBounds | None = None,
 ) -> RunSummary:
-    """``summary`` with the oracle's recovery over the same windows and the run's % of it
-    (``solution``: the oracle of these conditions if already known, :func:`oracle_solution`)."""
-    if solution is None:
-        settings = summary.settings
-        solution = oracle_solution(
-            plant,
-            series,
-            priority_r=float(settings["priority_r"]),
-            f_max_n=float(settings["f_max_n"]),
-        )
-    bound = series.assign(
-        oracle_braced_ap_mm=solution.braced_ap_mm, oracle_braced_ie_deg=solution.braced_ie_deg
+    """``summary`` with the bounds' recovery over the same windows and strides and the run's %
+    of them (``bounds``: those of these conditions if already known, :func:`oracle_bounds`)."""
+    if bounds is None:
+        bounds = oracle_bounds(plant, series, summary)
+    r = float(summary.settings["priority_r"])
+    last = _window(
+        _bound_frame(series, bounds.last_at, bounds.last),
+        summary.last_window.scoring_window(),
+        "oracle_",
     )
-    last, first = _windows(bound, "oracle_")
+    first = _window(
+        _bound_frame(series, bounds.first_at, bounds.first),
+        summary.first_window.scoring_window(),
+        "oracle_",
+    )
+    strides = _bound_frame(series, bounds.per_stride_at, bounds.per_stride)
+    accumulator = RecoveryAccumulator()
+    if len(strides):
+        accumulator.add(
+            strides["cycle"].to_numpy(),
+            braced_ap=strides["oracle_braced_ap_mm"].to_numpy(),
+            intact_ap=strides["intact_ap_mm"].to_numpy(),
+            deficient_ap=strides["deficient_ap_mm"].to_numpy(),
+            braced_ie=strides["oracle_braced_ie_deg"].to_numpy(),
+            intact_ie=strides["intact_ie_deg"].to_numpy(),
+            deficient_ie=strides["deficient_ie_deg"].to_numpy(),
+        )
     oracle = OracleSummary(
+        kind=bounds.last_kind,
         last_window=last,
         first_window=first,
+        per_cycle=accumulator.cycles(),
+        weighted_recovery_pct=_weighted(r, last.recovery_ap_pct, last.recovery_ie_pct),
         peak_force_n={
-            "medial": float(solution.f_medial_n.max()),
-            "lateral": float(solution.f_lateral_n.max()),
+            "medial": float(bounds.last.f_medial_n.max()),
+            "lateral": float(bounds.last.f_lateral_n.max()),
         },
     )
     pct: dict[str, float | None] = {}
     reason: dict[str, str | None] = {}
-    for dof in ("ap", "ie"):
+    for dof, bounded in (("ap", r == 1.0), ("ie", r == 0.0)):
+        if not bounded:
+            pct[dof] = None
+            reason[dof] = (
+                f"at r = {r:g} the bound is of the weighted objective J (see "
+                "j_reduction_pct_of_oracle), not of each DOF"
+                if 0.0 < r < 1.0
+                else f"at r = {r:g} the bound is of the prioritised DOF only; this one only "
+                "breaks ties"
+            )
+            continue
         value = getattr(summary.last_window, f"recovery_{dof}_pct")
         best = getattr(last, f"recovery_{dof}_pct")
         pct[dof], reason[dof] = _pct_of_bound(value, best)
+    j_pct: float | None = None
+    j_reason: str | None = f"at r = {r:g} J is one DOF's recovery: see pct_of_oracle"
+    if 0.0 < r < 1.0:
+        j_pct, j_reason = _pct_of_bound(summary.weighted_recovery_pct, oracle.weighted_recovery_pct)
     return dataclasses.replace(
-        summary, oracle=oracle, pct_of_oracle=pct, pct_of_oracle_reason=reason
+        summary,
+        oracle=oracle,
+        pct_of_oracle=pct,
+        pct_of_oracle_reason=reason,
+        j_reduction_pct_of_oracle=j_pct,
+        j_reduction_pct_of_oracle_reason=j_reason,
+        cycles_to_90pct_of_oracle=_cycles_to_fraction(summary, oracle, r),
     )
 
 
+def _cycles_to_fraction(summary: RunSummary, oracle: OracleSummary, r: float) -> int | None:
+    """:attr:`RunSummary.cycles_to_90pct_of_oracle`."""
+    ours = {c.cycle: c for c in summary.per_cycle}
+    bound = {c.cycle: c for c in oracle.per_cycle}
+    strides = [k for k in summary.complete_strides if k in ours and k in bound]
+
+    def j(cycle: CycleRecovery) -> float | None:
+        return _weighted(r, cycle.recovery_ap_pct, cycle.recovery_ie_pct)
+
+    values = [j(ours[k]) for k in strides]
+    if oracle.kind == "slew_limited":
+        bounds = [oracle.weighted_recovery_pct] * len(strides)
+    else:
+        bounds = [j(bound[k]) for k in strides]
+    return first_stride_staying_above(strides, values, bounds, CYCLES_TO_FRACTION)
 def _pct_of_bound(value: float | None, bound: float | None) -> tuple[float | None, str | None]:
     if value is None or bound is None:
         return None, "recovery undefined in the window (the injury does not show)"

@@ -1,0 +1,165 @@
+"""The bounds of one run's conditions: what :mod:`kneebrace.oracle` gives over the run's scoring
+windows and strides (not in the thesis).
+
+A bound depends only on the external conditions, the reference, r, f_max, the slew rate and the
+scoring windows, never on what a controller did, so runs of the same conditions share one
+(:func:`run_bounds`; ``kneebrace experiments`` groups its runs by it).
+
+* ``last``: over the scoring window of the summary (:class:`kneebrace.metrics.ScoringWindow`),
+  with the window's ``D_AP``, ``D_IE`` in the weights (Eq. 5.1). If the per-sample optimum has a
+  force step larger than the slew rate allows (``slew * dt``), it is replaced by the slew-limited
+  optimum (:func:`kneebrace.oracle.slew_limited_oracle_forces`) and ``last_kind`` says so.
+* ``first``: over the first window, the per-sample optimum (a bound at any slew rate, looser
+  than the slew-limited one where the slew binds).
+* ``per_stride``: per-sample optimum over every complete stride, each stride's own ``D`` in the
+  weights, so each stride's bound of J (or of the prioritised DOF) is exact per stride.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from kneebrace.metrics import MIN_DEFICIENT_MAE, ScoringWindow
+from kneebrace.oracle import OracleSolution, oracle_forces, slew_limited_oracle_forces
+
+__all__ = [
+    "BoundKind",
+    "RunBounds",
+    "run_bounds",
+]
+
+BoundKind = Literal["per_sample", "slew_limited"]
+#: A per-sample optimum's step may exceed ``slew * dt`` by this (N) before the slew "binds".
+_SLEW_TOLERANCE_N = 1e-6
+
+
+@dataclass(frozen=True)
+class RunBounds:
+    """The bound trajectories of one run's conditions (each over the samples ``*_at``)."""
+
+    last: OracleSolution
+    last_at: npt.NDArray[np.intp]
+    last_kind: BoundKind
+    first: OracleSolution
+    first_at: npt.NDArray[np.intp]
+    per_stride: OracleSolution
+    per_stride_at: npt.NDArray[np.intp]
+    seconds: float
+
+
+def _scale(deficient: npt.NDArray[np.float64], intact: npt.NDArray[np.float64]) -> float:
+    return max(float(np.mean(np.abs(deficient - intact))), MIN_DEFICIENT_MAE)
+
+
+def _solve(
+    plant,
+    series: pd.DataFrame,
+    at: npt.NDArray[np.intp],
+    groups: npt.NDArray[np.intp],
+    *,
+    priority_r: float,
+    f_max_n: float,
+) -> OracleSolution:
+    """Per-sample optimum over the samples ``at``, ``D`` per group of samples (``groups``)."""
+    cols = {name: series[name].to_numpy()[at] for name in series.columns}
+    d_ap = np.empty(at.size)
+    d_ie = np.empty(at.size)
+    for group in np.unique(groups):
+        sel = groups == group
+        d_ap[sel] = _scale(cols["deficient_ap_mm"][sel], cols["intact_ap_mm"][sel])
+        d_ie[sel] = _scale(cols["deficient_ie_deg"][sel], cols["intact_ie_deg"][sel])
+    return oracle_forces(
+        plant,
+        flexion_deg=cols["flexion_deg"],
+        ap_force_n=cols["ap_force_n"],
+        ie_torque_nmm=cols["ie_torque_nmm"],
+        reference_ap_mm=cols["intact_ap_mm"],
+        reference_ie_deg=cols["intact_ie_deg"],
+        ap_scale_mm=d_ap,
+        ie_scale_deg=d_ie,
+        priority_r=priority_r,
+        f_max_n=f_max_n,
+    )
+
+
+def _max_step(solution: OracleSolution) -> float:
+    forces = np.stack([solution.f_medial_n, solution.f_lateral_n], axis=1)
+    return float(np.abs(np.diff(forces, axis=0)).max()) if forces.shape[0] > 1 else 0.0
+
+
+def run_bounds(
+    plant,
+    series: pd.DataFrame,
+    *,
+    last: ScoringWindow,
+    first: ScoringWindow,
+    complete_strides: list[int],
+    priority_r: float,
+    f_max_n: float,
+    slew_rate_n_per_s: float,
+    rate_hz: float,
+) -> RunBounds:
+    """The bounds (module docstring) of a run's conditions.
+
+    Parameters
+    ----------
+    plant:
+        The :class:`~kneebrace.plant.KneeBracePlant` of the run.
+    series:
+        The run's time series (:func:`kneebrace.simulation.simulate`): it needs ``time_s``,
+        ``cycle``, the conditions and the intact and deficient motion.
+    last, first:
+        The scoring windows of the summary.
+    complete_strides:
+        Stride numbers of the complete strides.
+    priority_r, f_max_n, slew_rate_n_per_s:
+        The run's priority, force limit (N) and PAM slew rate (N/s).
+    rate_hz:
+        Sample rate, Hz.
+    """
+    start = time.perf_counter()
+    t = series["time_s"].to_numpy()
+    cycle = series["cycle"].to_numpy()
+    options = {"priority_r": priority_r, "f_max_n": f_max_n}
+    windows = []
+    for window in (last, first):
+        at = np.flatnonzero(window.mask(t))
+        windows.append((at, _solve(plant, series, at, np.zeros(at.size, np.intp), **options)))
+    (last_at, last_solution), (first_at, first_solution) = windows
+    kind: BoundKind = "per_sample"
+    max_step_n = slew_rate_n_per_s / rate_hz
+    if _max_step(last_solution) > max_step_n + _SLEW_TOLERANCE_N:
+        cols = {name: series[name].to_numpy()[last_at] for name in series.columns}
+        last_solution = slew_limited_oracle_forces(
+            plant,
+            flexion_deg=cols["flexion_deg"],
+            ap_force_n=cols["ap_force_n"],
+            ie_torque_nmm=cols["ie_torque_nmm"],
+            reference_ap_mm=cols["intact_ap_mm"],
+            reference_ie_deg=cols["intact_ie_deg"],
+            ap_scale_mm=_scale(cols["deficient_ap_mm"], cols["intact_ap_mm"]),
+            ie_scale_deg=_scale(cols["deficient_ie_deg"], cols["intact_ie_deg"]),
+            priority_r=priority_r,
+            max_step_n=max_step_n,
+            f_max_n=f_max_n,
+            start=last_solution,
+        )
+        kind = "slew_limited"
+    stride_at = np.flatnonzero(np.isin(cycle, complete_strides))
+    per_stride = _solve(plant, series, stride_at, cycle[stride_at], **options)
+    return RunBounds(
+        last=last_solution,
+        last_at=last_at,
+        last_kind=kind,
+        first=first_solution,
+        first_at=first_at,
+        per_stride=per_stride,
+        per_stride_at=stride_at,
+        seconds=time.perf_counter() - start,
+    )
