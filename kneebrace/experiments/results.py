@@ -33,7 +33,8 @@ class RunResult:
     series: pd.DataFrame | None = None
 
     def recovery(self, dof: Dof, *, first: bool = False) -> float:
-        """Recovery (Eq. 5.1, %) over the last 2 s, or the first 2 s if ``first``."""
+        """Recovery (Eq. 5.1, %) over the last scoring window (2 complete strides), or the
+        first if ``first``."""
         window: dict[str, Any] = self.summary["first_window" if first else "last_window"]  # type: ignore[assignment]
         return float(window[f"recovery_{dof}_pct"])
 
@@ -43,10 +44,16 @@ class RunResult:
         return float(oracle["first_window" if first else "last_window"][f"recovery_{dof}_pct"])
 
     def prioritized(self, dof: Dof) -> bool:
-        """Whether the run's priority r favours ``dof`` (AP at r >= 0.5, IE at r <= 0.5), where
-        the oracle bounds it."""
+        """Whether the oracle bounds ``dof``: the run's priority is that DOF alone (AP at
+        r = 1, IE at r = 0; at 0 < r < 1 it bounds the weighted objective J only)."""
         r = float(self.summary["settings"]["priority_r"])  # type: ignore[index]
-        return r >= 0.5 if dof == "ap" else r <= 0.5
+        return r == 1.0 if dof == "ap" else r == 0.0
+
+    def weighted(self, *, oracle: bool = False) -> float | None:
+        """``J = r Rec_AP + (1 - r) Rec_IE`` (%) over the last window, ours or the bound's."""
+        source: dict[str, Any] = self.summary["oracle"] if oracle else self.summary  # type: ignore[assignment]
+        value = source["weighted_recovery_pct"]
+        return None if value is None else float(value)
 
 
 def pct_of_oracle(ours: float, oracle: float) -> float | None:

@@ -23,7 +23,7 @@ from kneebrace.experiments.results import RunResult
 from kneebrace.gait import normative_gait
 from kneebrace.model import default_plant
 from kneebrace.reference import thesis_recoveries
-from kneebrace.simulation import oracle_solution, simulate, with_oracle_bound
+from kneebrace.simulation import oracle_bounds, simulate, with_oracle_bound
 
 __all__ = [
     "oracle_key",
@@ -40,19 +40,27 @@ def _worker_init() -> None:
 
 
 def oracle_key(run: Run) -> tuple[object, ...]:
-    """What the oracle of a run depends on: the conditions (flexion, loads) and r, f_max."""
-    return (run.flexion, run.perturbation_seed, run.settings.priority_r, run.settings.f_max_n)
+    """What the bounds of a run depend on: the conditions (flexion, loads), r, f_max and the
+    slew rate (the scoring windows follow from the conditions)."""
+    settings = run.simulation_settings()
+    return (
+        run.flexion,
+        run.perturbation_seed,
+        settings.priority_r,
+        settings.f_max_n,
+        settings.slew_rate_n_per_s,
+    )
 
 
 def _execute_group(runs: list[Run], duration_s: float) -> list[RunResult]:
-    """Runs of one :func:`oracle_key`: each closed loop, and their one oracle."""
+    """Runs of one :func:`oracle_key`: each closed loop, and their one set of bounds."""
     plant, geometry = _WORKER_PLANT or default_plant()
     first = runs[0]
     gait = normative_gait(duration_s=duration_s)
     if first.perturbation_seed is not None:
         noise = np.random.default_rng(first.perturbation_seed).standard_normal(gait.n_samples)
         gait = replace(gait, ap_force_n=gait.ap_force_n * (1.0 + PERTURBATION * noise))
-    solution = None
+    bounds = None
     out = []
     for run in runs:
         start = time.perf_counter()
@@ -66,14 +74,9 @@ def _execute_group(runs: list[Run], duration_s: float) -> list[RunResult]:
             inverse_plant_relaxation=run.relaxation,
             with_oracle=False,
         )
-        if solution is None:
-            solution = oracle_solution(
-                plant,
-                result.series,
-                priority_r=settings.priority_r,
-                f_max_n=settings.f_max_n,
-            )
-        summary = with_oracle_bound(result.summary, plant, result.series, solution=solution)
+        if bounds is None:
+            bounds = oracle_bounds(plant, result.series, result.summary)
+        summary = with_oracle_bound(result.summary, plant, result.series, bounds=bounds)
         out.append(
             RunResult(
                 key=run.key,
@@ -96,8 +99,8 @@ def run_plan(
 ) -> dict[str, RunResult]:
     """Run every :class:`Run`, in ``pool`` or ``workers`` processes (default: all cores).
 
-    Runs that share an oracle (:func:`oracle_key`: same conditions, r and f_max) go to one
-    worker together, so each oracle is computed once. ``progress``: a tqdm bar on stderr (None:
+    Runs that share their bounds (:func:`oracle_key`: same conditions, r, f_max and slew rate)
+    go to one worker together, so each bound is computed once. ``progress``: a tqdm bar on stderr (None:
     only if stderr is a terminal).
     """
     groups: dict[tuple[object, ...], list[Run]] = {}

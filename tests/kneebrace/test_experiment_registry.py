@@ -65,6 +65,10 @@ def test_every_registered_run(experiment: str, run: Run, smoke: dict[str, RunRes
             bound = run.settings.priority_r == (1.0 if dof == "ap" else 0.0)
             if bound:
                 assert ours <= oracle + ORACLE_SLACK_PCT, (dof, first, ours, oracle)
+    # at any r the bound of J = r Rec_AP + (1 - r) Rec_IE over the last window
+    ours_j, best_j = result.weighted(), result.weighted(oracle=True)
+    assert ours_j is not None and best_j is not None
+    assert ours_j <= best_j + ORACLE_SLACK_PCT, (ours_j, best_j)
     assert 0.0 <= result.chatter["ilc_ap_alternating_pct"] <= 100.0
     assert math.isfinite(result.chatter["ie_excess_step_deg"])
     # the force never steps faster than the run's slew rate allows

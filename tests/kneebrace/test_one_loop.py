@@ -317,9 +317,10 @@ def test_summary_names_everything_that_determined_the_run() -> None:
     assert set(summary["settings"]) == {f.name for f in dataclasses.fields(BraceSettings)}
     assert summary["software_version"]
     assert summary["patient"] == {"code": "P-9", "knee_side": "right", "body_weight_kg": 87.5}
-    # the oracle recovers next to nothing in IE at r = 1: no ratio, and the reason says why
+    # at r = 1 the bound is of AP only: no IE ratio, and the reason says why
     assert summary["pct_of_oracle"]["ie"] is None
-    assert "below 5 %" in summary["pct_of_oracle_reason"]["ie"]
+    assert "prioritised DOF only" in summary["pct_of_oracle_reason"]["ie"]
+    assert summary["pct_of_oracle"]["ap"] is not None
 
 
 def test_gait_cycle_type_checks_its_strides() -> None:

@@ -54,8 +54,23 @@ def test_simulate_json_has_the_documented_keys(capsys) -> None:
         "end_s",
         "recovery_ap_pct",
         "recovery_ie_pct",
+        "kind",
+        "strides",
     }
+    # scored over the last 2 complete strides (1.1 s each, heel strike at t = 0)
+    assert summary["scoring"] == "last_2_strides" and summary["complete_strides"] == [0, 1]
+    assert summary["last_window"]["strides"] == [0, 1]
+    assert summary["last_window"]["start_s"] == 0.0 and summary["last_window"]["end_s"] == 2.199
     assert set(summary["oracle"]["last_window"]) >= {"recovery_ap_pct", "recovery_ie_pct"}
+    # at r = 0.5 the bound is of J, not of each DOF
+    assert summary["pct_of_oracle"] == {"ap": None, "ie": None}
+    assert "weighted objective J" in summary["pct_of_oracle_reason"]["ap"]
+    j = 0.5 * summary["last_window"]["recovery_ap_pct"] + 0.5 * summary["last_window"]["recovery_ie_pct"]
+    assert summary["weighted_recovery_pct"] == pytest.approx(j, abs=1e-12)
+    bound = summary["oracle"]["weighted_recovery_pct"]
+    assert summary["j_reduction_pct_of_oracle"] == pytest.approx(100.0 * j / bound, abs=1e-9)
+    assert "cycles_to_90pct_of_oracle" in summary
+    assert set(summary["max_sign_alternating_steps"]) == {"medial", "lateral"}
     assert summary["settings"]["priority_r"] == 0.5
     assert summary["settings"]["slew_rate_n_per_s"] == 1280.0  # the profile default, stated
     assert summary["flexion"] == "gait"  # the REST default too
