@@ -36,6 +36,7 @@ __all__ = [
     "RecoveryAccumulator",
     "ScoringKind",
     "ScoringWindow",
+    "complete_stride_flags",
     "complete_strides",
     "first_stride_staying_above",
     "max_sign_alternating_steps",
@@ -396,6 +397,38 @@ class ScoringWindow:
         """Which samples lie in the window."""
         t = np.asarray(time_s, dtype=np.float64)
         return (t >= self.start_s) & (t <= self.end_s)
+
+
+def complete_stride_flags(
+    cycle_index: npt.ArrayLike, phase_pct: npt.ArrayLike | None, stride_samples: int
+) -> list[bool]:
+    """Per stride number (in increasing order): does it run from one heel strike to the next
+    inside the data?
+
+    With a gait phase (% of the stride, wrapping to 0 at heel strike; strides may differ in
+    length) a stride is complete if it starts at a heel strike (the first one only if the data
+    start at phase 0) and the next stride starts inside the data or, for the last stride, its
+    phase would wrap at the next sample. Without a phase (``phase_pct`` None, strides of
+    ``stride_samples``), a stride is complete if it has all its samples.
+
+    Examples
+    --------
+    >>> complete_stride_flags([0, 0, 1, 1, 1, 2], [50.0, 75.0, 0.0, 33.3, 66.7, 0.0], 3)
+    [False, True, False]
+    """
+    cycle = np.asarray(cycle_index)
+    numbers, counts = np.unique(cycle, return_counts=True)
+    if phase_pct is None:
+        return [bool(c == stride_samples) for c in counts]
+    phase = np.asarray(phase_pct, dtype=np.float64)
+    if phase.shape != cycle.shape:
+        raise ValueError("phase_pct and cycle_index need one shape")
+    tail = phase[cycle == numbers[-1]]
+    ends_at_wrap = bool(tail.size >= 2 and tail[-1] + (tail[-1] - tail[-2]) >= 100.0 - 1e-9)
+    flags = [True] * numbers.size
+    flags[0] = bool(phase[0] == 0.0)
+    flags[-1] = flags[-1] and ends_at_wrap
+    return flags
 
 
 def complete_strides(cycle_index: npt.ArrayLike, complete: Sequence[bool]) -> list[int]:

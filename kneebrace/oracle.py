@@ -21,7 +21,9 @@ Solver: per sample, the plant's 2x2 force-to-motion Jacobian (finite differences
 vectorised :meth:`~kneebrace.plant.KneeBracePlant.solve_braced`) linearises the two errors; the
 minimum of the linearised weighted L1 cost over the box is at a vertex of the arrangement of
 the box edges and the two zero-error lines (21 candidates, all evaluated); a step is kept only if
-the true plant's cost falls (else half of it, else none). Iterated until no sample moves.
+the true plant's cost falls (else half of it, else a quarter, else none). Iterated until no
+sample moves, from no force and from the best point of a 5 x 5 force grid; the better result
+per sample is kept (the plant is nonlinear, and from no force alone the descent can stall).
 
 A PAM cannot change its force faster than its slew rate. :func:`slew_limited_oracle_forces` is
 the best force trajectory over a window with ``|f_t - f_{t-1}| <= max_step`` and the box, its
@@ -57,6 +59,8 @@ Array = npt.NDArray[np.float64]
 WEIGHT_FLOOR = 1e-6
 #: Finite-difference step of the force-to-motion Jacobian, N.
 _FD_STEP_N = 0.25
+#: Force levels per PAM of the grid that seeds the per-sample descent.
+_GRID_LEVELS = 5
 
 
 @dataclass(frozen=True)
@@ -269,8 +273,29 @@ def oracle_forces(
     cond = _Conditions(
         plant, flexion_deg, ap_force_n, ie_torque_nmm, reference_ap_mm, reference_ie_deg, w_ap, w_ie
     )
-    f = _per_sample(cond, f_min_n, f_max_n, iterations, None)
-    return _solution(cond, f)
+    return _solution(cond, _multi_start(cond, f_min_n, f_max_n, iterations))
+
+
+def _multi_start(cond: _Conditions, f_min_n: float, f_max_n: float, iterations: int) -> Array:
+    """The per-sample descent from no force and from the best point of a 5 x 5 force grid, the
+    better of the two per sample (the plant is nonlinear: from no force alone the descent can
+    stall where a PAM's first newtons do not help, while more force would)."""
+    levels = np.linspace(f_min_n, f_max_n, _GRID_LEVELS)
+    best = np.full(cond.n, np.inf)
+    grid_start = np.full((cond.n, 2), f_min_n)
+    for fm in levels:
+        for fl in levels:
+            f = np.tile([fm, fl], (cond.n, 1))
+            cost = cond.cost(*cond.errors(f))
+            better = cost < best
+            best[better] = cost[better]
+            grid_start[better] = (fm, fl)
+    candidates = [
+        _per_sample(cond, f_min_n, f_max_n, iterations, start)
+        for start in (np.full((cond.n, 2), f_min_n), grid_start)
+    ]
+    costs = [cond.cost(*cond.errors(f)) for f in candidates]
+    return np.where((costs[1] < costs[0])[:, None], candidates[1], candidates[0])
 
 
 def _solution(cond: _Conditions, f: Array) -> OracleSolution:
@@ -355,7 +380,7 @@ def slew_limited_oracle_forces(
     n = cond.n
     seg = np.unique(np.concatenate([[0], np.asarray(segments, dtype=np.intp)]))
     if start is None:
-        start = _solution(cond, _per_sample(cond, f_min_n, f_max_n, 30, None))
+        start = _solution(cond, _multi_start(cond, f_min_n, f_max_n, 30))
     f = slew_feasible(np.stack([start.f_medial_n, start.f_lateral_n], axis=1), max_step_n, seg)
     e_ap, e_ie = cond.errors(f)
     total = float(np.sum(cond.cost(e_ap, e_ie)))

@@ -42,6 +42,7 @@ from kneebrace.metrics import (
     RecoveryAccumulator,
     ScoringKind,
     ScoringWindow,
+    complete_stride_flags,
     complete_strides,
     first_stride_staying_above,
     max_sign_alternating_steps,
@@ -313,26 +314,6 @@ def _cycle_index(gait: GaitProfile, stride_samples: int) -> npt.NDArray[np.intp]
     return (np.arange(gait.n_samples) // stride_samples).astype(np.intp)
 
 
-def _complete_flags(gait: GaitProfile, cycle: npt.NDArray[np.intp], stride_samples: int) -> list[bool]:
-    """Per stride number: does it run from one heel strike to the next inside the gait?
-
-    With a known phase a stride is complete if it starts at a heel strike (the first one only
-    if the gait starts at phase 0) and the next stride starts inside the gait, or, for the last
-    stride, its phase would wrap at the next sample (strides may differ in length). Without a
-    phase (strides of ``stride_samples``), a stride is complete if it has all its samples.
-    """
-    numbers, counts = np.unique(cycle, return_counts=True)
-    if gait.stride_time_s is None:
-        return [bool(c == stride_samples) for c in counts]
-    phase = np.asarray(gait.gait_phase_pct)
-    tail = phase[cycle == numbers[-1]]
-    ends_at_wrap = bool(tail.size >= 2 and tail[-1] + (tail[-1] - tail[-2]) >= 100.0 - 1e-9)
-    flags = [True] * numbers.size
-    flags[0] = bool(phase[0] == 0.0)
-    flags[-1] = flags[-1] and ends_at_wrap
-    return flags
-
-
 def _flexion_series(
     plant: KneeBracePlant, gait: GaitProfile, flexion: Flexion
 ) -> tuple[Array, tuple[float, ...] | None]:
@@ -459,7 +440,12 @@ def simulate(
         rate_hz=gait.rate_hz,
         stride_samples=stride,
         scoring=scoring,
-        complete=complete_strides(cycle, _complete_flags(gait, cycle, stride)),
+        complete=complete_strides(
+            cycle,
+            complete_stride_flags(
+                cycle, None if gait.stride_time_s is None else gait.gait_phase_pct, stride
+            ),
+        ),
         unreachable_samples=unreachable,
         sources=sources,
         patient=patient,
