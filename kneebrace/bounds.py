@@ -88,6 +88,15 @@ def _solve(
     )
 
 
+def _restrict(solution: OracleSolution, at: npt.NDArray[np.intp]) -> OracleSolution:
+    return OracleSolution(
+        f_medial_n=solution.f_medial_n[at],
+        f_lateral_n=solution.f_lateral_n[at],
+        braced_ap_mm=solution.braced_ap_mm[at],
+        braced_ie_deg=solution.braced_ie_deg[at],
+    )
+
+
 def _max_step(solution: OracleSolution) -> float:
     forces = np.stack([solution.f_medial_n, solution.f_lateral_n], axis=1)
     return float(np.abs(np.diff(forces, axis=0)).max()) if forces.shape[0] > 1 else 0.0
@@ -127,10 +136,17 @@ def run_bounds(
     t = series["time_s"].to_numpy()
     cycle = series["cycle"].to_numpy()
     options = {"priority_r": priority_r, "f_max_n": f_max_n}
+    stride_at = np.flatnonzero(np.isin(cycle, complete_strides))
+    per_stride = _solve(plant, series, stride_at, cycle[stride_at], **options)
     windows = []
     for window in (last, first):
         at = np.flatnonzero(window.mask(t))
-        windows.append((at, _solve(plant, series, at, np.zeros(at.size, np.intp), **options)))
+        if priority_r in (0.0, 1.0) and np.all(np.isin(at, stride_at)):
+            # One DOF's error alone: the per-sample optimum does not depend on D (but for the
+            # tie-break), so the strides' optimum is the window's.
+            windows.append((at, _restrict(per_stride, np.searchsorted(stride_at, at))))
+        else:
+            windows.append((at, _solve(plant, series, at, np.zeros(at.size, np.intp), **options)))
     (last_at, last_solution), (first_at, first_solution) = windows
     kind: BoundKind = "per_sample"
     max_step_n = slew_rate_n_per_s / rate_hz
@@ -151,8 +167,6 @@ def run_bounds(
             start=last_solution,
         )
         kind = "slew_limited"
-    stride_at = np.flatnonzero(np.isin(cycle, complete_strides))
-    per_stride = _solve(plant, series, stride_at, cycle[stride_at], **options)
     return RunBounds(
         last=last_solution,
         last_at=last_at,

@@ -22,8 +22,8 @@ vectorised :meth:`~kneebrace.plant.KneeBracePlant.solve_braced`) linearises the 
 minimum of the linearised weighted L1 cost over the box is at a vertex of the arrangement of
 the box edges and the two zero-error lines (21 candidates, all evaluated); a step is kept only if
 the true plant's cost falls (else half of it, else a quarter, else none). Iterated until no
-sample moves, from no force and from the best point of a 5 x 5 force grid; the better result
-per sample is kept (the plant is nonlinear, and from no force alone the descent can stall).
+sample moves, from the best point of a 5 x 5 force grid (the plant is nonlinear, and from no
+force alone the descent can stall).
 
 A PAM cannot change its force faster than its slew rate. :func:`slew_limited_oracle_forces` is
 the best force trajectory over a window with ``|f_t - f_{t-1}| <= max_step`` and the box, its
@@ -273,29 +273,26 @@ def oracle_forces(
     cond = _Conditions(
         plant, flexion_deg, ap_force_n, ie_torque_nmm, reference_ap_mm, reference_ie_deg, w_ap, w_ie
     )
-    return _solution(cond, _multi_start(cond, f_min_n, f_max_n, iterations))
+    # Each sample's problem is its own: samples with identical conditions, reference and
+    # weights (a repeated gait cycle) are solved once.
+    rows = np.stack([cond.flexion, cond.ap_force, cond.ie_torque, cond.ref_ap, cond.ref_ie,
+                     cond.w_ap, cond.w_ie], axis=1)
+    unique, inverse = np.unique(rows, axis=0, return_inverse=True)
+    distinct = _Conditions(plant, *unique.T)
+    f = _multi_start(distinct, f_min_n, f_max_n, iterations)[inverse.ravel()]
+    return _solution(cond, f)
 
 
 def _multi_start(cond: _Conditions, f_min_n: float, f_max_n: float, iterations: int) -> Array:
-    """The per-sample descent from no force and from the best point of a 5 x 5 force grid, the
-    better of the two per sample (the plant is nonlinear: from no force alone the descent can
-    stall where a PAM's first newtons do not help, while more force would)."""
+    """The per-sample descent from the best point of a 5 x 5 force grid (no force included):
+    the plant is nonlinear, and from no force alone the descent can stall where a PAM's first
+    newtons do not help while more force would."""
     levels = np.linspace(f_min_n, f_max_n, _GRID_LEVELS)
-    best = np.full(cond.n, np.inf)
-    grid_start = np.full((cond.n, 2), f_min_n)
-    for fm in levels:
-        for fl in levels:
-            f = np.tile([fm, fl], (cond.n, 1))
-            cost = cond.cost(*cond.errors(f))
-            better = cost < best
-            best[better] = cost[better]
-            grid_start[better] = (fm, fl)
-    candidates = [
-        _per_sample(cond, f_min_n, f_max_n, iterations, start)
-        for start in (np.full((cond.n, 2), f_min_n), grid_start)
-    ]
-    costs = [cond.cost(*cond.errors(f)) for f in candidates]
-    return np.where((costs[1] < costs[0])[:, None], candidates[1], candidates[0])
+    grid = np.stack(np.meshgrid(levels, levels, indexing="ij"), axis=-1).reshape(-1, 2)
+    every = np.repeat(np.arange(cond.n), grid.shape[0])
+    e_ap, e_ie = cond.errors(np.tile(grid, (cond.n, 1)), every)
+    cost = cond.cost(e_ap, e_ie, every).reshape(cond.n, grid.shape[0])
+    return _per_sample(cond, f_min_n, f_max_n, iterations, grid[np.argmin(cost, axis=1)])
 
 
 def _solution(cond: _Conditions, f: Array) -> OracleSolution:
@@ -429,7 +426,7 @@ def slew_limited_oracle_forces(
             gain, expected = total - new_total, total - predicted
             f, e_ap, e_ie = trial, ta, ti
             total = new_total
-            if expected > 0 and gain < 1e-4 * total:
+            if expected > 0 and gain < 5e-4 * total:
                 break
             if expected > 0 and gain > 0.75 * expected:
                 trust = min(2.0 * trust, f_max_n - f_min_n)
