@@ -132,7 +132,7 @@ def _priority_name(run: Run) -> str:
 def _windows(experiment: Experiment, runs: tuple[Run, ...], results: Results) -> str:
     thesis = thesis_recoveries()
     lines = [
-        "| | ours [0, 2] s | thesis [0, 2] s | ours last 2 s | thesis [10, 12] s |",
+        "| | ours first 2 strides | thesis [0, 2] s | ours last 2 strides | thesis [10, 12] s |",
         "|---|---|---|---|---|",
     ]
     for run in runs:
