@@ -482,7 +482,9 @@ def scoring_windows(
         out = []
         for lo, hi in windows:
             inside = (t >= lo) & (t <= hi)
-            out.append(ScoringWindow(kind, lo, hi, tuple(int(c) for c in np.unique(cycles[inside]))))
+            out.append(
+                ScoringWindow(kind, lo, hi, tuple(int(c) for c in np.unique(cycles[inside])))
+            )
         return out[0], out[1]
     if kind != "last_2_strides":
         raise ValueError(f"scoring must be one of {SCORING_KINDS}, got {kind!r}")

@@ -275,8 +275,18 @@ def oracle_forces(
     )
     # Each sample's problem is its own: samples with identical conditions, reference and
     # weights (a repeated gait cycle) are solved once.
-    rows = np.stack([cond.flexion, cond.ap_force, cond.ie_torque, cond.ref_ap, cond.ref_ie,
-                     cond.w_ap, cond.w_ie], axis=1)
+    rows = np.stack(
+        [
+            cond.flexion,
+            cond.ap_force,
+            cond.ie_torque,
+            cond.ref_ap,
+            cond.ref_ie,
+            cond.w_ap,
+            cond.w_ie,
+        ],
+        axis=1,
+    )
     unique, inverse = np.unique(rows, axis=0, return_inverse=True)
     distinct = _Conditions(plant, *unique.T)
     f = _multi_start(distinct, f_min_n, f_max_n, iterations)[inverse.ravel()]
@@ -435,4 +445,3 @@ def slew_limited_oracle_forces(
             if trust < 0.05:
                 break
     return _solution(cond, f)
-

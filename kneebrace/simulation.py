@@ -24,6 +24,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from kneebrace.bounds import RunBounds, run_bounds
 from kneebrace.conventions import DOFS, FLEXION_MAX_DEG, FLEXION_MIN_DEG
 from kneebrace.datasets import COLUMNS
 from kneebrace.extrapolation import ExtrapolationCount
@@ -36,7 +37,6 @@ from kneebrace.loop import (
     identify_patient_inverse_plant,
     patient_plant,
 )
-from kneebrace.bounds import RunBounds, run_bounds
 from kneebrace.metrics import (
     CycleRecovery,
     RecoveryAccumulator,
@@ -733,6 +733,8 @@ def _cycles_to_fraction(summary: RunSummary, oracle: OracleSummary, r: float) ->
     else:
         bounds = [j(bound[k]) for k in strides]
     return first_stride_staying_above(strides, values, bounds, CYCLES_TO_FRACTION)
+
+
 def _pct_of_bound(value: float | None, bound: float | None) -> tuple[float | None, str | None]:
     if value is None or bound is None:
         return None, "recovery undefined in the window (the injury does not show)"

@@ -100,8 +100,8 @@ def run_plan(
     """Run every :class:`Run`, in ``pool`` or ``workers`` processes (default: all cores).
 
     Runs that share their bounds (:func:`oracle_key`: same conditions, r, f_max and slew rate)
-    go to one worker together, so each bound is computed once. ``progress``: a tqdm bar on stderr (None:
-    only if stderr is a terminal).
+    go to one worker together, so each bound is computed once. ``progress``: a tqdm bar on
+    stderr (None: only if stderr is a terminal).
     """
     groups: dict[tuple[object, ...], list[Run]] = {}
     for run in plan:

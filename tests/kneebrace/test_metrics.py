@@ -215,7 +215,10 @@ def test_weighted_recovery_is_the_eq_5_1_weighted_error() -> None:
     # J = r Rec_AP + (1 - r) Rec_IE = 100 - 100 mean(r |e_AP| / D_AP + (1 - r) |e_IE| / D_IE)
     rng = np.random.default_rng(3)
     intact_ap, intact_ie = rng.normal(size=50), rng.normal(size=50)
-    deficient_ap, deficient_ie = intact_ap + rng.uniform(1, 3, 50), intact_ie + rng.uniform(0, 1, 50)
+    deficient_ap, deficient_ie = (
+        intact_ap + rng.uniform(1, 3, 50),
+        intact_ie + rng.uniform(0, 1, 50),
+    )
     braced_ap, braced_ie = intact_ap + rng.normal(size=50), intact_ie + rng.normal(size=50)
     d_ap = mean_absolute_error(deficient_ap, intact_ap)
     d_ie = mean_absolute_error(deficient_ie, intact_ie)

@@ -65,7 +65,10 @@ def test_simulate_json_has_the_documented_keys(capsys) -> None:
     # at r = 0.5 the bound is of J, not of each DOF
     assert summary["pct_of_oracle"] == {"ap": None, "ie": None}
     assert "weighted objective J" in summary["pct_of_oracle_reason"]["ap"]
-    j = 0.5 * summary["last_window"]["recovery_ap_pct"] + 0.5 * summary["last_window"]["recovery_ie_pct"]
+    j = (
+        0.5 * summary["last_window"]["recovery_ap_pct"]
+        + 0.5 * summary["last_window"]["recovery_ie_pct"]
+    )
     assert summary["weighted_recovery_pct"] == pytest.approx(j, abs=1e-12)
     bound = summary["oracle"]["weighted_recovery_pct"]
     assert summary["j_reduction_pct_of_oracle"] == pytest.approx(100.0 * j / bound, abs=1e-9)
