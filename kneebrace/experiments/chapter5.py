@@ -165,7 +165,10 @@ def slew(rate_nmax_per_s: float) -> Run:
 
 
 @EXPERIMENTS.add(
-    "gait", section="Sec. 5.6", title="Table 5.1: gait, first and last 2 s", table="windows"
+    "gait",
+    section="Sec. 5.6",
+    title="Table 5.1: gait, first and last 2 strides (thesis: 2 s)",
+    table="windows",
 )
 def gait() -> Iterator[Run]:
     """Sec. 5.6, Table 5.1: the normative gait at AP and IE priority (Figs. 5.10/5.11)."""
