@@ -425,7 +425,9 @@ def slew_limited_oracle_forces(
         bounds[2 * n :, 1] = np.inf
         res = linprog(c, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs")
         if res.status != 0:
-            break
+            # The LP is feasible (the current forces) and bounded (cost >= 0): a failure is a
+            # solver problem, and stopping here would report a bound that is none.
+            raise RuntimeError(f"slew-limited bound: the LP solver failed ({res.message})")
         trial = np.stack([res.x[:n], res.x[n : 2 * n]], axis=1)
         # Round-off in the LP may exceed the box or the slew limit by ~1e-9: make it exact.
         trial = slew_feasible(np.clip(trial, f_min_n, f_max_n), max_step_n, seg)
