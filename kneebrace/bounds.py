@@ -8,7 +8,9 @@ scoring windows, never on what a controller did, so runs of the same conditions 
 * ``last``: over the scoring window of the summary (:class:`kneebrace.metrics.ScoringWindow`),
   with the window's ``D_AP``, ``D_IE`` in the weights (Eq. 5.1). If the per-sample optimum has a
   force step larger than the slew rate allows (``slew * dt``), it is replaced by the slew-limited
-  optimum (:func:`kneebrace.oracle.slew_limited_oracle_forces`) and ``last_kind`` says so.
+  optimum (:func:`kneebrace.oracle.slew_limited_oracle_forces`), and ``last_kind`` is
+  ``"slew_limited"`` where that is worse than the per-sample optimum (the slew binds; where the
+  optimum is not unique its steps may exceed the slew at no cost).
 * ``first``: over the first window, the per-sample optimum (a bound at any slew rate, looser
   than the slew-limited one where the slew binds).
 * ``per_stride``: per-sample optimum over every complete stride, each stride's own ``D`` in the
@@ -97,6 +99,21 @@ def _restrict(solution: OracleSolution, at: npt.NDArray[np.intp]) -> OracleSolut
     )
 
 
+def _j_error(
+    series: pd.DataFrame, at: npt.NDArray[np.intp], solution: OracleSolution, r: float
+) -> float:
+    """``mean(r |e_AP| / D_AP + (1 - r) |e_IE| / D_IE)`` of a bound over the samples ``at``."""
+    out = 0.0
+    for weight, dof, braced in (
+        (r, "ap_mm", solution.braced_ap_mm),
+        (1.0 - r, "ie_deg", solution.braced_ie_deg),
+    ):
+        intact = series[f"intact_{dof}"].to_numpy()[at]
+        scale = _scale(series[f"deficient_{dof}"].to_numpy()[at], intact)
+        out += weight * float(np.mean(np.abs(braced - intact))) / scale
+    return out
+
+
 def _max_step(solution: OracleSolution) -> float:
     forces = np.stack([solution.f_medial_n, solution.f_lateral_n], axis=1)
     return float(np.abs(np.diff(forces, axis=0)).max()) if forces.shape[0] > 1 else 0.0
@@ -152,7 +169,7 @@ def run_bounds(
     max_step_n = slew_rate_n_per_s / rate_hz
     if _max_step(last_solution) > max_step_n + _SLEW_TOLERANCE_N:
         cols = {name: series[name].to_numpy()[last_at] for name in series.columns}
-        last_solution = slew_limited_oracle_forces(
+        limited = slew_limited_oracle_forces(
             plant,
             flexion_deg=cols["flexion_deg"],
             ap_force_n=cols["ap_force_n"],
@@ -166,7 +183,11 @@ def run_bounds(
             f_max_n=f_max_n,
             start=last_solution,
         )
-        kind = "slew_limited"
+        if _j_error(series, last_at, limited, priority_r) > _j_error(
+            series, last_at, last_solution, priority_r
+        ) * (1.0 + 1e-9) + 1e-9:
+            kind = "slew_limited"
+        last_solution = limited
     return RunBounds(
         last=last_solution,
         last_at=last_at,

@@ -391,6 +391,13 @@ def slew_limited_oracle_forces(
     f = slew_feasible(np.stack([start.f_medial_n, start.f_lateral_n], axis=1), max_step_n, seg)
     e_ap, e_ie = cond.errors(f)
     total = float(np.sum(cond.cost(e_ap, e_ie)))
+    ideal = float(
+        np.sum(cond.cost(start.braced_ap_mm - cond.ref_ap, start.braced_ie_deg - cond.ref_ie))
+    )
+    if total <= ideal + 1e-12 * (1.0 + ideal):
+        # The per-sample optimum, made slew-feasible, loses nothing (its steps were only where
+        # the optimum is not unique): it is the slew-limited optimum too.
+        return _solution(cond, f)
     slew = _slew_lp_matrices(n, seg)
     eye = sp.identity(n, format="csr")
     c = np.concatenate([np.zeros(2 * n), cond.w_ap, cond.w_ie])
