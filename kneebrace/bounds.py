@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -69,24 +69,38 @@ def _solve(
     f_max_n: float,
 ) -> OracleSolution:
     """Per-sample optimum over the samples ``at``, ``D`` per group of samples (``groups``)."""
-    cols = {name: series[name].to_numpy()[at] for name in series.columns}
     d_ap = np.empty(at.size)
     d_ie = np.empty(at.size)
     for group in np.unique(groups):
-        sel = groups == group
-        d_ap[sel] = _scale(cols["deficient_ap_mm"][sel], cols["intact_ap_mm"][sel])
-        d_ie[sel] = _scale(cols["deficient_ie_deg"][sel], cols["intact_ie_deg"][sel])
+        sel = at[groups == group]
+        d_ap[groups == group], d_ie[groups == group] = _scales(series, sel)
     return oracle_forces(
         plant,
-        flexion_deg=cols["flexion_deg"],
-        ap_force_n=cols["ap_force_n"],
-        ie_torque_nmm=cols["ie_torque_nmm"],
-        reference_ap_mm=cols["intact_ap_mm"],
-        reference_ie_deg=cols["intact_ie_deg"],
+        **_conditions(series, at),
         ap_scale_mm=d_ap,
         ie_scale_deg=d_ie,
         priority_r=priority_r,
         f_max_n=f_max_n,
+    )
+
+
+def _conditions(series: pd.DataFrame, at: npt.NDArray[np.intp]) -> dict[str, Any]:
+    """The external conditions and the reference of the samples ``at``, as the solvers take them."""
+    names = {
+        "flexion_deg": "flexion_deg",
+        "ap_force_n": "ap_force_n",
+        "ie_torque_nmm": "ie_torque_nmm",
+        "reference_ap_mm": "intact_ap_mm",
+        "reference_ie_deg": "intact_ie_deg",
+    }
+    return {key: series[column].to_numpy()[at] for key, column in names.items()}
+
+
+def _scales(series: pd.DataFrame, at: npt.NDArray[np.intp]) -> tuple[float, float]:
+    """``D_AP`` (mm), ``D_IE`` (deg) over the samples ``at``."""
+    return tuple(  # type: ignore[return-value]
+        _scale(series[f"deficient_{dof}"].to_numpy()[at], series[f"intact_{dof}"].to_numpy()[at])
+        for dof in ("ap_mm", "ie_deg")
     )
 
 
@@ -103,15 +117,10 @@ def _j_error(
     series: pd.DataFrame, at: npt.NDArray[np.intp], solution: OracleSolution, r: float
 ) -> float:
     """``mean(r |e_AP| / D_AP + (1 - r) |e_IE| / D_IE)`` of a bound over the samples ``at``."""
-    out = 0.0
-    for weight, dof, braced in (
-        (r, "ap_mm", solution.braced_ap_mm),
-        (1.0 - r, "ie_deg", solution.braced_ie_deg),
-    ):
-        intact = series[f"intact_{dof}"].to_numpy()[at]
-        scale = _scale(series[f"deficient_{dof}"].to_numpy()[at], intact)
-        out += weight * float(np.mean(np.abs(braced - intact))) / scale
-    return out
+    d_ap, d_ie = _scales(series, at)
+    e_ap = solution.braced_ap_mm - series["intact_ap_mm"].to_numpy()[at]
+    e_ie = solution.braced_ie_deg - series["intact_ie_deg"].to_numpy()[at]
+    return r * float(np.mean(np.abs(e_ap))) / d_ap + (1.0 - r) * float(np.mean(np.abs(e_ie))) / d_ie
 
 
 def _max_step(solution: OracleSolution) -> float:
@@ -168,24 +177,21 @@ def run_bounds(
     kind: BoundKind = "per_sample"
     max_step_n = slew_rate_n_per_s / rate_hz
     if _max_step(last_solution) > max_step_n + _SLEW_TOLERANCE_N:
-        cols = {name: series[name].to_numpy()[last_at] for name in series.columns}
+        d_ap, d_ie = _scales(series, last_at)
         limited = slew_limited_oracle_forces(
             plant,
-            flexion_deg=cols["flexion_deg"],
-            ap_force_n=cols["ap_force_n"],
-            ie_torque_nmm=cols["ie_torque_nmm"],
-            reference_ap_mm=cols["intact_ap_mm"],
-            reference_ie_deg=cols["intact_ie_deg"],
-            ap_scale_mm=_scale(cols["deficient_ap_mm"], cols["intact_ap_mm"]),
-            ie_scale_deg=_scale(cols["deficient_ie_deg"], cols["intact_ie_deg"]),
+            **_conditions(series, last_at),
+            ap_scale_mm=d_ap,
+            ie_scale_deg=d_ie,
             priority_r=priority_r,
             max_step_n=max_step_n,
             f_max_n=f_max_n,
             start=last_solution,
         )
-        if _j_error(series, last_at, limited, priority_r) > _j_error(
-            series, last_at, last_solution, priority_r
-        ) * (1.0 + 1e-9) + 1e-9:
+        if (
+            _j_error(series, last_at, limited, priority_r)
+            > _j_error(series, last_at, last_solution, priority_r) * (1.0 + 1e-9) + 1e-9
+        ):
             kind = "slew_limited"
         last_solution = limited
     return RunBounds(
