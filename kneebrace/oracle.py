@@ -21,9 +21,10 @@ Solver: per sample, the plant's 2x2 force-to-motion Jacobian (finite differences
 vectorised :meth:`~kneebrace.plant.KneeBracePlant.solve_braced`) linearises the two errors; the
 minimum of the linearised weighted L1 cost over the box is at a vertex of the arrangement of
 the box edges and the two zero-error lines (21 candidates, all evaluated); a step is kept only if
-the true plant's cost falls (else half of it, else a quarter, else none). Iterated until no
-sample moves, from the best point of a 5 x 5 force grid (the plant is nonlinear, and from no
-force alone the descent can stall).
+the true plant's cost falls (else half of it, and so on down to 1/32, else none). Iterated
+until no sample moves, from no force and from the best point of a 5 x 5 force grid, the better
+end kept per sample (the plant is nonlinear: from either start alone the descent stalled in some
+samples).
 
 A PAM cannot change its force faster than its slew rate. :func:`slew_limited_oracle_forces` is
 the best force trajectory over a window with ``|f_t - f_{t-1}| <= max_step`` and the box, its
@@ -61,6 +62,8 @@ WEIGHT_FLOOR = 1e-6
 _FD_STEP_N = 0.25
 #: Force levels per PAM of the grid that seeds the per-sample descent.
 _GRID_LEVELS = 5
+#: Fractions of a linearised step tried on the true plant, largest first.
+_STEP_SCALES = (1.0, 0.5, 0.25, 0.125, 1.0 / 16, 1.0 / 32)
 
 
 @dataclass(frozen=True)
@@ -217,7 +220,7 @@ def _per_sample(
         )
         old = cond.cost(ea, ei, active)
         moved = np.zeros(active.size, dtype=bool)
-        for scale in (1.0, 0.5, 0.25):
+        for scale in _STEP_SCALES:
             todo = ~moved & (np.abs(step).max(axis=1) * scale > 1e-7)
             if not np.any(todo):
                 break
@@ -294,15 +297,20 @@ def oracle_forces(
 
 
 def _multi_start(cond: _Conditions, f_min_n: float, f_max_n: float, iterations: int) -> Array:
-    """The per-sample descent from the best point of a 5 x 5 force grid (no force included):
-    the plant is nonlinear, and from no force alone the descent can stall where a PAM's first
-    newtons do not help while more force would."""
+    """The per-sample descent from no force and from the best point of a 5 x 5 force grid, the
+    better end per sample (the plant is nonlinear: from either start alone the descent stalled
+    in some samples, from no force where a PAM's first newtons do not help)."""
     levels = np.linspace(f_min_n, f_max_n, _GRID_LEVELS)
     grid = np.stack(np.meshgrid(levels, levels, indexing="ij"), axis=-1).reshape(-1, 2)
     every = np.repeat(np.arange(cond.n), grid.shape[0])
     e_ap, e_ie = cond.errors(np.tile(grid, (cond.n, 1)), every)
     cost = cond.cost(e_ap, e_ie, every).reshape(cond.n, grid.shape[0])
-    return _per_sample(cond, f_min_n, f_max_n, iterations, grid[np.argmin(cost, axis=1)])
+    ends = [
+        _per_sample(cond, f_min_n, f_max_n, iterations, start)
+        for start in (np.full((cond.n, 2), f_min_n), grid[np.argmin(cost, axis=1)])
+    ]
+    costs = [cond.cost(*cond.errors(f)) for f in ends]
+    return np.where((costs[1] < costs[0])[:, None], ends[1], ends[0])
 
 
 def _solution(cond: _Conditions, f: Array) -> OracleSolution:

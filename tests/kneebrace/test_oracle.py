@@ -97,11 +97,14 @@ def test_weighted_optimum_is_the_l1_vertex() -> None:
 
 
 @cache
-def _real() -> tuple[KneeBracePlant, dict[str, np.ndarray]]:
+def _real(flexion_deg: float | None = None) -> tuple[KneeBracePlant, dict[str, np.ndarray]]:
+    """One whole stride of the normative gait, at its own flexion or a fixed one (deg)."""
     plant, _ = default_plant()
     gait = normative_gait(duration_s=2.2)
-    at = gait.cycle_index() == 1  # one whole stride
+    at = gait.cycle_index() == 1
     flexion = np.asarray(gait.flexion_deg)[at]
+    if flexion_deg is not None:
+        flexion = np.full(flexion.size, flexion_deg)
     ap, ie = np.asarray(gait.ap_force_n)[at], np.asarray(gait.ie_torque_nmm)[at]
     unbraced = plant.solve(flexion, ap, ie, 0.0, 0.0)
     conditions = {
@@ -116,8 +119,8 @@ def _real() -> tuple[KneeBracePlant, dict[str, np.ndarray]]:
     return plant, conditions
 
 
-def _problem(r: float) -> dict[str, object]:
-    _, c = _real()
+def _problem(r: float, flexion_deg: float | None = None) -> dict[str, object]:
+    _, c = _real(flexion_deg)
     return {
         "flexion_deg": c["flexion_deg"],
         "ap_force_n": c["ap_force_n"],
@@ -130,9 +133,11 @@ def _problem(r: float) -> dict[str, object]:
     }
 
 
-def _scores(r: float, f_medial: np.ndarray, f_lateral: np.ndarray) -> tuple[float, float, float]:
+def _scores(
+    r: float, f_medial: np.ndarray, f_lateral: np.ndarray, flexion_deg: float | None = None
+) -> tuple[float, float, float]:
     """AP and IE recovery and J (%) of a force trajectory over the stride."""
-    plant, c = _real()
+    plant, c = _real(flexion_deg)
     ap, ie = plant.solve_braced(
         c["flexion_deg"], c["ap_force_n"], c["ie_torque_nmm"], f_medial, f_lateral
     )
@@ -142,13 +147,16 @@ def _scores(r: float, f_medial: np.ndarray, f_lateral: np.ndarray) -> tuple[floa
 
 
 @cache
-def _bounds(r: float, max_step_n: float) -> tuple[tuple[float, float, float], ...]:
-    plant, _ = _real()
-    ideal = oracle_forces(plant, **_problem(r))  # type: ignore[arg-type]
-    slow = slew_limited_oracle_forces(plant, **_problem(r), max_step_n=max_step_n, start=ideal)  # type: ignore[arg-type]
+def _bounds(
+    r: float, max_step_n: float, flexion_deg: float | None = None
+) -> tuple[tuple[float, float, float], ...]:
+    plant, _ = _real(flexion_deg)
+    problem = _problem(r, flexion_deg)
+    ideal = oracle_forces(plant, **problem)  # type: ignore[arg-type]
+    slow = slew_limited_oracle_forces(plant, **problem, max_step_n=max_step_n, start=ideal)  # type: ignore[arg-type]
     return (
-        _scores(r, ideal.f_medial_n, ideal.f_lateral_n),
-        _scores(r, slow.f_medial_n, slow.f_lateral_n),
+        _scores(r, ideal.f_medial_n, ideal.f_lateral_n, flexion_deg),
+        _scores(r, slow.f_medial_n, slow.f_lateral_n, flexion_deg),
     )
 
 
@@ -172,12 +180,13 @@ def test_per_sample_optimum_beats_a_force_grid_on_the_real_knee() -> None:
             assert mine <= grid_cost.min() + 1e-9, (r, k)
 
 
-def test_no_brace_scores_zero_and_the_bounds_are_ordered() -> None:
-    n = _real()[1]["flexion_deg"].size
-    assert _scores(1.0, np.zeros(n), np.zeros(n))[:2] == (0.0, 0.0)
+@pytest.mark.parametrize("flexion_deg", [None, 30.0])
+def test_no_brace_scores_zero_and_the_bounds_are_ordered(flexion_deg: float | None) -> None:
+    n = _real(flexion_deg)[1]["flexion_deg"].size
+    assert _scores(1.0, np.zeros(n), np.zeros(n), flexion_deg)[:2] == (0.0, 0.0)
     for r, dof in ((1.0, 0), (0.0, 1), (0.5, 2)):
-        ideal, slow = _bounds(r, 1.28)
-        fast = _bounds(r, 5.12)[1]
+        ideal, slow = _bounds(r, 1.28, flexion_deg)
+        fast = _bounds(r, 5.12, flexion_deg)[1]
         # slower PAMs can only do worse; every bound at least no brace (0 %)
         assert ideal[dof] + SLACK_PP >= fast[dof] >= slow[dof] - SLACK_PP >= -SLACK_PP
 
