@@ -64,6 +64,7 @@ nav:
       - actuators: reference/kneebrace.actuators.md
       - assessment: reference/kneebrace.assessment.md
       - benchmark: reference/kneebrace.benchmark.md
+      - bounds: reference/kneebrace.bounds.md
       - calibration: reference/kneebrace.calibration.md
       - calibration_data: reference/kneebrace.calibration_data.md
       - calibration_joint: reference/kneebrace.calibration_joint.md
