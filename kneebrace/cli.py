@@ -73,6 +73,12 @@ def _experiments() -> ModuleType:
     return experiments
 
 
+def _robustness() -> ModuleType:
+    from kneebrace.commands import robustness
+
+    return robustness
+
+
 def _calibrate() -> ModuleType:
     from kneebrace.commands import calibrate
 
@@ -89,6 +95,7 @@ SCIENCE_COMMANDS: dict[str, Command] = {
     "bench": (_bench, "speed of the plant solver against a naive baseline"),
     "simulate": (_simulate, "run one patient's braced knee through gait"),
     "experiments": (_experiments, "reproduce thesis Chapter 5"),
+    "robustness": (_robustness, "every controller under stride, noise, mismatch and slow PAMs"),
     "calibrate": (_calibrate, "re-run the brace calibration against App. J (minutes)"),
 }
 
