@@ -53,6 +53,7 @@ nav:
       - Calibration: calibration.md
       - Gait: gait.md
       - Controller: controller.md
+      - Run conditions and robustness: robustness.md
       - Safety: safety.md
   - The product:
       - Dashboard: dashboard.md
@@ -129,6 +130,7 @@ nav:
       - reference: reference/kneebrace.reference.md
       - reference_loop: reference/kneebrace.reference_loop.md
       - reference_supervisor: reference/kneebrace.reference_supervisor.md
+      - robustness: reference/kneebrace.robustness.md
       - safety: reference/kneebrace.safety.md
       - settings: reference/kneebrace.settings.md
       - simulation: reference/kneebrace.simulation.md
