@@ -24,8 +24,8 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-from kneebrace.conditions import RunConditions, mismatched_controller_model
 from kneebrace.bounds import RunBounds, run_bounds
+from kneebrace.conditions import RunConditions, mismatched_controller_model
 from kneebrace.conventions import DOFS, FLEXION_MAX_DEG, FLEXION_MIN_DEG
 from kneebrace.datasets import COLUMNS
 from kneebrace.extrapolation import ExtrapolationCount
