@@ -52,7 +52,13 @@ import numpy.typing as npt
 
 from kneebrace.actuators import PamLimits
 from kneebrace.control.ilc import _check_period  # the ILC's own period validation
-from kneebrace.control.inverse_plant import InversePlantTables, identify_inverse_plant
+from kneebrace.control.inverse_plant import (
+    FINE_FLEXION_GRID_DEG,
+    INVERSE_PLANT_VARIANTS,
+    InversePlantTables,
+    InversePlantVariant,
+    identify_inverse_plant,
+)
 from kneebrace.conventions import PAM_MAX_FORCE_N
 from kneebrace.geometry import BraceGeometry
 from kneebrace.kernel.batch import step_runs
@@ -149,13 +155,33 @@ def patient_plant(patient: Patient) -> tuple[KneeBracePlant, BraceGeometry]:
 
 
 def identify_patient_inverse_plant(
-    plant: KneeBracePlant, *, flexion_deg: Sequence[float] | None = None
+    plant: KneeBracePlant,
+    *,
+    flexion_deg: Sequence[float] | None = None,
+    variant: InversePlantVariant = "fine",
 ) -> InversePlantTables:
-    """The inverse plant of this braced knee (thesis Sec. 4.4.1) over the PAM's 0-80 N range,
-    at ``flexion_deg`` (default: every fitted flexion angle of the injured knee)."""
-    grid = plant.deficient.fitted_flexion_deg if flexion_deg is None else flexion_deg  # type: ignore[attr-defined]
+    """The inverse plant of this braced knee (thesis Sec. 4.4.1) over the PAM's 0-80 N range.
+
+    ``variant`` (:mod:`kneebrace.control.inverse_plant`): ``"fine"`` (default) identifies every
+    1 deg of flexion and holds the tables' end values beyond the sweep, which keeps the Eq. 4.1
+    loop's gain below its stability limit; ``"thesis"`` identifies only at the injured knee's
+    fitted flexion angles and extrapolates linearly, as the thesis's set-up (its loop gain
+    exceeds 3 between 3 and 28 deg and under load: the PAM commands chatter). ``flexion_deg``
+    replaces the variant's grid (a fixed-flexion run identifies at its own angle).
+    """
+    if variant not in INVERSE_PLANT_VARIANTS:
+        raise ValueError(f"variant must be one of {INVERSE_PLANT_VARIANTS}, got {variant!r}")
+    if flexion_deg is not None:
+        grid = tuple(flexion_deg)
+    elif variant == "fine":
+        grid = FINE_FLEXION_GRID_DEG
+    else:
+        grid = plant.deficient.fitted_flexion_deg  # type: ignore[attr-defined]
     return identify_inverse_plant(
-        plant, flexion_deg=tuple(float(a) for a in grid), f_max_n=PAM_MAX_FORCE_N
+        plant,
+        flexion_deg=tuple(float(a) for a in grid),
+        f_max_n=PAM_MAX_FORCE_N,
+        extrapolation="hold" if variant == "fine" else "linear",
     )
 
 

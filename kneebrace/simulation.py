@@ -24,6 +24,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from kneebrace.control.inverse_plant import InversePlantVariant
 from kneebrace.conventions import DOFS, FLEXION_MAX_DEG, FLEXION_MIN_DEG
 from kneebrace.datasets import COLUMNS
 from kneebrace.extrapolation import ExtrapolationCount
@@ -268,6 +269,7 @@ def simulate(
     sources: dict[str, DataSource] | None = None,
     patient: Patient | None = None,
     sensor: Sensor | None = None,
+    inverse_plant_identification: InversePlantVariant = "fine",
 ) -> SimulationResult:
     """Run the braced knee through ``gait`` with the clinician's settings.
 
@@ -295,6 +297,10 @@ def simulate(
     sensor:
         What the sensors report (:data:`kneebrace.loop.Sensor`: noise, NaN, dropouts); default
         the true pose, exactly.
+    inverse_plant_identification:
+        Research option of the thesis controller (:func:`kneebrace.loop.
+        identify_patient_inverse_plant`): ``"fine"`` (default) or ``"thesis"`` (tables only at
+        the fitted flexion angles, extrapolated linearly; its loop chatters).
     """
     settings = settings or BraceSettings()
     n = gait.n_samples
@@ -303,7 +309,9 @@ def simulate(
     ap_force = np.asarray(gait.ap_force_n, dtype=float)
     ie_torque = np.asarray(gait.ie_torque_nmm, dtype=float)
     check_operating_range(flexion_deg, ap_force, ie_torque, what="gait")
-    tables = identify_patient_inverse_plant(plant, flexion_deg=grid)
+    tables = identify_patient_inverse_plant(
+        plant, flexion_deg=grid, variant=inverse_plant_identification
+    )
     stride = _stride_samples(gait)
     loop = build_closed_loop(
         plant=plant,

@@ -1,4 +1,4 @@
-"""Inverse-plant feedforward (thesis Sec. 4.4.1, Eq. 4.1-4.2).
+"""Inverse-plant controller (thesis Sec. 4.4.1, Eq. 4.1-4.2): a state feedback on the measured pose.
 
 Identification, as the thesis did it (Sec. 4.4.1, Appendix J): sweep the braced ACL-deficient
 plant with no external load,
@@ -10,18 +10,36 @@ plant with no external load,
 and invert the curves: ``f(x)`` is the AP force component that holds the unloaded knee at ``x``,
 ``g(phi)`` the IE force component that holds it at ``phi``. Between identified flexion angles the
 inverse is linear in force at fixed displacement (the thesis's linear-interpolant surface,
-Sec. 5.6); outside the swept range it continues linearly with the end slope.
+Sec. 5.6).
 
-Feedforward (Eq. 4.1-4.2): ``F_AP = f(x_ref) - f(x_meas)``, ``F_IE = g(phi_ref) - g(phi_meas)``.
+Eq. 4.1-4.2, ``F_AP = f(x_ref) - f(x_meas)``, ``F_IE = g(phi_ref) - g(phi_meas)``, is a
+feedback on the measured pose: it vanishes when the measurement equals the reference. The
+measurement is the previous sample's (as a real sensor gives it), so the law is a discrete loop.
+:class:`InversePlantFeedforward` (the name is kept for the columns ``feedforward_*_n`` that REST,
+the dashboard and the CSV exports use) runs it relaxed,
+``F_k = (1 - alpha) F_{k-1} + alpha (f(x_ref) - f(x_meas))``, which has the fixed point
+``F = f(x_ref) - f(x(F))`` of the thesis's continuous-time Simulink loop.
 
-The one-sample loop. The measurement is the previous sample's (as a real sensor gives it). On a
-static plant ``f(x_meas)`` is, near zero load, the force already applied, so the literal Eq. 4.1
-gives ``F_k = f(x_ref) - F_{k-1} - d``: a loop gain of -1 that chatters between full correction
-and none. The thesis's Simulink model solved that loop in continuous time, where it settles at the
-fixed point ``F = f(x_ref) - f(x(F))``. :class:`InversePlantFeedforward` uses the discrete
-*relaxation* ``F_k = (1 - alpha) F_{k-1} + alpha (f(x_ref) - f(x_meas))``, which has the same fixed
-point and, for the unit loop gain of the static plant, is dead-beat at ``alpha = 0.5`` (the default;
-``alpha = 1`` is the literal Eq. 4.1 and is kept to show the chatter).
+Loop gain. Linearised about a pose, a change ``dF`` of the applied force components changes
+``f(x_meas)`` by ``G dF`` one sample later, with ``G = [[f' dx/dF_AP, f' dx/dF_IE],
+[g' dphi/dF_AP, g' dphi/dF_IE]]`` (:func:`loop_gain`): the identified inverse's slope times the
+braced knee's compliance at the present load. The errors then evolve as
+``dF_k = ((1 - alpha) I - alpha G) dF_{k-1}``; for a scalar gain ``G`` the factor is
+``1 - alpha (1 + G)``, stable for ``-1 < G < 2 / alpha - 1`` (:func:`relaxation_stability_limit`:
+3 at ``alpha = 0.5``, 1 at the literal ``alpha = 1``, where an exact inverse, ``G = 1``,
+alternates for ever). ``alpha = 0.5`` at ``G = 1`` is dead-beat; elsewhere it is not.
+
+Two identifications (:data:`INVERSE_PLANT_VARIANTS`):
+
+* ``"fine"`` (default): every 1 deg of flexion (:data:`FINE_FLEXION_GRID_DEG`), the inverse
+  held at its end values beyond the swept displacements (``extrapolation="hold"``: 0 N of pull
+  anterior of the unpulled knee, f_max posterior of the fully pulled one). Its loop gain stays
+  below 3 over the flexion x load range (tests/kneebrace/test_inverse_plant.py).
+* ``"thesis"``: only the knee's fitted flexion angles (the thesis's 0/30/60/90 deg) and the
+  tables continued linearly with their end slopes. Interpolated between 0 and 30 deg, where the
+  0 deg IE curve is nearly rigid, and extrapolated under load, its loop gain exceeds 3 (the
+  relaxed loop then diverges until the slew limit catches it: a PAM command alternating every
+  sample). Kept to reproduce the thesis's set-up (docs/controller.md).
 """
 
 from __future__ import annotations
@@ -29,6 +47,7 @@ from __future__ import annotations
 import bisect
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -36,16 +55,34 @@ import numpy.typing as npt
 from kneebrace.conventions import PAM_MAX_FORCE_N
 
 __all__ = [
+    "EXTRAPOLATIONS",
+    "FINE_FLEXION_GRID_DEG",
+    "INVERSE_PLANT_VARIANTS",
     "THESIS_FLEXION_GRID_DEG",
+    "Extrapolation",
     "InversePlantFeedforward",
     "InversePlantTables",
+    "InversePlantVariant",
     "check_relaxation",
     "identify_inverse_plant",
+    "iteration_spectral_radius",
+    "loop_gain",
+    "relaxation_stability_limit",
 ]
 
 Array = npt.NDArray[np.float64]
 
 THESIS_FLEXION_GRID_DEG = (0.0, 30.0, 60.0, 90.0)
+#: The default identification grid: every 1 deg of the knee's 0-90 deg range.
+FINE_FLEXION_GRID_DEG = tuple(float(a) for a in range(91))
+
+#: Beyond the swept displacements: ``"hold"`` the end values (default), or continue
+#: ``"linear"`` ly with the end slopes (the ``"thesis"`` variant).
+Extrapolation = Literal["hold", "linear"]
+EXTRAPOLATIONS: tuple[str, ...] = get_args(Extrapolation)
+#: How the inverse plant is identified (the module docstring).
+InversePlantVariant = Literal["fine", "thesis"]
+INVERSE_PLANT_VARIANTS: tuple[str, ...] = get_args(InversePlantVariant)
 
 
 @dataclass(frozen=True)
@@ -65,6 +102,8 @@ class InversePlantTables:
         Shape (angles, n_ie): IE rotation, increasing along axis 1.
     ie_force_component_n:
         Matching IE force components (medial minus lateral), N.
+    extrapolation:
+        Beyond the swept displacements: ``"hold"`` the end values, or ``"linear"``.
     """
 
     flexion_deg: Array
@@ -72,6 +111,13 @@ class InversePlantTables:
     ap_force_component_n: Array
     ie_rotation_deg: Array
     ie_force_component_n: Array
+    extrapolation: Extrapolation = "hold"
+
+    def __post_init__(self) -> None:
+        if self.extrapolation not in EXTRAPOLATIONS:
+            raise ValueError(
+                f"extrapolation must be one of {EXTRAPOLATIONS}, got {self.extrapolation!r}"
+            )
 
     def f_ap(self, ap_displacement_mm: npt.ArrayLike, flexion_deg: npt.ArrayLike) -> Array:
         """Eq. 4.1's ``f(x)``: AP force component (N) that holds the unloaded knee at ``x``."""
@@ -109,13 +155,14 @@ class InversePlantTables:
             j = min(max(bisect.bisect_right(angles, flexion_deg) - 1, 0), len(angles) - 2)
             w = min(max((flexion_deg - angles[j]) / (angles[j + 1] - angles[j]), 0.0), 1.0)
             rows = ((1.0 - w, xs[j], ys[j]), (w, xs[j + 1], ys[j + 1]))
+        linear = self.extrapolation == "linear"
         total = 0.0
         for weight, x, y in rows:
             if weight == 0.0:
                 continue
-            value = _interp_scalar(reference, x, y)
+            value = _interp_scalar(reference, x, y, linear)
             if measured is not None:
-                value -= _interp_scalar(measured, x, y)
+                value -= _interp_scalar(measured, x, y, linear)
             total += weight * value
         return total
 
@@ -126,23 +173,32 @@ class InversePlantTables:
             np.asarray(value, dtype=float), np.asarray(flexion_deg, dtype=float)
         )
         angles = self.flexion_deg
+        interp = _interp_linear_extrapolate if self.extrapolation == "linear" else _interp_hold
         if len(angles) == 1:
-            return _interp_linear_extrapolate(value_arr, xs[0], ys[0])
+            return interp(value_arr, xs[0], ys[0])
         index = np.clip(np.searchsorted(angles, flexion, side="right") - 1, 0, len(angles) - 2)
         weight = np.clip((flexion - angles[index]) / (angles[index + 1] - angles[index]), 0, 1)
         out = np.empty(value_arr.shape)
         for j in np.unique(index):
             sel = index == j
-            low = _interp_linear_extrapolate(value_arr[sel], xs[j], ys[j])
-            high = _interp_linear_extrapolate(value_arr[sel], xs[j + 1], ys[j + 1])
+            low = interp(value_arr[sel], xs[j], ys[j])
+            high = interp(value_arr[sel], xs[j + 1], ys[j + 1])
             out[sel] = (1.0 - weight[sel]) * low + weight[sel] * high
         return out
 
 
-def _interp_scalar(x: float, xp: list[float], fp: list[float]) -> float:
-    """:func:`_interp_linear_extrapolate` for one value (the tables are increasing in ``xp``)."""
+def _interp_scalar(x: float, xp: list[float], fp: list[float], linear: bool) -> float:
+    """:func:`_interp_linear_extrapolate` (``linear``) or :func:`_interp_hold` for one value (the
+    tables are increasing in ``xp``)."""
+    if not linear:
+        x = min(max(x, xp[0]), xp[-1])
     k = min(max(bisect.bisect_right(xp, x) - 1, 0), len(xp) - 2)
     return fp[k] + (fp[k + 1] - fp[k]) * (x - xp[k]) / (xp[k + 1] - xp[k])
+
+
+def _interp_hold(x: Array, xp: Array, fp: Array) -> Array:
+    """np.interp: the end values held beyond the table."""
+    return np.asarray(np.interp(x, xp, fp), dtype=float)
 
 
 def _interp_linear_extrapolate(x: Array, xp: Array, fp: Array) -> Array:
@@ -166,6 +222,7 @@ def identify_inverse_plant(
     f_max_n: float = PAM_MAX_FORCE_N,
     ap_steps: int = 33,
     ie_steps: int = 65,
+    extrapolation: Extrapolation = "hold",
 ) -> InversePlantTables:
     """Sweep the braced deficient knee with no external load (thesis Sec. 4.4.1).
 
@@ -174,11 +231,17 @@ def identify_inverse_plant(
     plant:
         A :class:`kneebrace.plant.KneeBracePlant`.
     flexion_deg:
-        Flexion angles to identify at, deg (the thesis: 0, 30, 60, 90).
+        Flexion angles to identify at, deg (the thesis: 0, 30, 60, 90; the default controller:
+        :data:`FINE_FLEXION_GRID_DEG`, see :func:`kneebrace.loop.identify_patient_inverse_plant`).
     f_max_n:
         Maximum PAM force of the sweep, N.
     ap_steps, ie_steps:
         Sweep points (AP from 0 to f_max; IE from -f_max to f_max).
+    extrapolation:
+        Beyond the swept displacements (:attr:`InversePlantTables.extrapolation`).
+
+    The sweep is one vectorised :meth:`~kneebrace.plant.KneeBracePlant.solve_braced` call per
+    DOF (91 angles: about 50 ms).
     """
     angles = np.asarray(sorted(flexion_deg), dtype=float)
     ap_component = np.linspace(0.0, f_max_n, ap_steps)
@@ -201,7 +264,79 @@ def identify_inverse_plant(
         ap_force_component_n=np.broadcast_to(ap_component[::-1], x.shape).copy(),
         ie_rotation_deg=phi,
         ie_force_component_n=np.broadcast_to(ie_component, phi.shape).copy(),
+        extrapolation=extrapolation,
     )
+
+
+def loop_gain(
+    tables: InversePlantTables,
+    plant,
+    flexion_deg: npt.ArrayLike,
+    ap_force_n: npt.ArrayLike,
+    ie_torque_nmm: npt.ArrayLike,
+    f_medial_n: npt.ArrayLike,
+    f_lateral_n: npt.ArrayLike,
+    *,
+    step_n: float = 1e-3,
+    step_displacement: float = 1e-5,
+) -> Array:
+    """Loop gain ``G`` of the one-sample Eq. 4.1-4.2 loop at these poses (module docstring).
+
+    ``G[..., i, j]`` is the change of the inverse plant's output for DOF ``i`` (0 = AP: ``f`` of
+    the measured AP displacement; 1 = IE: ``g`` of the measured IE rotation) per N of the applied
+    force component ``j`` (0 = AP: both PAMs; 1 = IE: medial minus lateral, Eq. 4.4-4.5), at the
+    braced knee's equilibrium under the external load and PAM forces given (broadcast together).
+    An exact inverse at zero load gives ``G = I``.
+
+    Parameters
+    ----------
+    tables:
+        The identified inverse plant.
+    plant:
+        The :class:`kneebrace.plant.KneeBracePlant` the loop runs on.
+    flexion_deg, ap_force_n, ie_torque_nmm, f_medial_n, f_lateral_n:
+        Flexion (deg), external AP load (N, + anterior) and IE torque (N*mm, + internal), PAM
+        forces (N, >= 0).
+    step_n, step_displacement:
+        Forward-difference step of the PAM forces (N, each PAM on its own, so that no force goes
+        below 0) and central-difference step of the tables (mm or deg).
+    """
+    th, load, torque, medial, lateral = np.broadcast_arrays(
+        *(
+            np.asarray(v, dtype=float)
+            for v in (flexion_deg, ap_force_n, ie_torque_nmm, f_medial_n, f_lateral_n)
+        )
+    )
+    x, phi = plant.solve_braced(th, load, torque, medial, lateral)
+    x_m, phi_m = plant.solve_braced(th, load, torque, medial + step_n, lateral)
+    x_l, phi_l = plant.solve_braced(th, load, torque, medial, lateral + step_n)
+    # Per N of medial and of lateral force, then per N of F_AP (both) and of F_IE (half each).
+    dx_m, dx_l = (x_m - x) / step_n, (x_l - x) / step_n
+    dphi_m, dphi_l = (phi_m - phi) / step_n, (phi_l - phi) / step_n
+    h = step_displacement
+    slope_f = (tables.f_ap(x + h, th) - tables.f_ap(x - h, th)) / (2.0 * h)
+    slope_g = (tables.g_ie(phi + h, th) - tables.g_ie(phi - h, th)) / (2.0 * h)
+    gain = np.empty(th.shape + (2, 2))
+    gain[..., 0, 0] = slope_f * (dx_m + dx_l)
+    gain[..., 0, 1] = slope_f * (dx_m - dx_l) / 2.0
+    gain[..., 1, 0] = slope_g * (dphi_m + dphi_l)
+    gain[..., 1, 1] = slope_g * (dphi_m - dphi_l) / 2.0
+    return gain
+
+
+def relaxation_stability_limit(relaxation: float) -> float:
+    """Largest scalar loop gain for which the relaxed loop converges: ``2 / alpha - 1``
+    (3 at ``alpha = 0.5``; 1 at the literal Eq. 4.1, which only oscillates there)."""
+    return 2.0 / check_relaxation(relaxation) - 1.0
+
+
+def iteration_spectral_radius(gain: npt.ArrayLike, relaxation: float) -> Array:
+    """Spectral radius of ``(1 - alpha) I - alpha G`` per pose (``gain`` from :func:`loop_gain`,
+    shape ``(..., 2, 2)``): the relaxed loop converges where it is below 1."""
+    alpha = check_relaxation(relaxation)
+    g = np.asarray(gain, dtype=float)
+    iteration = (1.0 - alpha) * np.eye(2) - alpha * g
+    return np.asarray(np.abs(np.linalg.eigvals(iteration)).max(axis=-1), dtype=float)
 
 
 def check_relaxation(relaxation: object) -> float:
@@ -215,15 +350,17 @@ def check_relaxation(relaxation: object) -> float:
 
 @dataclass
 class InversePlantFeedforward:
-    """Per-sample Eq. 4.1-4.2 with the relaxation described in the module docstring.
+    """Per-sample Eq. 4.1-4.2, a state feedback on the measured pose, relaxed as described in
+    the module docstring (the name is historical: it is not a feedforward).
 
     Parameters
     ----------
     tables:
         The identified inverse plant.
     relaxation:
-        ``alpha`` in (0, 1]; 0.5 (default) is the discrete equivalent of the thesis's continuous
-        loop, 1.0 the literal one-sample Eq. 4.1 (chatters on a static plant).
+        ``alpha`` in (0, 1]; 0.5 (default) converges for loop gains below 3 and has the fixed
+        point of the thesis's continuous loop; 1.0 is the literal one-sample Eq. 4.1 (alternates
+        for ever at the unit loop gain of an exact inverse).
     enabled:
         When False the outputs are zero (thesis Sec. 5.2: "ILC only").
     """

@@ -4,8 +4,9 @@ An identified :class:`~kneebrace.control.inverse_plant.InversePlantTables` holds
 angle, the unloaded braced knee's displacement against the force component that holds it there.
 The kernel reads them here only: :func:`pack_inverse_plant` copies the tables into
 :class:`InversePlantArrays`, and :func:`force_difference` evaluates Eq. 4.1's
-``f(x_ref) - f(x_meas)`` (or Eq. 4.2's ``g(.) - g(.)``): linear in the tables, continued linearly
-with the end slopes, and between identified angles linear in force at fixed displacement (the
+``f(x_ref) - f(x_meas)`` (or Eq. 4.2's ``g(.) - g(.)``): linear in the tables, held at the end
+values or continued linearly with the end slopes beyond them (``InversePlantTables.extrapolation``),
+and between identified angles linear in force at fixed displacement (the
 thesis's linear-interpolant surface, Sec. 5.6), exactly as
 :meth:`InversePlantTables.force_differences_scalar` does it.
 
@@ -29,7 +30,7 @@ from kneebrace.kernel._jit import bisect_right, kernel_function, py_max, py_min
 __all__ = [
     "InversePlantArrays",
     "force_difference",
-    "interp_linear_extrapolate",
+    "interp_table",
     "pack_inverse_plant",
 ]
 
@@ -50,6 +51,9 @@ class InversePlantArrays(NamedTuple):
     """[M, 2, A, P] matching AP / IE force components, N."""
     n_points: IntArray
     """[M, 2] points per table (AP sweep, IE sweep)."""
+    hold: IntArray
+    """[M] 1 where the tables are held at their end values beyond the sweep, 0 where they
+    continue linearly (``InversePlantTables.extrapolation``)."""
 
 
 def pack_inverse_plant(tables: Sequence[InversePlantTables]) -> InversePlantArrays:
@@ -63,6 +67,7 @@ def pack_inverse_plant(tables: Sequence[InversePlantTables]) -> InversePlantArra
         displacement=np.zeros((n_models, 2, n_angles, n_points)),
         force_component_n=np.zeros((n_models, 2, n_angles, n_points)),
         n_points=np.zeros((n_models, 2), dtype=np.int64),
+        hold=np.array([t.extrapolation == "hold" for t in tables], dtype=np.int64),
     )
     for m, t in enumerate(tables):
         out.flexion_deg[m, : t.flexion_deg.size] = t.flexion_deg
@@ -79,9 +84,11 @@ def pack_inverse_plant(tables: Sequence[InversePlantTables]) -> InversePlantArra
 
 
 @kernel_function
-def interp_linear_extrapolate(x, xp, fp, n):
-    """``np.interp`` on ``xp[:n]``, continued linearly with the end slopes
-    (``inverse_plant._interp_scalar``)."""
+def interp_table(x, xp, fp, n, hold):
+    """``np.interp`` on ``xp[:n]``: held at the end values (``hold``) or continued linearly with
+    the end slopes (``inverse_plant._interp_scalar``)."""
+    if hold:
+        x = py_min(py_max(x, xp[0]), xp[n - 1])
     k = py_min(py_max(bisect_right(xp, n, x) - 1, 0), n - 2)
     return fp[k] + (fp[k + 1] - fp[k]) * (x - xp[k]) / (xp[k + 1] - xp[k])
 
@@ -95,6 +102,7 @@ def force_difference(inverse, m, dof, reference, measured, flexion_deg):
     n = inverse.n_points[m, dof]
     xs = inverse.displacement[m, dof]
     ys = inverse.force_component_n[m, dof]
+    hold = inverse.hold[m] != 0
     if n_angles == 1:
         j = 0
         w = 0.0
@@ -106,7 +114,7 @@ def force_difference(inverse, m, dof, reference, measured, flexion_deg):
         weight = 1.0 if n_angles == 1 else (1.0 - w if i == 0 else w)
         if weight == 0.0:
             continue
-        value = interp_linear_extrapolate(reference, xs[j + i], ys[j + i], n)
-        value -= interp_linear_extrapolate(measured, xs[j + i], ys[j + i], n)
+        value = interp_table(reference, xs[j + i], ys[j + i], n, hold)
+        value -= interp_table(measured, xs[j + i], ys[j + i], n, hold)
         total += weight * value
     return total
