@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kneebrace.control.inverse_plant import InversePlantFeedforward, identify_inverse_plant
+from kneebrace.control.inverse_plant import (
+    Extrapolation,
+    InversePlantFeedforward,
+    identify_inverse_plant,
+    iteration_spectral_radius,
+    loop_gain,
+    relaxation_stability_limit,
+)
+from kneebrace.loop import identify_patient_inverse_plant
 from kneebrace.plant import KneeBracePlant, LinearBrace, LinearKnee
 from tests.utils import assert_close
 
@@ -14,16 +22,101 @@ PLANT = KneeBracePlant(intact=DEFICIENT, deficient=DEFICIENT, brace=LinearBrace(
 
 
 def test_identification_inverts_the_linear_brace() -> None:
-    tables = identify_inverse_plant(PLANT)
-    x = np.linspace(-20.0, 5.0, 11)  # includes points outside the swept range (extrapolated)
+    x = np.linspace(-20.0, 5.0, 11)  # includes points outside the swept range
     # Unloaded: x = -2 a / 10 -> a = -5 x; phi = 40 m / 500 -> m = 12.5 phi.
-    assert_close(tables.f_ap(x, 45.0), -5.0 * x, atol=1e-9)
-    assert_close(tables.g_ie(x / 4, 10.0), 12.5 * x / 4, atol=1e-9)
+    linear = identify_inverse_plant(PLANT, extrapolation="linear")
+    assert_close(linear.f_ap(x, 45.0), -5.0 * x, atol=1e-9)
+    assert_close(linear.g_ie(x / 4, 10.0), 12.5 * x / 4, atol=1e-9)
+    # Held (default): the sweep's 0..80 N (AP) and -80..80 N (IE) at its ends.
+    held = identify_inverse_plant(PLANT)
+    assert_close(held.f_ap(x, 45.0), np.clip(-5.0 * x, 0.0, 80.0), atol=1e-9)
+    assert_close(held.g_ie(x / 4, 10.0), np.clip(12.5 * x / 4, -80.0, 80.0), atol=1e-9)
+    with pytest.raises(ValueError, match="extrapolation"):
+        identify_inverse_plant(PLANT, extrapolation="cubic")  # type: ignore[arg-type]
 
 
-def _run_loop(relaxation: float, samples: int = 40) -> np.ndarray:
+def test_loop_gain_of_an_exact_inverse_is_the_identity() -> None:
+    tables = identify_inverse_plant(PLANT)
+    gain = loop_gain(tables, PLANT, 30.0, 0.0, 0.0, [5.0, 20.0], [5.0, 40.0])
+    assert_close(gain, np.broadcast_to(np.eye(2), (2, 2, 2)), atol=1e-6)
+    assert_close(iteration_spectral_radius(gain, 0.5), [0.0, 0.0], atol=1e-6)  # dead-beat
+    assert_close(iteration_spectral_radius(gain, 1.0), [1.0, 1.0], atol=1e-6)  # literal Eq. 4.1
+
+
+@pytest.mark.parametrize(("gain", "stable"), [(2.8, True), (3.2, False)])
+def test_relaxed_loop_is_stable_below_its_limit_and_diverges_above(gain, stable) -> None:
+    """Tables of a knee 10 N/mm stiff on a knee ``gain`` times more compliant: loop gain
+    ``gain`` (analytic), and the relaxed loop's error factor ``1 - 0.5 (1 + gain)``."""
+    assert relaxation_stability_limit(0.5) == 3.0
+    assert relaxation_stability_limit(1.0) == 1.0
+    soft = LinearKnee(ap_stiffness_n_per_mm=10.0 / gain, ie_stiffness_nmm_per_deg=500.0)
+    plant = KneeBracePlant(intact=soft, deficient=soft, brace=LinearBrace(lever_arm_mm=40.0))
+    tables = identify_inverse_plant(PLANT, extrapolation="linear")
+    measured_gain = loop_gain(tables, plant, 30.0, 0.0, 0.0, 20.0, 20.0)
+    assert_close(measured_gain[0, 0], gain, rtol=1e-6)
+    assert (iteration_spectral_radius(measured_gain, 0.5) < 1.0) == stable
+    feedforward = InversePlantFeedforward(tables, relaxation=0.5)
+    measured, forces = -1.0, []
+    for _ in range(200):  # the error factor is -0.9 (2.8) or -1.1 (3.2) per sample
+        f_ap, _ = feedforward.step(
+            flexion_deg=30.0,
+            reference_ap_mm=-1.0,
+            reference_ie_deg=0.0,
+            measured_ap_mm=measured,
+            measured_ie_deg=0.0,
+        )
+        # A linear plant accepts any force: the loop's own dynamics, unclipped.
+        measured = -2.0 * f_ap / soft.ap_stiffness_n_per_mm
+        forces.append(f_ap)
+    swing = np.abs(np.diff(forces))
+    assert (swing[-1] < 1e-6 * swing[0]) == stable
+    assert (swing[-1] > swing[0]) == (not stable)
+
+
+#: Flexion x external load x PAM forces over the knee's range and the PAMs' (N, N*mm, N).
+GRID = np.meshgrid(
+    np.arange(0.0, 90.1, 1.5),
+    np.linspace(-100.0, 100.0, 7),
+    np.linspace(-5000.0, 5000.0, 7),
+    [0.0, 40.0, 80.0],
+    [0.0, 80.0],
+    indexing="ij",
+)
+
+
+def test_fine_identification_keeps_the_loop_gain_below_its_limit_at_every_flexion_and_load() -> (
+    None
+):
+    from kneebrace.model import default_plant
+
+    plant, _ = default_plant()
+    fine = loop_gain(identify_patient_inverse_plant(plant), plant, *GRID)
+    thesis = loop_gain(identify_patient_inverse_plant(plant, variant="thesis"), plant, *GRID)
+    limit = relaxation_stability_limit(0.5)
+    assert fine[..., 0, 0].max() < limit and fine[..., 1, 1].max() < limit
+    assert iteration_spectral_radius(fine, 0.5).max() < 0.8
+    # The thesis's tables (fitted angles only, extrapolated linearly) fail the same check: IE
+    # between 0 and 30 deg, where the 0 deg curve is nearly rigid, and both DOFs under load.
+    assert thesis[..., 1, 1].max() > 100.0 and thesis[..., 0, 0].max() > limit
+    assert iteration_spectral_radius(thesis, 0.5).max() > 10.0
+    unloaded = loop_gain(
+        identify_patient_inverse_plant(plant, variant="thesis"),
+        plant,
+        np.arange(3.0, 28.1),
+        0.0,
+        0.0,
+        20.0,
+        20.0,
+    )
+    assert np.all(unloaded[:, 1, 1] > limit)
+
+
+def _run_loop(
+    relaxation: float, samples: int = 40, extrapolation: Extrapolation = "linear"
+) -> np.ndarray:
     """Closed loop of Eq. 4.1 alone on the static plant with a constant external load."""
-    feedforward = InversePlantFeedforward(identify_inverse_plant(PLANT), relaxation=relaxation)
+    tables = identify_inverse_plant(PLANT, extrapolation=extrapolation)
+    feedforward = InversePlantFeedforward(tables, relaxation=relaxation)
     reference_ap_mm, load_n = -2.0, 30.0
     measured = DEFICIENT.ap_displacement_mm(load_n, 30.0)
     forces = []
@@ -46,6 +139,9 @@ def test_relaxed_loop_settles_at_the_continuous_time_fixed_point() -> None:
     # Fixed point F = f(x_ref) - f(x(F)): f(x) = -5 x, x(F) = (30 - 2F)/10 -> F = 10 - (-15 + F)
     # -> F = 12.5 N.
     assert_close(forces[-5:], np.full(5, 12.5), atol=1e-9)
+    # Held tables: no pull holds the unloaded knee anterior of x(0) = 0, so f(x) = 0 there;
+    # x(10) = 1 mm -> F = f(-2) - 0 = 10 N.
+    assert_close(_run_loop(0.5, extrapolation="hold")[-5:], np.full(5, 10.0), atol=1e-9)
 
 
 def test_literal_loop_chatters() -> None:
@@ -72,14 +168,16 @@ def test_scalar_path_matches_the_tables_on_the_real_brace() -> None:
     from kneebrace.model import default_plant
 
     plant, _ = default_plant()
-    tables = identify_inverse_plant(plant)
     rng = np.random.default_rng(5)
     x = rng.uniform(-15, 20, 300)
     flexion = rng.uniform(0, 90, 300)
-    scalar_ap = [tables.force_component_scalar("ap", a, b) for a, b in zip(x, flexion, strict=True)]
-    scalar_ie = [tables.force_component_scalar("ie", a, b) for a, b in zip(x, flexion, strict=True)]
-    assert_close(scalar_ap, tables.f_ap(x, flexion), atol=1e-9)
-    assert_close(scalar_ie, tables.g_ie(x, flexion), atol=1e-9)
+    for extrapolation in ("hold", "linear"):
+        tables = identify_inverse_plant(plant, extrapolation=extrapolation)
+        pairs = list(zip(x, flexion, strict=True))
+        scalar_ap = [tables.force_component_scalar("ap", a, b) for a, b in pairs]
+        scalar_ie = [tables.force_component_scalar("ie", a, b) for a, b in pairs]
+        assert_close(scalar_ap, tables.f_ap(x, flexion), atol=1e-9)
+        assert_close(scalar_ie, tables.g_ie(x, flexion), atol=1e-9)
 
 
 def test_scalar_differences_are_eq_4_1_on_the_tables() -> None:
