@@ -8,9 +8,7 @@ plant with no external load,
   (``m > 0``: medial pulls) -> IE rotation ``phi(m)`` (increasing);
 
 and invert the curves: ``f(x)`` is the AP force component that holds the unloaded knee at ``x``,
-``g(phi)`` the IE force component that holds it at ``phi``. Between identified flexion angles the
-inverse is linear in force at fixed displacement (the thesis's linear-interpolant surface,
-Sec. 5.6).
+``g(phi)`` the IE force component that holds it at ``phi``.
 
 Eq. 4.1-4.2, ``F_AP = f(x_ref) - f(x_meas)``, ``F_IE = g(phi_ref) - g(phi_meas)``, is a
 feedback on the measured pose: it vanishes when the measurement equals the reference. The
@@ -31,15 +29,19 @@ alternates for ever). ``alpha = 0.5`` at ``G = 1`` is dead-beat; elsewhere it is
 
 Two identifications (:data:`INVERSE_PLANT_VARIANTS`):
 
-* ``"fine"`` (default): every 1 deg of flexion (:data:`FINE_FLEXION_GRID_DEG`), the inverse
-  held at its end values beyond the swept displacements (``extrapolation="hold"``: 0 N of pull
-  anterior of the unpulled knee, f_max posterior of the fully pulled one). Its loop gain stays
-  below 3 over the flexion x load range (tests/kneebrace/test_inverse_plant.py).
-* ``"thesis"``: only the knee's fitted flexion angles (the thesis's 0/30/60/90 deg) and the
-  tables continued linearly with their end slopes. Interpolated between 0 and 30 deg, where the
-  0 deg IE curve is nearly rigid, and extrapolated under load, its loop gain exceeds 3 (the
-  relaxed loop then diverges until the slew limit catches it: a PAM command alternating every
-  sample). Kept to reproduce the thesis's set-up (docs/controller.md).
+* ``"fine"`` (default): every 1 deg of flexion (:data:`FINE_FLEXION_GRID_DEG`); between two
+  angles the unloaded knee's displacement is blended at fixed force component and the blend
+  inverted (``between_angles="displacement"``, as the knee model blends its laxity curves,
+  docs/model.md); beyond the swept displacements the inverse is held at its end values
+  (``extrapolation="hold"``: 0 N of pull anterior of the unpulled knee, f_max posterior of the
+  fully pulled one). Its loop gain stays below 3 over the flexion x load range
+  (tests/kneebrace/test_inverse_plant.py).
+* ``"thesis"``: only the knee's fitted flexion angles (the thesis's 0/30/60/90 deg), linear in
+  force at fixed displacement between them (the thesis's linear-interpolant surface, Sec. 5.6;
+  ``between_angles="force"``) and continued linearly with the end slopes. Interpolated between
+  0 and 30 deg, where the 0 deg IE curve is nearly rigid, and extrapolated under load, its loop
+  gain exceeds 3 (the relaxed loop then diverges until the slew limit holds it: a PAM command
+  alternating every sample). Kept to reproduce the thesis's set-up (docs/controller.md).
 """
 
 from __future__ import annotations
@@ -55,7 +57,9 @@ import numpy.typing as npt
 from kneebrace.conventions import PAM_MAX_FORCE_N
 
 __all__ = [
+    "BETWEEN_ANGLES",
     "EXTRAPOLATIONS",
+    "BetweenAngles",
     "FINE_FLEXION_GRID_DEG",
     "INVERSE_PLANT_VARIANTS",
     "THESIS_FLEXION_GRID_DEG",
@@ -80,6 +84,11 @@ FINE_FLEXION_GRID_DEG = tuple(float(a) for a in range(91))
 #: ``"linear"`` ly with the end slopes (the ``"thesis"`` variant).
 Extrapolation = Literal["hold", "linear"]
 EXTRAPOLATIONS: tuple[str, ...] = get_args(Extrapolation)
+#: Between identified flexion angles: blend the ``"displacement"`` of the unloaded knee at fixed
+#: force component and invert the blend (default), or blend the ``"force"`` component at fixed
+#: displacement (the thesis's linear-interpolant surface, the ``"thesis"`` variant).
+BetweenAngles = Literal["displacement", "force"]
+BETWEEN_ANGLES: tuple[str, ...] = get_args(BetweenAngles)
 #: How the inverse plant is identified (the module docstring).
 InversePlantVariant = Literal["fine", "thesis"]
 INVERSE_PLANT_VARIANTS: tuple[str, ...] = get_args(InversePlantVariant)
@@ -104,6 +113,9 @@ class InversePlantTables:
         Matching IE force components (medial minus lateral), N.
     extrapolation:
         Beyond the swept displacements: ``"hold"`` the end values, or ``"linear"``.
+    between_angles:
+        Between identified angles (:data:`BetweenAngles`); ``"displacement"`` needs the same
+        force components at every angle (as :func:`identify_inverse_plant` sweeps them).
     """
 
     flexion_deg: Array
@@ -112,12 +124,24 @@ class InversePlantTables:
     ie_rotation_deg: Array
     ie_force_component_n: Array
     extrapolation: Extrapolation = "hold"
+    between_angles: BetweenAngles = "displacement"
 
     def __post_init__(self) -> None:
         if self.extrapolation not in EXTRAPOLATIONS:
             raise ValueError(
                 f"extrapolation must be one of {EXTRAPOLATIONS}, got {self.extrapolation!r}"
             )
+        if self.between_angles not in BETWEEN_ANGLES:
+            raise ValueError(
+                f"between_angles must be one of {BETWEEN_ANGLES}, got {self.between_angles!r}"
+            )
+        if self.between_angles == "displacement":
+            for ys in (self.ap_force_component_n, self.ie_force_component_n):
+                if np.any(ys != ys[:1]):
+                    raise ValueError(
+                        "between_angles='displacement' needs the same force components at "
+                        "every identified angle"
+                    )
 
     def f_ap(self, ap_displacement_mm: npt.ArrayLike, flexion_deg: npt.ArrayLike) -> Array:
         """Eq. 4.1's ``f(x)``: AP force component (N) that holds the unloaded knee at ``x``."""
@@ -149,13 +173,23 @@ class InversePlantTables:
         """``f(reference) - f(measured)`` (Eq. 4.1-4.2) for one sample, the flexion weights
         found once; ``measured=None`` gives ``f(reference)``."""
         angles, xs, ys = self._lists[dof]
+        linear = self.extrapolation == "linear"
         if len(angles) == 1:
-            rows: tuple[tuple[float, list[float], list[float]], ...] = ((1.0, xs[0], ys[0]),)
+            j, w = 0, 0.0
         else:
             j = min(max(bisect.bisect_right(angles, flexion_deg) - 1, 0), len(angles) - 2)
             w = min(max((flexion_deg - angles[j]) / (angles[j + 1] - angles[j]), 0.0), 1.0)
+        if self.between_angles == "displacement":
+            upper = xs[j + 1] if len(angles) > 1 else xs[0]
+            value = _inverse_of_blend_scalar(reference, xs[j], upper, w, ys[j], linear)
+            if measured is not None:
+                value -= _inverse_of_blend_scalar(measured, xs[j], upper, w, ys[j], linear)
+            return value
+        rows: tuple[tuple[float, list[float], list[float]], ...]
+        if len(angles) == 1:
+            rows = ((1.0, xs[0], ys[0]),)
+        else:
             rows = ((1.0 - w, xs[j], ys[j]), (w, xs[j + 1], ys[j + 1]))
-        linear = self.extrapolation == "linear"
         total = 0.0
         for weight, x, y in rows:
             if weight == 0.0:
@@ -173,7 +207,8 @@ class InversePlantTables:
             np.asarray(value, dtype=float), np.asarray(flexion_deg, dtype=float)
         )
         angles = self.flexion_deg
-        interp = _interp_linear_extrapolate if self.extrapolation == "linear" else _interp_hold
+        linear = self.extrapolation == "linear"
+        interp = _interp_linear_extrapolate if linear else _interp_hold
         if len(angles) == 1:
             return interp(value_arr, xs[0], ys[0])
         index = np.clip(np.searchsorted(angles, flexion, side="right") - 1, 0, len(angles) - 2)
@@ -181,10 +216,50 @@ class InversePlantTables:
         out = np.empty(value_arr.shape)
         for j in np.unique(index):
             sel = index == j
+            w = weight[sel]
+            if self.between_angles == "displacement":
+                blend = (1.0 - w)[:, None] * xs[j] + w[:, None] * xs[j + 1]
+                out[sel] = _inverse_of_blend(value_arr[sel], blend, ys[j], linear)
+                continue
             low = interp(value_arr[sel], xs[j], ys[j])
             high = interp(value_arr[sel], xs[j + 1], ys[j + 1])
-            out[sel] = (1.0 - weight[sel]) * low + weight[sel] * high
+            out[sel] = (1.0 - w) * low + w * high
         return out
+
+
+def _inverse_of_blend(value: Array, blend: Array, fp: Array, linear: bool) -> Array:
+    """Per row ``i``: the force at displacement ``value[i]`` on the table ``blend[i]`` (increasing)
+    against ``fp``, held or continued linearly beyond it (:func:`_inverse_of_blend_scalar`)."""
+    n = fp.size
+    if not linear:
+        value = np.clip(value, blend[:, 0], blend[:, -1])
+    k = np.clip(np.sum(blend[:, 1:-1] <= value[:, None], axis=1), 0, n - 2)
+    rows = np.arange(value.size)
+    x0, x1 = blend[rows, k], blend[rows, k + 1]
+    return np.asarray(fp[k] + (fp[k + 1] - fp[k]) * (value - x0) / (x1 - x0), dtype=float)
+
+
+def _inverse_of_blend_scalar(
+    value: float, low: list[float], high: list[float], w: float, fp: list[float], linear: bool
+) -> float:
+    """The force at displacement ``value`` on the table ``(1 - w) low + w high`` against ``fp``:
+    the inverse of the unloaded knee's displacement blended between two identified angles at
+    fixed force component (the kernel's ``inverse_of_blend``, operation for operation)."""
+    n = len(fp)
+    if not linear:
+        first = (1.0 - w) * low[0] + w * high[0]
+        last = (1.0 - w) * low[n - 1] + w * high[n - 1]
+        value = min(max(value, first), last)
+    lo, hi = 0, n - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if (1.0 - w) * low[mid] + w * high[mid] <= value:
+            lo = mid
+        else:
+            hi = mid
+    x0 = (1.0 - w) * low[lo] + w * high[lo]
+    x1 = (1.0 - w) * low[lo + 1] + w * high[lo + 1]
+    return fp[lo] + (fp[lo + 1] - fp[lo]) * (value - x0) / (x1 - x0)
 
 
 def _interp_scalar(x: float, xp: list[float], fp: list[float], linear: bool) -> float:
@@ -223,6 +298,7 @@ def identify_inverse_plant(
     ap_steps: int = 33,
     ie_steps: int = 65,
     extrapolation: Extrapolation = "hold",
+    between_angles: BetweenAngles = "displacement",
 ) -> InversePlantTables:
     """Sweep the braced deficient knee with no external load (thesis Sec. 4.4.1).
 
@@ -237,8 +313,9 @@ def identify_inverse_plant(
         Maximum PAM force of the sweep, N.
     ap_steps, ie_steps:
         Sweep points (AP from 0 to f_max; IE from -f_max to f_max).
-    extrapolation:
-        Beyond the swept displacements (:attr:`InversePlantTables.extrapolation`).
+    extrapolation, between_angles:
+        Beyond the swept displacements and between identified angles
+        (:attr:`InversePlantTables.extrapolation`, :attr:`InversePlantTables.between_angles`).
 
     The sweep is one vectorised :meth:`~kneebrace.plant.KneeBracePlant.solve_braced` call per
     DOF (91 angles: about 50 ms).
@@ -265,6 +342,7 @@ def identify_inverse_plant(
         ie_rotation_deg=phi,
         ie_force_component_n=np.broadcast_to(ie_component, phi.shape).copy(),
         extrapolation=extrapolation,
+        between_angles=between_angles,
     )
 
 

@@ -42,8 +42,9 @@ WITH_INVERSE_PLANT = THESIS_SETTINGS.replace(inverse_plant=True)
 
 #: Relative size of the round-off-level load perturbation of sensitivity replicates.
 PERTURBATION = 1e-12
-#: Runs replicated with perturbed loads, and how many replicates each.
-SENSITIVITY_RUNS = ("gait_r1", "gait_r0")
+#: Runs replicated with perturbed loads, and how many replicates each: the gait runs, with the
+#: default inverse-plant identification and with the thesis's (:func:`inverse_plant_loop`).
+SENSITIVITY_RUNS = ("gait_r1", "gait_r0", "gait_thesis_tables_r1", "gait_thesis_tables_r0")
 REPLICATES = 2
 
 
@@ -183,6 +184,27 @@ def gait() -> Iterator[Run]:
         label="5.6 gait, r = 0",
         figure="Gait, r = 0 (thesis Fig. 5.11)",
     )
+
+
+@EXPERIMENTS.add(
+    "inverse_plant_loop",
+    section="Sec. 4.4.1, Eq. 4.1",
+    title="The inverse-plant loop in gait: fine identification vs the thesis's",
+    table="force_steps",
+)
+def inverse_plant_loop() -> Iterator[Run]:
+    """Ours: the gait runs with the inverse plant identified every 1 deg (default) and at the
+    knee's fitted angles only, extrapolated linearly (the thesis's set-up), at r = 1, 0.5, 0."""
+    for variant, name in (("fine", "every 1 deg"), ("thesis", "thesis's 0/30/60/90 deg")):
+        for r in (1.0, 0.5, 0.0):
+            key = f"gait_r{r:g}" if variant == "fine" else f"gait_thesis_tables_r{r:g}"
+            yield Run(
+                key,
+                "gait",
+                WITH_INVERSE_PLANT.replace(priority_r=r),
+                inverse_plant_identification=variant,
+                label=f"{name}, r = {r:g}",
+            )
 
 
 @EXPERIMENTS.add(

@@ -105,6 +105,9 @@ def chatter_metrics(series: pd.DataFrame, start_s: float, stride: int) -> dict[s
     ``ie_excess_step_deg``: over the window from ``start_s``, RMS sample-to-sample change of the
     braced IE rotation minus that of the reference (0 = as smooth as the healthy knee).
     ``force_step_n``: largest change of a PAM force between samples in that window.
+    ``sign_alternating_pct``: share of all samples of the run where a PAM force oscillates from
+    sample to sample (:func:`sign_alternating_steps`, steps above
+    :data:`ALTERNATION_THRESHOLD_N`).
     ``ilc_{ap,ie}_alternating_pct``: share of the gait cycle where the learned signal zig-zags
     from cycle to cycle (:func:`ilc_alternation`), with the phase windows where it does.
     """
@@ -115,6 +118,12 @@ def chatter_metrics(series: pd.DataFrame, start_s: float, stride: int) -> dict[s
     out: dict[str, Any] = {
         "ie_excess_step_deg": float(np.sqrt(np.mean(braced**2)) - np.sqrt(np.mean(reference**2))),
         "force_step_n": float(steps.max()) if steps.size else 0.0,
+        "sign_alternating_pct": float(
+            100.0
+            * sign_alternating_steps(
+                series[["medial_n", "lateral_n"]].to_numpy(), ALTERNATION_THRESHOLD_N
+            ).mean()
+        ),
     }
     for dof in DOFS:
         mask = ilc_alternation(series[f"learned_{dof}_n"].to_numpy(), stride)

@@ -20,6 +20,7 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, replace
 from typing import Literal, get_args
 
+from kneebrace.control.inverse_plant import InversePlantVariant
 from kneebrace.conventions import PAM_MAX_FORCE_N
 from kneebrace.settings import BraceSettings
 from kneebrace.simulation import Flexion
@@ -58,6 +59,9 @@ class Run:
         supervisor's 5120 N/s ceiling is then the only rate limit).
     relaxation:
         Inverse-plant relaxation (1 = literal Eq. 4.1).
+    inverse_plant_identification:
+        How the inverse plant is identified (:func:`kneebrace.loop.
+        identify_patient_inverse_plant`): ``"fine"`` (default) or the thesis's ``"thesis"``.
     perturbation_seed:
         If set, the AP load is multiplied by ``1 + PERTURBATION * noise`` (seeded): a replicate
         that differs from the base run only at round-off level, to measure the loop's
@@ -74,6 +78,7 @@ class Run:
     settings: BraceSettings
     slew_rate_nmax_per_s: float | None = None
     relaxation: float = 0.5
+    inverse_plant_identification: InversePlantVariant = "fine"
     perturbation_seed: int | None = None
     label: str = ""
     figure: str | None = None
@@ -95,6 +100,7 @@ class Run:
             self.settings,
             self.slew_rate_nmax_per_s,
             self.relaxation,
+            self.inverse_plant_identification,
             self.perturbation_seed,
         )
 

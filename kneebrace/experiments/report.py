@@ -21,6 +21,7 @@ import pandas as pd
 
 from kneebrace.conventions import DOFS, PAM_MAX_FORCE_N
 from kneebrace.experiments.chapter5 import EXPERIMENTS, PERTURBATION
+from kneebrace.experiments.chatter import ALTERNATION_THRESHOLD_N
 from kneebrace.experiments.claims import check_claims, result_of
 from kneebrace.experiments.registry import Experiment, Run, TableKind
 from kneebrace.experiments.results import MEANINGFUL_ORACLE_PCT, RunResult, pct_of_oracle
@@ -58,6 +59,7 @@ def template_values(results: Results, *, duration_s: float) -> dict[str, str]:
         "pam_max_force_n": f"{PAM_MAX_FORCE_N:g}",
         "slew_ceiling_nmax_per_s": f"{MAX_SLEW_RATE_N_PER_S / PAM_MAX_FORCE_N:g}",
         "slew_step_n": f"{MAX_SLEW_RATE_N_PER_S / rate_hz:g}",
+        "alternation_threshold_n": f"{ALTERNATION_THRESHOLD_N:g}",
     }
     for experiment in EXPERIMENTS:
         values[f"title_{experiment.name}"] = experiment.title
@@ -158,8 +160,8 @@ def _replicates(experiment: Experiment, runs: tuple[Run, ...], results: Results)
         else:
             rows[-1][1].append(result)
     lines = [
-        "| run | AP base | AP replicates | IE base | IE replicates |",
-        "|---|---|---|---|---|",
+        "| run | AP base | AP replicates | IE base | IE replicates | largest spread [pp] |",
+        "|---|---|---|---|---|---|",
     ]
     for base, reps in rows:
         cells = [base.key]
@@ -168,20 +170,25 @@ def _replicates(experiment: Experiment, runs: tuple[Run, ...], results: Results)
                 f"{base.recovery(dof):.1f}",
                 ", ".join(f"{r.recovery(dof):.1f}" for r in reps),
             ]
+        spread = max(
+            (abs(r.recovery(dof) - base.recovery(dof)) for r in reps for dof in DOFS), default=0.0
+        )
+        cells.append(f"{spread:.2g}")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 def _force_steps(experiment: Experiment, runs: tuple[Run, ...], results: Results) -> str:
     lines = [
-        "| inverse plant | AP | IE | largest force step between samples [N] |",
-        "|---|---|---|---|",
+        "| inverse plant | AP | IE | largest force step between samples [N] "
+        "| sign-alternating samples [%] |",
+        "|---|---|---|---|---|",
     ]
     for run in runs:
         r = result_of(results, run.key)
         lines.append(
             f"| {run.name} | {r.recovery('ap'):.1f} | {r.recovery('ie'):.1f} | "
-            f"{r.chatter['force_step_n']:.2f} |"
+            f"{r.chatter['force_step_n']:.2f} | {r.chatter['sign_alternating_pct']:.2f} |"
         )
     return "\n".join(lines)
 

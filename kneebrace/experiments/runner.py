@@ -64,6 +64,7 @@ def _execute_group(runs: list[Run], duration_s: float) -> list[RunResult]:
             flexion=run.flexion,
             settings=settings,
             inverse_plant_relaxation=run.relaxation,
+            inverse_plant_identification=run.inverse_plant_identification,
             with_oracle=False,
         )
         if solution is None:

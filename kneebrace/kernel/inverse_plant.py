@@ -6,8 +6,9 @@ The kernel reads them here only: :func:`pack_inverse_plant` copies the tables in
 :class:`InversePlantArrays`, and :func:`force_difference` evaluates Eq. 4.1's
 ``f(x_ref) - f(x_meas)`` (or Eq. 4.2's ``g(.) - g(.)``): linear in the tables, held at the end
 values or continued linearly with the end slopes beyond them (``InversePlantTables.extrapolation``),
-and between identified angles linear in force at fixed displacement (the
-thesis's linear-interpolant surface, Sec. 5.6), exactly as
+and between identified angles either the inverse of the displacement blended at fixed force
+component (``between_angles="displacement"``, the default) or linear in force at fixed
+displacement (the thesis's linear-interpolant surface, Sec. 5.6), exactly as
 :meth:`InversePlantTables.force_differences_scalar` does it.
 
 A change of how the inverse plant is identified or interpolated (another flexion grid, another
@@ -31,6 +32,7 @@ __all__ = [
     "InversePlantArrays",
     "force_difference",
     "interp_table",
+    "inverse_of_blend",
     "pack_inverse_plant",
 ]
 
@@ -54,6 +56,9 @@ class InversePlantArrays(NamedTuple):
     hold: IntArray
     """[M] 1 where the tables are held at their end values beyond the sweep, 0 where they
     continue linearly (``InversePlantTables.extrapolation``)."""
+    blend_displacement: IntArray
+    """[M] 1 where the displacement is blended between angles and inverted, 0 where the force
+    is blended (``InversePlantTables.between_angles``)."""
 
 
 def pack_inverse_plant(tables: Sequence[InversePlantTables]) -> InversePlantArrays:
@@ -68,6 +73,9 @@ def pack_inverse_plant(tables: Sequence[InversePlantTables]) -> InversePlantArra
         force_component_n=np.zeros((n_models, 2, n_angles, n_points)),
         n_points=np.zeros((n_models, 2), dtype=np.int64),
         hold=np.array([t.extrapolation == "hold" for t in tables], dtype=np.int64),
+        blend_displacement=np.array(
+            [t.between_angles == "displacement" for t in tables], dtype=np.int64
+        ),
     )
     for m, t in enumerate(tables):
         out.flexion_deg[m, : t.flexion_deg.size] = t.flexion_deg
@@ -94,6 +102,28 @@ def interp_table(x, xp, fp, n, hold):
 
 
 @kernel_function
+def inverse_of_blend(value, low, high, w, fp, n, hold):
+    """The force at displacement ``value`` on the table ``(1 - w) low + w high`` (first ``n``
+    points) against ``fp`` (``inverse_plant._inverse_of_blend_scalar``, operation for
+    operation)."""
+    if hold:
+        first = (1.0 - w) * low[0] + w * high[0]
+        last = (1.0 - w) * low[n - 1] + w * high[n - 1]
+        value = py_min(py_max(value, first), last)
+    lo = 0
+    hi = n - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if (1.0 - w) * low[mid] + w * high[mid] <= value:
+            lo = mid
+        else:
+            hi = mid
+    x0 = (1.0 - w) * low[lo] + w * high[lo]
+    x1 = (1.0 - w) * low[lo + 1] + w * high[lo + 1]
+    return fp[lo] + (fp[lo + 1] - fp[lo]) * (value - x0) / (x1 - x0)
+
+
+@kernel_function
 def force_difference(inverse, m, dof, reference, measured, flexion_deg):
     """``f(reference) - f(measured)`` (Eq. 4.1, ``dof`` 0 = AP) or ``g(.) - g(.)`` (Eq. 4.2,
     ``dof`` 1 = IE), N, at this flexion (``InversePlantTables.force_differences_scalar``)."""
@@ -109,6 +139,10 @@ def force_difference(inverse, m, dof, reference, measured, flexion_deg):
     else:
         j = py_min(py_max(bisect_right(angles, n_angles, flexion_deg) - 1, 0), n_angles - 2)
         w = py_min(py_max((flexion_deg - angles[j]) / (angles[j + 1] - angles[j]), 0.0), 1.0)
+    if inverse.blend_displacement[m] != 0:
+        upper = j + 1 if n_angles > 1 else j
+        value = inverse_of_blend(reference, xs[j], xs[upper], w, ys[j], n, hold)
+        return value - inverse_of_blend(measured, xs[j], xs[upper], w, ys[j], n, hold)
     total = 0.0
     for i in range(1 if n_angles == 1 else 2):
         weight = 1.0 if n_angles == 1 else (1.0 - w if i == 0 else w)

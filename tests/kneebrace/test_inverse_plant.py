@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -31,6 +33,9 @@ def test_identification_inverts_the_linear_brace() -> None:
     held = identify_inverse_plant(PLANT)
     assert_close(held.f_ap(x, 45.0), np.clip(-5.0 * x, 0.0, 80.0), atol=1e-9)
     assert_close(held.g_ie(x / 4, 10.0), np.clip(12.5 * x / 4, -80.0, 80.0), atol=1e-9)
+    # The thesis's blend of the force between angles gives the same on a flexion-free knee.
+    thesis = identify_inverse_plant(PLANT, extrapolation="linear", between_angles="force")
+    assert_close(thesis.f_ap(x, 45.0), -5.0 * x, atol=1e-9)
     with pytest.raises(ValueError, match="extrapolation"):
         identify_inverse_plant(PLANT, extrapolation="cubic")  # type: ignore[arg-type]
 
@@ -75,7 +80,7 @@ def test_relaxed_loop_is_stable_below_its_limit_and_diverges_above(gain, stable)
 
 #: Flexion x external load x PAM forces over the knee's range and the PAMs' (N, N*mm, N).
 GRID = np.meshgrid(
-    np.arange(0.0, 90.1, 1.5),
+    np.concatenate([np.arange(0.0, 3.0, 0.25), np.arange(3.0, 90.1, 1.7)]),  # off the 1 deg grid
     np.linspace(-100.0, 100.0, 7),
     np.linspace(-5000.0, 5000.0, 7),
     [0.0, 40.0, 80.0],
@@ -94,7 +99,7 @@ def test_fine_identification_keeps_the_loop_gain_below_its_limit_at_every_flexio
     thesis = loop_gain(identify_patient_inverse_plant(plant, variant="thesis"), plant, *GRID)
     limit = relaxation_stability_limit(0.5)
     assert fine[..., 0, 0].max() < limit and fine[..., 1, 1].max() < limit
-    assert iteration_spectral_radius(fine, 0.5).max() < 0.8
+    assert iteration_spectral_radius(fine, 0.5).max() < 0.75
     # The thesis's tables (fitted angles only, extrapolated linearly) fail the same check: IE
     # between 0 and 30 deg, where the 0 deg curve is nearly rigid, and both DOFs under load.
     assert thesis[..., 1, 1].max() > 100.0 and thesis[..., 0, 0].max() > limit
@@ -171,8 +176,8 @@ def test_scalar_path_matches_the_tables_on_the_real_brace() -> None:
     rng = np.random.default_rng(5)
     x = rng.uniform(-15, 20, 300)
     flexion = rng.uniform(0, 90, 300)
-    for extrapolation in ("hold", "linear"):
-        tables = identify_inverse_plant(plant, extrapolation=extrapolation)
+    for extrapolation, between in (("hold", "displacement"), ("linear", "force")):
+        tables = identify_inverse_plant(plant, extrapolation=extrapolation, between_angles=between)
         pairs = list(zip(x, flexion, strict=True))
         scalar_ap = [tables.force_component_scalar("ap", a, b) for a, b in pairs]
         scalar_ie = [tables.force_component_scalar("ie", a, b) for a, b in pairs]
@@ -184,7 +189,7 @@ def test_scalar_differences_are_eq_4_1_on_the_tables() -> None:
     from kneebrace.model import default_plant
 
     plant, _ = default_plant()
-    tables = identify_inverse_plant(plant)
+    tables = identify_inverse_plant(plant, flexion_deg=(0.0, 1.0, 30.0, 60.0, 90.0))
     rng = np.random.default_rng(9)
     for _ in range(100):
         ref, meas, flexion = rng.uniform(-15, 20), rng.uniform(-15, 20), rng.uniform(0, 90)
@@ -192,3 +197,23 @@ def test_scalar_differences_are_eq_4_1_on_the_tables() -> None:
             expected = float(table(ref, flexion) - table(meas, flexion))
             got = tables.force_differences_scalar(dof, ref, meas, flexion)
             assert_close(got, expected, atol=1e-9)
+
+
+def test_displacement_blend_is_the_inverse_of_the_blended_sweep() -> None:
+    """Between two angles the default tables return the force whose blended displacement is
+    the one asked for (analytic: the blend of the two sweeps at that force)."""
+    from kneebrace.model import default_plant
+
+    plant, _ = default_plant()
+    tables = identify_inverse_plant(plant, flexion_deg=(0.0, 1.0))
+    w = 0.37
+    for dof, xs, ys, inverse in (
+        ("ap", tables.ap_displacement_mm, tables.ap_force_component_n, tables.f_ap),
+        ("ie", tables.ie_rotation_deg, tables.ie_force_component_n, tables.g_ie),
+    ):
+        blended = (1.0 - w) * xs[0] + w * xs[1]
+        assert_close(inverse(blended, w), ys[0], atol=1e-9, err_msg=dof)
+        scalar = [tables.force_component_scalar(dof, float(v), w) for v in blended]
+        assert_close(scalar, ys[0], atol=1e-9, err_msg=dof)
+    with pytest.raises(ValueError, match="same force components"):
+        dataclasses.replace(tables, ap_force_component_n=tables.ap_force_component_n * [[1], [2]])
