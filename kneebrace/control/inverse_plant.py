@@ -60,6 +60,7 @@ __all__ = [
     "BETWEEN_ANGLES",
     "EXTRAPOLATIONS",
     "BetweenAngles",
+    "FINE_AP_EXTENSION_N",
     "FINE_FLEXION_GRID_DEG",
     "INVERSE_PLANT_VARIANTS",
     "THESIS_FLEXION_GRID_DEG",
@@ -79,6 +80,9 @@ Array = npt.NDArray[np.float64]
 THESIS_FLEXION_GRID_DEG = (0.0, 30.0, 60.0, 90.0)
 #: The default identification grid: every 1 deg of the knee's 0-90 deg range.
 FINE_FLEXION_GRID_DEG = tuple(float(a) for a in range(91))
+#: The default AP sweep's extension beyond the PAM range, N of AP component (3 f_max: a push
+#: of about 280 N anteriorly, :func:`identify_inverse_plant`).
+FINE_AP_EXTENSION_N = 3.0 * PAM_MAX_FORCE_N
 
 #: Beyond the swept displacements: ``"hold"`` the end values (default), or continue
 #: ``"linear"`` ly with the end slopes (the ``"thesis"`` variant).
@@ -299,6 +303,8 @@ def identify_inverse_plant(
     ie_steps: int = 65,
     extrapolation: Extrapolation = "hold",
     between_angles: BetweenAngles = "displacement",
+    extend_to_n: float | None = None,
+    extension_steps: int = 24,
 ) -> InversePlantTables:
     """Sweep the braced deficient knee with no external load (thesis Sec. 4.4.1).
 
@@ -316,21 +322,40 @@ def identify_inverse_plant(
     extrapolation, between_angles:
         Beyond the swept displacements and between identified angles
         (:attr:`InversePlantTables.extrapolation`, :attr:`InversePlantTables.between_angles`).
+    extend_to_n:
+        If set, the AP sweep continues beyond the PAMs' range to AP components of
+        ``+-extend_to_n`` (N) in ``extension_steps`` more points each side, so that the inverse
+        covers the AP displacements the loaded knee reaches: posteriorly by larger PAM forces,
+        anteriorly (a push, which a PAM cannot give) by the external anterior load equal to the
+        brace's AP force for that component at the pose reached (the unloaded knee's equilibrium
+        is the same to first order). The IE sweep stays within the PAMs' range (extended the
+        same way, the IE loop gain reaches 3.7 under 100 N anterior load). None: the thesis's
+        sweep over the PAM range only.
 
     The sweep is one vectorised :meth:`~kneebrace.plant.KneeBracePlant.solve_braced` call per
-    DOF (91 angles: about 50 ms).
+    DOF (91 angles: about 50 ms; with the extension, a few more for the anterior side).
     """
     angles = np.asarray(sorted(flexion_deg), dtype=float)
     ap_component = np.linspace(0.0, f_max_n, ap_steps)
     ie_component = np.linspace(-f_max_n, f_max_n, ie_steps)
-    theta_ap = np.repeat(angles, ap_steps)
+    if extend_to_n is not None:
+        if not extend_to_n > f_max_n:
+            raise ValueError(f"extend_to_n must exceed f_max_n, got {extend_to_n}")
+        beyond = np.linspace(f_max_n, extend_to_n, extension_steps + 1)[1:]
+        push = -np.linspace(0.0, extend_to_n, extension_steps + 1)[:0:-1]
+        ap_component = np.concatenate([ap_component, beyond])
+    theta_ap = np.repeat(angles, ap_component.size)
     a = np.tile(ap_component, len(angles))
     x, _ = plant.solve_braced(theta_ap, 0.0, 0.0, a, a)
-    theta_ie = np.repeat(angles, ie_steps)
+    x = x.reshape(len(angles), ap_component.size)
+    if extend_to_n is not None:
+        x_push = _anterior_extension(plant, angles, push)
+        x = np.concatenate([x_push, x], axis=1)
+        ap_component = np.concatenate([push, ap_component])
+    theta_ie = np.repeat(angles, ie_component.size)
     m = np.tile(ie_component, len(angles))
     _, phi = plant.solve_braced(theta_ie, 0.0, 0.0, np.maximum(m, 0.0), np.maximum(-m, 0.0))
-    x = x.reshape(len(angles), ap_steps)
-    phi = phi.reshape(len(angles), ie_steps)
+    phi = phi.reshape(len(angles), ie_component.size)
     if np.any(np.diff(x, axis=1) >= 0):
         raise RuntimeError("AP sweep is not strictly decreasing: the brace cannot be inverted")
     if np.any(np.diff(phi, axis=1) <= 0):
@@ -344,6 +369,21 @@ def identify_inverse_plant(
         extrapolation=extrapolation,
         between_angles=between_angles,
     )
+
+
+def _anterior_extension(plant, angles: Array, push: Array) -> Array:
+    """AP displacement (mm), shape (angles, pushes), of the unloaded braced knee under a virtual
+    AP component ``push < 0``: the external anterior load that equals the brace's AP force for
+    that component at the pose it produces (found by fixed-point iteration on the pose)."""
+    theta = np.repeat(angles, push.size)
+    component = np.tile(push, angles.size)
+    zero = np.zeros_like(theta)
+    x, phi = plant.solve_braced(theta, zero, zero, zero, zero)
+    for _ in range(4):
+        # Brace AP force per N of AP component (both PAMs at 1 N) at the pose: negative.
+        per_n, _ = plant.brace.loads(theta, x, phi, 1.0, 1.0)
+        x, phi = plant.solve_braced(theta, np.asarray(per_n) * component, zero, zero, zero)
+    return np.asarray(x, dtype=float).reshape(angles.size, push.size)
 
 
 def loop_gain(

@@ -217,3 +217,15 @@ def test_displacement_blend_is_the_inverse_of_the_blended_sweep() -> None:
         assert_close(scalar, ys[0], atol=1e-9, err_msg=dof)
     with pytest.raises(ValueError, match="same force components"):
         dataclasses.replace(tables, ap_force_component_n=tables.ap_force_component_n * [[1], [2]])
+
+
+def test_extended_ap_sweep_inverts_the_linear_brace_beyond_the_pam_range() -> None:
+    """A virtual push anteriorly (the external load equal to the brace's force) and larger
+    PAM forces posteriorly: on the linear plant f(x) = -5 x out to +-240 N of AP component."""
+    tables = identify_inverse_plant(PLANT, extend_to_n=240.0)
+    x = np.linspace(-48.0, 48.0, 13)  # x = -2 a / 10 for a in [-240, 240]
+    assert_close(tables.f_ap(x, 20.0), -5.0 * x, atol=1e-6)
+    assert_close(tables.f_ap([60.0, -60.0], 20.0), [-240.0, 240.0], atol=1e-6)  # held beyond
+    assert_close(tables.g_ie([-10.0, 10.0], 20.0), [-80.0, 80.0], atol=1e-9)  # IE not extended
+    with pytest.raises(ValueError, match="extend_to_n"):
+        identify_inverse_plant(PLANT, extend_to_n=50.0)
