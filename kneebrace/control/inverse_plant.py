@@ -127,8 +127,8 @@ class InversePlantTables:
     ap_force_component_n: Array
     ie_rotation_deg: Array
     ie_force_component_n: Array
-    extrapolation: Extrapolation = "hold"
-    between_angles: BetweenAngles = "displacement"
+    extrapolation: Extrapolation = "linear"
+    between_angles: BetweenAngles = "force"
 
     def __post_init__(self) -> None:
         if self.extrapolation not in EXTRAPOLATIONS:
@@ -301,12 +301,15 @@ def identify_inverse_plant(
     f_max_n: float = PAM_MAX_FORCE_N,
     ap_steps: int = 33,
     ie_steps: int = 65,
-    extrapolation: Extrapolation = "hold",
-    between_angles: BetweenAngles = "displacement",
+    extrapolation: Extrapolation = "linear",
+    between_angles: BetweenAngles = "force",
     extend_to_n: float | None = None,
     extension_steps: int = 24,
 ) -> InversePlantTables:
     """Sweep the braced deficient knee with no external load (thesis Sec. 4.4.1).
+
+    The defaults are the thesis's identification; the controller's default is
+    :func:`kneebrace.loop.identify_patient_inverse_plant` (``variant="fine"``).
 
     Parameters
     ----------

@@ -188,7 +188,7 @@ def gait() -> Iterator[Run]:
 
 @EXPERIMENTS.add(
     "inverse_plant_loop",
-    section="Sec. 4.4.1, Eq. 4.1",
+    section="ours",
     title="The inverse-plant loop in gait: fine identification vs the thesis's",
     table="force_steps",
 )

@@ -103,7 +103,12 @@ def test_replicates_differ_from_their_base_only_at_round_off(
 ) -> None:
     runs = EXPERIMENTS["sensitivity"].runs()
     bases = [run for run in runs if run.perturbation_seed is None]
-    assert [b.key for b in bases] == ["gait_r1", "gait_r0"]
+    assert [b.key for b in bases] == [
+        "gait_r1",
+        "gait_r0",
+        "gait_thesis_tables_r1",
+        "gait_thesis_tables_r0",
+    ]
     for run in runs:
         if run.perturbation_seed is None:
             base = smoke[run.key]

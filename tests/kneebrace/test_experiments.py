@@ -50,7 +50,7 @@ def test_ap_priority_gives_more_ap_and_less_ie_recovery_than_ie_priority(results
 
 
 def test_inverse_plant_gives_a_head_start(results) -> None:
-    # Thesis Sec. 5.4: the feedforward acts from t = 0, so the first window recovers more.
+    # Thesis Sec. 5.4: the inverse plant acts from t = 0, so the first window recovers more.
     head_start = results["ip_r1"].recovery("ap", first=True)
     assert head_start > results["ilc_r1"].recovery("ap", first=True)
 
@@ -139,6 +139,7 @@ def test_report_puts_ours_beside_the_thesis_and_the_oracle(tmp_path) -> None:
             chatter={
                 "ie_excess_step_deg": 0.01,
                 "force_step_n": 1.0,
+                "sign_alternating_pct": 0.0,
                 "ilc_ap_alternating_pct": 0.0,
                 "ilc_ie_alternating_pct": 2.0,
                 "ilc_ap_alternating_phase_pct": [],
@@ -153,7 +154,7 @@ def test_report_puts_ours_beside_the_thesis_and_the_oracle(tmp_path) -> None:
     ilc_r0_ie = thesis_value("recovery_last_2s", "ilc_only_r0", "ie")
     assert f"| 5.2 ILC only, r = 1: AP | 42.0 | {ilc_r1_ap:.1f} | 84.0 | 50 |" in text
     assert f"| 5.3 ILC only, r = 0: IE | 17.0 | {ilc_r0_ie:.1f} | 34.0 | 50 |" in text
-    assert "| gait_r0 | 42.0 | 42.0, 42.0 | 17.0 | 17.0, 17.0 |" in text
+    assert "| gait_r0 | 42.0 | 42.0, 42.0 | 17.0 | 17.0, 17.0 | 0 |" in text
     assert "IE 32.0-33.0 %" in text
     assert (tmp_path / "fig_5_9.png").is_file()
 

@@ -29,8 +29,8 @@ def test_identification_inverts_the_linear_brace() -> None:
     linear = identify_inverse_plant(PLANT, extrapolation="linear")
     assert_close(linear.f_ap(x, 45.0), -5.0 * x, atol=1e-9)
     assert_close(linear.g_ie(x / 4, 10.0), 12.5 * x / 4, atol=1e-9)
-    # Held (default): the sweep's 0..80 N (AP) and -80..80 N (IE) at its ends.
-    held = identify_inverse_plant(PLANT)
+    # Held: the sweep's 0..80 N (AP) and -80..80 N (IE) at its ends.
+    held = identify_inverse_plant(PLANT, extrapolation="hold")
     assert_close(held.f_ap(x, 45.0), np.clip(-5.0 * x, 0.0, 80.0), atol=1e-9)
     assert_close(held.g_ie(x / 4, 10.0), np.clip(12.5 * x / 4, -80.0, 80.0), atol=1e-9)
     # The thesis's blend of the force between angles gives the same on a flexion-free knee.
@@ -205,7 +205,7 @@ def test_displacement_blend_is_the_inverse_of_the_blended_sweep() -> None:
     from kneebrace.model import default_plant
 
     plant, _ = default_plant()
-    tables = identify_inverse_plant(plant, flexion_deg=(0.0, 1.0))
+    tables = identify_inverse_plant(plant, flexion_deg=(0.0, 1.0), between_angles="displacement")
     w = 0.37
     for dof, xs, ys, inverse in (
         ("ap", tables.ap_displacement_mm, tables.ap_force_component_n, tables.f_ap),
@@ -222,7 +222,7 @@ def test_displacement_blend_is_the_inverse_of_the_blended_sweep() -> None:
 def test_extended_ap_sweep_inverts_the_linear_brace_beyond_the_pam_range() -> None:
     """A virtual push anteriorly (the external load equal to the brace's force) and larger
     PAM forces posteriorly: on the linear plant f(x) = -5 x out to +-240 N of AP component."""
-    tables = identify_inverse_plant(PLANT, extend_to_n=240.0)
+    tables = identify_inverse_plant(PLANT, extend_to_n=240.0, extrapolation="hold")
     x = np.linspace(-48.0, 48.0, 13)  # x = -2 a / 10 for a in [-240, 240]
     assert_close(tables.f_ap(x, 20.0), -5.0 * x, atol=1e-6)
     assert_close(tables.f_ap([60.0, -60.0], 20.0), [-240.0, 240.0], atol=1e-6)  # held beyond
