@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import replace
 
+from kneebrace.control.inverse_plant import InversePlantVariant
 from kneebrace.experiments.registry import ExperimentRegistry, Run
 from kneebrace.safety import MAX_SLEW_RATE_N_PER_S
 from kneebrace.settings import BraceSettings
@@ -193,9 +194,14 @@ def gait() -> Iterator[Run]:
     table="force_steps",
 )
 def inverse_plant_loop() -> Iterator[Run]:
-    """Ours: the gait runs with the inverse plant identified every 1 deg (default) and at the
-    knee's fitted angles only, extrapolated linearly (the thesis's set-up), at r = 1, 0.5, 0."""
-    for variant, name in (("fine", "every 1 deg"), ("thesis", "thesis's 0/30/60/90 deg")):
+    """Ours: the gait runs with the inverse plant identified as by default (every 1 deg,
+    :func:`kneebrace.loop.identify_patient_inverse_plant`) and at the knee's fitted angles only,
+    extrapolated linearly (the thesis's set-up), at r = 1, 0.5, 0."""
+    variants: tuple[tuple[InversePlantVariant, str], ...] = (
+        ("fine", "every 1 deg"),
+        ("thesis", "thesis's 0/30/60/90 deg"),
+    )
+    for variant, name in variants:
         for r in (1.0, 0.5, 0.0):
             key = f"gait_r{r:g}" if variant == "fine" else f"gait_thesis_tables_r{r:g}"
             yield Run(
