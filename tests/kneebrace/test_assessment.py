@@ -113,9 +113,14 @@ def _demo_verdicts(priority_r: float):  # type: ignore[no-untyped-def]
     )
 
 
-def test_the_demo_patient_at_half_priority_is_worse_than_no_brace_and_says_why() -> None:
-    ap, _ = _demo_verdicts(0.5)
-    assert ap.worse_than_no_brace
+def test_the_demo_patient_at_ie_priority_is_overcorrected_in_ap_and_says_why() -> None:
+    # Before the inverse plant was identified every 1 deg its loop chattered and the demo
+    # patient's AP was worse than no brace at r = 0.5 and 0; now it is partly corrected at 0.5
+    # and over-corrected (but better than no brace) at r = 0.
+    half, _ = _demo_verdicts(0.5)
+    assert not half.worse_than_no_brace and half.band == "partial" and half.causes == ()
+    ap, _ = _demo_verdicts(0.0)
+    assert not ap.worse_than_no_brace
     assert {"overcorrected", "priority"} <= set(ap.causes)
     assert "raise the priority towards 1" in ap.text
 
