@@ -336,7 +336,7 @@ def identify_inverse_plant(
         sweep over the PAM range only.
 
     The sweep is one vectorised :meth:`~kneebrace.plant.KneeBracePlant.solve_braced` call per
-    DOF (91 angles: about 50 ms; with the extension, a few more for the anterior side).
+    DOF and five for the anterior extension (91 angles: about 50 ms).
     """
     angles = np.asarray(sorted(flexion_deg), dtype=float)
     ap_component = np.linspace(0.0, f_max_n, ap_steps)
