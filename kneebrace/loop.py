@@ -164,11 +164,10 @@ def identify_patient_inverse_plant(
     """The inverse plant of this braced knee (thesis Sec. 4.4.1) over the PAM's 0-80 N range.
 
     ``variant`` (:mod:`kneebrace.control.inverse_plant`): ``"fine"`` (default) identifies every
-    1 deg of flexion, blends the displacement between angles, extends the AP sweep beyond the
-    PAMs' range and holds the tables' end values beyond the sweep, which keeps the Eq. 4.1
-    loop's gain below its stability limit;
-    ``"thesis"`` identifies only at the injured knee's fitted flexion angles, blends the force
-    and extrapolates linearly, as the thesis's set-up (its loop gain exceeds 3 between 3 and
+    1 deg of flexion, blends the displacement between angles and extends the AP sweep beyond the
+    PAMs' range, which keeps the Eq. 4.1 loop's gain below its stability limit;
+    ``"thesis"`` identifies only at the injured knee's fitted flexion angles and blends the
+    force, as the thesis's set-up (its loop gain exceeds 3 between 3 and
     28 deg and under load: the PAM commands chatter). ``flexion_deg``
     replaces the variant's grid (a fixed-flexion run identifies at its own angle).
     """
@@ -184,7 +183,7 @@ def identify_patient_inverse_plant(
         plant,
         flexion_deg=tuple(float(a) for a in grid),
         f_max_n=PAM_MAX_FORCE_N,
-        extrapolation="hold" if variant == "fine" else "linear",
+        extrapolation="linear",
         between_angles="displacement" if variant == "fine" else "force",
         extend_to_n=FINE_AP_EXTENSION_N if variant == "fine" else None,
     )

@@ -32,10 +32,10 @@ Two identifications (:data:`INVERSE_PLANT_VARIANTS`):
 * ``"fine"`` (default): every 1 deg of flexion (:data:`FINE_FLEXION_GRID_DEG`); between two
   angles the unloaded knee's displacement is blended at fixed force component and the blend
   inverted (``between_angles="displacement"``, as the knee model blends its laxity curves,
-  docs/model.md); beyond the swept displacements the inverse is held at its end values
-  (``extrapolation="hold"``: 0 N of pull anterior of the unpulled knee, f_max posterior of the
-  fully pulled one). Its loop gain stays below 3 over the flexion x load range
-  (tests/kneebrace/test_inverse_plant.py).
+  docs/model.md); the AP sweep extended beyond the PAMs' range (:data:`FINE_AP_EXTENSION_N`,
+  anteriorly as a virtual push) so that the inverse covers the AP displacements of the loaded
+  knee; beyond the sweep the tables continue linearly, as the thesis's. Its loop gain stays
+  below 3 over the flexion x load range (tests/kneebrace/test_inverse_plant.py).
 * ``"thesis"``: only the knee's fitted flexion angles (the thesis's 0/30/60/90 deg), linear in
   force at fixed displacement between them (the thesis's linear-interpolant surface, Sec. 5.6;
   ``between_angles="force"``) and continued linearly with the end slopes. Interpolated between
@@ -84,8 +84,10 @@ FINE_FLEXION_GRID_DEG = tuple(float(a) for a in range(91))
 #: of about 280 N anteriorly, :func:`identify_inverse_plant`).
 FINE_AP_EXTENSION_N = 3.0 * PAM_MAX_FORCE_N
 
-#: Beyond the swept displacements: ``"hold"`` the end values (default), or continue
-#: ``"linear"`` ly with the end slopes (the ``"thesis"`` variant).
+#: Beyond the swept displacements: continue ``"linear"`` ly with the end slopes (both variants),
+#: or ``"hold"`` the end values (an option: Eq. 4.1 then does nothing where reference and
+#: measurement both lie beyond the sweep, e.g. anterior of the unpulled knee without the AP
+#: extension).
 Extrapolation = Literal["hold", "linear"]
 EXTRAPOLATIONS: tuple[str, ...] = get_args(Extrapolation)
 #: Between identified flexion angles: blend the ``"displacement"`` of the unloaded knee at fixed

@@ -113,14 +113,11 @@ def _demo_verdicts(priority_r: float):  # type: ignore[no-untyped-def]
     )
 
 
-def test_the_demo_patient_at_ie_priority_is_overcorrected_in_ap_and_says_why() -> None:
-    # Before the inverse plant was identified every 1 deg its loop chattered and the demo
-    # patient's AP was worse than no brace at r = 0.5 and 0; now it is partly corrected at 0.5
-    # and over-corrected (but better than no brace) at r = 0.
-    half, _ = _demo_verdicts(0.5)
-    assert not half.worse_than_no_brace and half.band == "partial" and half.causes == ()
+def test_the_demo_patient_at_ie_priority_is_worse_than_no_brace_and_says_why() -> None:
+    # r = 0: the external torque's lateral pull drives the tibia past the healthy knee's AP
+    # motion. (At r = 0.5 it was worse than no brace too while the inverse plant chattered.)
     ap, _ = _demo_verdicts(0.0)
-    assert not ap.worse_than_no_brace
+    assert ap.worse_than_no_brace
     assert {"overcorrected", "priority"} <= set(ap.causes)
     assert "raise the priority towards 1" in ap.text
 

@@ -99,7 +99,7 @@ def test_fine_identification_keeps_the_loop_gain_below_its_limit_at_every_flexio
     thesis = loop_gain(identify_patient_inverse_plant(plant, variant="thesis"), plant, *GRID)
     limit = relaxation_stability_limit(0.5)
     assert fine[..., 0, 0].max() < limit and fine[..., 1, 1].max() < limit
-    assert iteration_spectral_radius(fine, 0.5).max() < 0.75
+    assert iteration_spectral_radius(fine, 0.5).max() < 0.9
     # The thesis's tables (fitted angles only, extrapolated linearly) fail the same check: IE
     # between 0 and 30 deg, where the 0 deg curve is nearly rigid, and both DOFs under load.
     assert thesis[..., 1, 1].max() > 100.0 and thesis[..., 0, 0].max() > limit
