@@ -1,8 +1,8 @@
 """The thesis controller as one per-sample object (thesis Sec. 4.4, Fig. 4.4).
 
-Three stages: the inverse-plant feedforward (Eq. 4.1-4.2), two Arimoto ILCs added after it
-(Eq. 4.3), and the actuator saturation handler (Eq. 4.4-4.5, Appendix E). Its output is a
-*request*; every request then passes the safety supervisor (:mod:`kneebrace.safety`) before a
+Three stages: the inverse plant (Eq. 4.1-4.2, a state feedback on the measured pose), two
+Arimoto ILCs added after it (Eq. 4.3), and the actuator saturation handler (Eq. 4.4-4.5,
+Appendix E). Its output is a *request*; every request then passes the safety supervisor (:mod:`kneebrace.safety`) before a
 PAM sees it (see :mod:`kneebrace.simulation`).
 """
 
@@ -48,8 +48,9 @@ class ThesisController:
         learning gains, inverse plant on/off, f_max, anti-windup); change them live with
         :meth:`update`.
     relaxation:
-        Inverse-plant relaxation alpha in (0, 1]; 0.5 = discrete equivalent of the thesis's
-        continuous loop, 1 = literal Eq. 4.1 (see :mod:`kneebrace.control.inverse_plant`). A
+        Inverse-plant relaxation alpha in (0, 1]; 0.5 has the fixed point of the thesis's
+        continuous loop and converges for loop gains below 3, 1 = literal Eq. 4.1 (see
+        :mod:`kneebrace.control.inverse_plant`). A
         research option, not a clinician setting.
     """
 
