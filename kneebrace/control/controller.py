@@ -2,8 +2,8 @@
 
 Three stages: the inverse plant (Eq. 4.1-4.2, a state feedback on the measured pose), two
 Arimoto ILCs added after it (Eq. 4.3), and the actuator saturation handler (Eq. 4.4-4.5,
-Appendix E). Its output is a *request*; every request then passes the safety supervisor (:mod:`kneebrace.safety`) before a
-PAM sees it (see :mod:`kneebrace.simulation`).
+Appendix E). Its output is a *request*; every request then passes the safety supervisor
+(:mod:`kneebrace.safety`) before a PAM sees it (see :mod:`kneebrace.simulation`).
 """
 
 from __future__ import annotations
