@@ -26,6 +26,7 @@ import pandas as pd
 
 from kneebrace.bounds import RunBounds, run_bounds
 from kneebrace.conditions import RunConditions, mismatched_controller_model
+from kneebrace.control.inverse_plant import InversePlantVariant
 from kneebrace.conventions import DOFS, FLEXION_MAX_DEG, FLEXION_MIN_DEG
 from kneebrace.datasets import COLUMNS
 from kneebrace.extrapolation import ExtrapolationCount
@@ -344,6 +345,7 @@ def simulate(
     controller_model: tuple[KneeBracePlant, BraceGeometry] | None = None,
     conditions: RunConditions | None = None,
     scoring: ScoringKind = "last_2_strides",
+    inverse_plant_identification: InversePlantVariant = "fine",
 ) -> SimulationResult:
     """Run the braced knee through ``gait`` with the clinician's settings.
 
@@ -381,6 +383,10 @@ def simulate(
     conditions:
         What the summary records about the run's conditions (:func:`simulate_patient` passes
         them; the gait, sensor and controller model above already carry them out).
+    inverse_plant_identification:
+        Research option of the thesis controller (:func:`kneebrace.loop.
+        identify_patient_inverse_plant`): ``"fine"`` (default) or ``"thesis"`` (tables only at
+        the fitted flexion angles, extrapolated linearly; its loop chatters).
     """
     settings = settings or BraceSettings()
     n = gait.n_samples
@@ -390,7 +396,9 @@ def simulate(
     ie_torque = np.asarray(gait.ie_torque_nmm, dtype=float)
     check_operating_range(flexion_deg, ap_force, ie_torque, what="gait")
     internal = plant if controller_model is None else controller_model[0]
-    tables = identify_patient_inverse_plant(internal, flexion_deg=grid)
+    tables = identify_patient_inverse_plant(
+        internal, flexion_deg=grid, variant=inverse_plant_identification
+    )
     stride = _stride_samples(gait)
     loop = build_closed_loop(
         plant=plant,

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import replace
 
+from kneebrace.control.inverse_plant import InversePlantVariant
 from kneebrace.experiments.registry import ExperimentRegistry, Run
 from kneebrace.safety import MAX_SLEW_RATE_N_PER_S
 from kneebrace.settings import BraceSettings
@@ -42,8 +43,9 @@ WITH_INVERSE_PLANT = THESIS_SETTINGS.replace(inverse_plant=True)
 
 #: Relative size of the round-off-level load perturbation of sensitivity replicates.
 PERTURBATION = 1e-12
-#: Runs replicated with perturbed loads, and how many replicates each.
-SENSITIVITY_RUNS = ("gait_r1", "gait_r0")
+#: Runs replicated with perturbed loads, and how many replicates each: the gait runs, with the
+#: default inverse-plant identification and with the thesis's (:func:`inverse_plant_loop`).
+SENSITIVITY_RUNS = ("gait_r1", "gait_r0", "gait_thesis_tables_r1", "gait_thesis_tables_r0")
 REPLICATES = 2
 
 
@@ -186,6 +188,32 @@ def gait() -> Iterator[Run]:
         label="5.6 gait, r = 0",
         figure="Gait, r = 0 (thesis Fig. 5.11)",
     )
+
+
+@EXPERIMENTS.add(
+    "inverse_plant_loop",
+    section="ours",
+    title="The inverse-plant loop in gait: fine identification vs the thesis's",
+    table="force_steps",
+)
+def inverse_plant_loop() -> Iterator[Run]:
+    """Ours: the gait runs with the inverse plant identified as by default (every 1 deg,
+    :func:`kneebrace.loop.identify_patient_inverse_plant`) and at the knee's fitted angles only,
+    extrapolated linearly (the thesis's set-up), at r = 1, 0.5, 0."""
+    variants: tuple[tuple[InversePlantVariant, str], ...] = (
+        ("fine", "every 1 deg"),
+        ("thesis", "thesis's 0/30/60/90 deg"),
+    )
+    for variant, name in variants:
+        for r in (1.0, 0.5, 0.0):
+            key = f"gait_r{r:g}" if variant == "fine" else f"gait_thesis_tables_r{r:g}"
+            yield Run(
+                key,
+                "gait",
+                WITH_INVERSE_PLANT.replace(priority_r=r),
+                inverse_plant_identification=variant,
+                label=f"{name}, r = {r:g}",
+            )
 
 
 @EXPERIMENTS.add(

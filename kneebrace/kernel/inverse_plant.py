@@ -4,9 +4,11 @@ An identified :class:`~kneebrace.control.inverse_plant.InversePlantTables` holds
 angle, the unloaded braced knee's displacement against the force component that holds it there.
 The kernel reads them here only: :func:`pack_inverse_plant` copies the tables into
 :class:`InversePlantArrays`, and :func:`force_difference` evaluates Eq. 4.1's
-``f(x_ref) - f(x_meas)`` (or Eq. 4.2's ``g(.) - g(.)``): linear in the tables, continued linearly
-with the end slopes, and between identified angles linear in force at fixed displacement (the
-thesis's linear-interpolant surface, Sec. 5.6), exactly as
+``f(x_ref) - f(x_meas)`` (or Eq. 4.2's ``g(.) - g(.)``): linear in the tables, held at the end
+values or continued linearly with the end slopes beyond them (``InversePlantTables.extrapolation``),
+and between identified angles either the inverse of the displacement blended at fixed force
+component (``between_angles="displacement"``, the default) or linear in force at fixed
+displacement (the thesis's linear-interpolant surface, Sec. 5.6), exactly as
 :meth:`InversePlantTables.force_differences_scalar` does it.
 
 A change of how the inverse plant is identified or interpolated (another flexion grid, another
@@ -29,7 +31,8 @@ from kneebrace.kernel._jit import bisect_right, kernel_function, py_max, py_min
 __all__ = [
     "InversePlantArrays",
     "force_difference",
-    "interp_linear_extrapolate",
+    "interp_table",
+    "inverse_of_blend",
     "pack_inverse_plant",
 ]
 
@@ -50,6 +53,12 @@ class InversePlantArrays(NamedTuple):
     """[M, 2, A, P] matching AP / IE force components, N."""
     n_points: IntArray
     """[M, 2] points per table (AP sweep, IE sweep)."""
+    hold: IntArray
+    """[M] 1 where the tables are held at their end values beyond the sweep, 0 where they
+    continue linearly (``InversePlantTables.extrapolation``)."""
+    blend_displacement: IntArray
+    """[M] 1 where the displacement is blended between angles and inverted, 0 where the force
+    is blended (``InversePlantTables.between_angles``)."""
 
 
 def pack_inverse_plant(tables: Sequence[InversePlantTables]) -> InversePlantArrays:
@@ -63,6 +72,10 @@ def pack_inverse_plant(tables: Sequence[InversePlantTables]) -> InversePlantArra
         displacement=np.zeros((n_models, 2, n_angles, n_points)),
         force_component_n=np.zeros((n_models, 2, n_angles, n_points)),
         n_points=np.zeros((n_models, 2), dtype=np.int64),
+        hold=np.array([t.extrapolation == "hold" for t in tables], dtype=np.int64),
+        blend_displacement=np.array(
+            [t.between_angles == "displacement" for t in tables], dtype=np.int64
+        ),
     )
     for m, t in enumerate(tables):
         out.flexion_deg[m, : t.flexion_deg.size] = t.flexion_deg
@@ -79,11 +92,35 @@ def pack_inverse_plant(tables: Sequence[InversePlantTables]) -> InversePlantArra
 
 
 @kernel_function
-def interp_linear_extrapolate(x, xp, fp, n):
-    """``np.interp`` on ``xp[:n]``, continued linearly with the end slopes
-    (``inverse_plant._interp_scalar``)."""
+def interp_table(x, xp, fp, n, hold):
+    """``np.interp`` on ``xp[:n]``: held at the end values (``hold``) or continued linearly with
+    the end slopes (``inverse_plant._interp_scalar``)."""
+    if hold:
+        x = py_min(py_max(x, xp[0]), xp[n - 1])
     k = py_min(py_max(bisect_right(xp, n, x) - 1, 0), n - 2)
     return fp[k] + (fp[k + 1] - fp[k]) * (x - xp[k]) / (xp[k + 1] - xp[k])
+
+
+@kernel_function
+def inverse_of_blend(value, low, high, w, fp, n, hold):
+    """The force at displacement ``value`` on the table ``(1 - w) low + w high`` (first ``n``
+    points) against ``fp`` (``inverse_plant._inverse_of_blend_scalar``, operation for
+    operation)."""
+    if hold:
+        first = (1.0 - w) * low[0] + w * high[0]
+        last = (1.0 - w) * low[n - 1] + w * high[n - 1]
+        value = py_min(py_max(value, first), last)
+    lo = 0
+    hi = n - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if (1.0 - w) * low[mid] + w * high[mid] <= value:
+            lo = mid
+        else:
+            hi = mid
+    x0 = (1.0 - w) * low[lo] + w * high[lo]
+    x1 = (1.0 - w) * low[lo + 1] + w * high[lo + 1]
+    return fp[lo] + (fp[lo + 1] - fp[lo]) * (value - x0) / (x1 - x0)
 
 
 @kernel_function
@@ -95,18 +132,23 @@ def force_difference(inverse, m, dof, reference, measured, flexion_deg):
     n = inverse.n_points[m, dof]
     xs = inverse.displacement[m, dof]
     ys = inverse.force_component_n[m, dof]
+    hold = inverse.hold[m] != 0
     if n_angles == 1:
         j = 0
         w = 0.0
     else:
         j = py_min(py_max(bisect_right(angles, n_angles, flexion_deg) - 1, 0), n_angles - 2)
         w = py_min(py_max((flexion_deg - angles[j]) / (angles[j + 1] - angles[j]), 0.0), 1.0)
+    if inverse.blend_displacement[m] != 0:
+        upper = j + 1 if n_angles > 1 else j
+        value = inverse_of_blend(reference, xs[j], xs[upper], w, ys[j], n, hold)
+        return value - inverse_of_blend(measured, xs[j], xs[upper], w, ys[j], n, hold)
     total = 0.0
     for i in range(1 if n_angles == 1 else 2):
         weight = 1.0 if n_angles == 1 else (1.0 - w if i == 0 else w)
         if weight == 0.0:
             continue
-        value = interp_linear_extrapolate(reference, xs[j + i], ys[j + i], n)
-        value -= interp_linear_extrapolate(measured, xs[j + i], ys[j + i], n)
+        value = interp_table(reference, xs[j + i], ys[j + i], n, hold)
+        value -= interp_table(measured, xs[j + i], ys[j + i], n, hold)
         total += weight * value
     return total

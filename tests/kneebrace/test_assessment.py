@@ -113,8 +113,10 @@ def _demo_verdicts(priority_r: float):  # type: ignore[no-untyped-def]
     )
 
 
-def test_the_demo_patient_at_half_priority_is_worse_than_no_brace_and_says_why() -> None:
-    ap, _ = _demo_verdicts(0.5)
+def test_the_demo_patient_at_ie_priority_is_worse_than_no_brace_and_says_why() -> None:
+    # r = 0: the external torque's lateral pull drives the tibia past the healthy knee's AP
+    # motion. (At r = 0.5 it was worse than no brace too while the inverse plant chattered.)
+    ap, _ = _demo_verdicts(0.0)
     assert ap.worse_than_no_brace
     assert {"overcorrected", "priority"} <= set(ap.causes)
     assert "raise the priority towards 1" in ap.text
