@@ -40,6 +40,7 @@ __all__ = [
     "complete_strides",
     "first_stride_staying_above",
     "max_sign_alternating_steps",
+    "sign_alternating_steps",
     "mean_absolute_error",
     "recovery_over_window",
     "recovery_pct",
@@ -368,8 +369,10 @@ SCORING_KINDS: tuple[str, ...] = get_args(ScoringKind)
 #: Strides per scoring window, and the thesis's window length (s).
 WINDOW_STRIDES = 2
 THESIS_WINDOW_S = 2.0
-#: A force step (N) larger than this counts in :func:`max_sign_alternating_steps`.
-ALTERNATION_THRESHOLD_N = 0.5
+#: A force step counts towards a sign-alternating run (:func:`sign_alternating_steps`) when it
+#: is larger than this, N (1/800 of the PAM's 80 N range; the chatter of an unstable loop steps at the slew ceiling,
+#: 1.28-5.12 N per sample at 1280-5120 N/s).
+ALTERNATION_THRESHOLD_N = 0.1
 
 
 @dataclass(frozen=True)
@@ -515,33 +518,69 @@ def weighted_recovery(r: float, recovery_ap_pct: float, recovery_ie_pct: float) 
     return r * recovery_ap_pct + (1.0 - r) * recovery_ie_pct
 
 
+def sign_alternating_steps(forces: np.ndarray, threshold_n: float) -> np.ndarray:
+    """Per sample: does the force oscillate from sample to sample without decaying?
+
+    ``forces`` has shape ``(n,)`` or ``(n, k)`` (one column per PAM). With the steps
+    ``d_j = F(j) - F(j - 1)``, sample ``t`` is flagged, in any column, when the four steps
+    ``d_{t-1} .. d_{t+2}`` alternate in sign (+ - + - or - + - +), each is larger than
+    ``threshold_n`` in magnitude, and none is smaller than the one two samples before
+    (``|d_{t+1}| >= |d_{t-1}|``, ``|d_{t+2}| >= |d_t|``): a sample-rate oscillation that has not
+    shrunk over two periods, the signature of a one-sample loop at or beyond its stability limit
+    (a command flipping at the slew ceiling every sample is flagged at every sample but the
+    first two and the last three). A stable loop's ring after a sharp input decays (two samples
+    shrink it by ``rho^2`` with the loop's spectral radius ``rho < 1``); a smooth signal
+    reverses its step only at extrema, once; a slew-limited ramp meeting its request reverses
+    once or twice. None of these is flagged. Returns a boolean array of ``n`` samples.
+
+    Examples
+    --------
+    >>> sign_alternating_steps(np.array([0.0, 5.0, 0.0, 5.0, 0.0, 5.0, 5.0]), 1.0).tolist()
+    [False, False, True, True, False, False, False]
+    >>> ring = 2.0 + (-0.5) ** np.arange(8)  # a stable loop's decaying ring
+    >>> bool(sign_alternating_steps(ring, 0.01).any())
+    False
+    """
+    f = np.asarray(forces, dtype=float)
+    if f.ndim == 1:
+        f = f[:, None]
+    d = np.diff(f, axis=0)  # d[i] = F(i + 1) - F(i)
+    size = np.abs(d)
+    big = size > threshold_n
+    reversal = (d[1:] * d[:-1] < 0) & big[1:] & big[:-1]  # reversal[i]: d[i] -> d[i + 1]
+    growing = size[2:] >= size[:-2]  # growing[i]: |d[i + 2]| >= |d[i]|
+    # sustained[i]: the steps d[i] .. d[i + 3], i.e. d_{t-1} .. d_{t+2} of sample t = i + 2.
+    sustained = reversal[:-2] & reversal[1:-1] & reversal[2:] & growing[:-1] & growing[1:]
+    out = np.zeros(f.shape[0], dtype=bool)
+    out[2 : 2 + sustained.shape[0]] = np.any(sustained, axis=1)
+    return out
+
+
 def max_sign_alternating_steps(
     force_n: npt.ArrayLike, *, threshold_n: float = ALTERNATION_THRESHOLD_N
 ) -> int:
-    """Longest run of consecutive sample-to-sample force steps that alternate in sign, each
-    larger than ``threshold_n`` (N): 0 if no two such steps follow each other with opposite
-    signs. Bang-bang chatter (a PAM flipping between rising and falling every sample, e.g. at
-    its slew ceiling) shows as a long run.
+    """Longest run of consecutive force steps in sustained sign alternation
+    (:func:`sign_alternating_steps`): 0 when no four steps larger than ``threshold_n`` (N)
+    alternate without shrinking; a PAM flipping between rising and falling every sample (at its
+    slew ceiling, say) over ``n`` samples gives ``n - 1``. A single reversal, a slew-limited ramp
+    meeting its request or a decaying ring count 0.
 
     Examples
     --------
     >>> max_sign_alternating_steps([0.0, 2.0, 0.0, 2.0, 0.0, 0.1, 5.0, 9.0])
     4
-    >>> max_sign_alternating_steps([0.0, 1.0, 2.0, 3.0])
+    >>> max_sign_alternating_steps([0.0, 1.0, 2.0, 3.0, 2.0, 1.0])
     0
     """
     f = np.asarray(force_n, dtype=np.float64)
     if f.ndim != 1:
         raise ValueError("force_n must be one-dimensional")
-    d = np.diff(f)
-    big = np.abs(d) > threshold_n
-    # links[i]: steps i and i+1 both big and of opposite signs
-    links = big[:-1] & big[1:] & (np.sign(d[:-1]) != np.sign(d[1:]))
-    if not np.any(links):
+    flagged = sign_alternating_steps(f, threshold_n)
+    if not np.any(flagged):
         return 0
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], links.astype(np.int8), [0]])))
-    longest_links = int(np.max(edges[1::2] - edges[::2]))
-    return longest_links + 1
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], flagged.astype(np.int8), [0]])))
+    # a flagged sample t vouches for the four steps d_{t-1} .. d_{t+2}: m in a row for m + 3
+    return int(np.max(edges[1::2] - edges[::2])) + 3
 
 
 def first_stride_staying_above(

@@ -192,8 +192,8 @@ class RunSummary:
     complete_strides:
         The numbers of the complete strides (heel strike to heel strike inside the run).
     max_sign_alternating_steps:
-        Per PAM, the longest run of consecutive delivered-force steps that alternate in sign,
-        each larger than 0.5 N (:func:`kneebrace.metrics.max_sign_alternating_steps`).
+        Per PAM, the longest run of consecutive delivered-force steps in sustained sign
+        alternation (:func:`kneebrace.metrics.max_sign_alternating_steps`).
     peak_force_n:
         Largest delivered force per PAM, N.
     unreachable_samples:

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from kneebrace.conventions import DOFS
+from kneebrace.metrics import ALTERNATION_THRESHOLD_N, sign_alternating_steps
 
 __all__ = [
     "ALTERNATION_THRESHOLD_N",
@@ -17,11 +18,6 @@ __all__ = [
     "phase_windows",
     "sign_alternating_steps",
 ]
-
-#: A force step counts towards :func:`sign_alternating_steps` when it is larger than this, N
-#: (1/800 of the PAM's 80 N range; the chatter of an unstable loop steps at the slew ceiling,
-#: 1.28-5.12 N per sample at 1280-5120 N/s).
-ALTERNATION_THRESHOLD_N = 0.1
 
 
 def ilc_alternation(learned: np.ndarray, stride: int, *, threshold_n: float = 0.5) -> np.ndarray:
@@ -45,44 +41,6 @@ def ilc_alternation(learned: np.ndarray, stride: int, *, threshold_n: float = 0.
     big = np.abs(d) > threshold_n
     flips = (np.sign(d[1:]) != np.sign(d[:-1])) & big[1:] & big[:-1]
     return np.all(flips, axis=0)
-
-
-def sign_alternating_steps(forces: np.ndarray, threshold_n: float) -> np.ndarray:
-    """Per sample: does the force oscillate from sample to sample without decaying?
-
-    ``forces`` has shape ``(n,)`` or ``(n, k)`` (one column per PAM). With the steps
-    ``d_j = F(j) - F(j - 1)``, sample ``t`` is flagged, in any column, when the four steps
-    ``d_{t-1} .. d_{t+2}`` alternate in sign (+ - + - or - + - +), each is larger than
-    ``threshold_n`` in magnitude, and none is smaller than the one two samples before
-    (``|d_{t+1}| >= |d_{t-1}|``, ``|d_{t+2}| >= |d_t|``): a sample-rate oscillation that has not
-    shrunk over two periods, the signature of a one-sample loop at or beyond its stability limit
-    (a command flipping at the slew ceiling every sample is flagged at every sample but the
-    first two and the last three). A stable loop's ring after a sharp input decays (two samples
-    shrink it by ``rho^2`` with the loop's spectral radius ``rho < 1``); a smooth signal
-    reverses its step only at extrema, once; a slew-limited ramp meeting its request reverses
-    once or twice. None of these is flagged. Returns a boolean array of ``n`` samples.
-
-    Examples
-    --------
-    >>> sign_alternating_steps(np.array([0.0, 5.0, 0.0, 5.0, 0.0, 5.0, 5.0]), 1.0).tolist()
-    [False, False, True, True, False, False, False]
-    >>> ring = 2.0 + (-0.5) ** np.arange(8)  # a stable loop's decaying ring
-    >>> bool(sign_alternating_steps(ring, 0.01).any())
-    False
-    """
-    f = np.asarray(forces, dtype=float)
-    if f.ndim == 1:
-        f = f[:, None]
-    d = np.diff(f, axis=0)  # d[i] = F(i + 1) - F(i)
-    size = np.abs(d)
-    big = size > threshold_n
-    reversal = (d[1:] * d[:-1] < 0) & big[1:] & big[:-1]  # reversal[i]: d[i] -> d[i + 1]
-    growing = size[2:] >= size[:-2]  # growing[i]: |d[i + 2]| >= |d[i]|
-    # sustained[i]: the steps d[i] .. d[i + 3], i.e. d_{t-1} .. d_{t+2} of sample t = i + 2.
-    sustained = reversal[:-2] & reversal[1:-1] & reversal[2:] & growing[:-1] & growing[1:]
-    out = np.zeros(f.shape[0], dtype=bool)
-    out[2 : 2 + sustained.shape[0]] = np.any(sustained, axis=1)
-    return out
 
 
 def phase_windows(mask: np.ndarray) -> list[list[float]]:

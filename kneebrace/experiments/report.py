@@ -21,10 +21,10 @@ import pandas as pd
 
 from kneebrace.conventions import DOFS, PAM_MAX_FORCE_N
 from kneebrace.experiments.chapter5 import EXPERIMENTS, PERTURBATION
-from kneebrace.experiments.chatter import ALTERNATION_THRESHOLD_N
 from kneebrace.experiments.claims import check_claims, result_of
 from kneebrace.experiments.registry import Experiment, Run, TableKind
 from kneebrace.experiments.results import MEANINGFUL_ORACLE_PCT, RunResult, pct_of_oracle
+from kneebrace.metrics import ALTERNATION_THRESHOLD_N
 from kneebrace.plots import plot_forces, plot_motion, plot_sweep, save_figure
 from kneebrace.reference import thesis_recoveries
 from kneebrace.safety import MAX_SLEW_RATE_N_PER_S

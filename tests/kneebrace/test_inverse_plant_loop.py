@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from kneebrace.experiments.chapter5 import PERTURBATION, THESIS_SETTINGS
-from kneebrace.experiments.chatter import ALTERNATION_THRESHOLD_N, sign_alternating_steps
 from kneebrace.gait import normative_gait
+from kneebrace.metrics import ALTERNATION_THRESHOLD_N, sign_alternating_steps
 from kneebrace.model import default_plant
 from kneebrace.simulation import SimulationResult, simulate
 

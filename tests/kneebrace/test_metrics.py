@@ -235,12 +235,14 @@ def test_weighted_recovery_is_the_eq_5_1_weighted_error() -> None:
 def test_sign_alternating_steps_count_bang_bang_only() -> None:
     bang = 5.0 * (np.arange(50) % 2)  # 49 steps, each reversing the last
     assert max_sign_alternating_steps(bang) == 49
-    assert max_sign_alternating_steps(0.4 * (np.arange(50) % 2)) == 0  # below 0.5 N
+    assert max_sign_alternating_steps(0.05 * (np.arange(50) % 2)) == 0  # below 0.1 N
+    ring = 2.0 + (-0.5) ** np.arange(50)  # a stable loop's decaying ring
+    assert max_sign_alternating_steps(ring) == 0
     ramp = np.concatenate([np.linspace(0.0, 80.0, 40), np.linspace(80.0, 0.0, 40)])
     assert max_sign_alternating_steps(ramp) == 0  # one reversal is not an alternation run
     mixed = np.concatenate([bang[:6], 5.0 + np.arange(1, 10), 14.0 - 3.0 * (np.arange(4) % 2)])
-    # runs: 5 steps in bang[:6]; then rising steps break it; then a run of 4 steps (with the
-    # step into the tail: +1, then -3, +3, -3) -> longest 5
+    # runs: 5 steps in bang[:6]; then rising steps break it; the tail's 3 reversing steps
+    # (-3, +3, -3) are too short a run to be sustained -> longest 5
     assert max_sign_alternating_steps(mixed) == 5
 
 
