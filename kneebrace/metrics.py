@@ -370,8 +370,8 @@ SCORING_KINDS: tuple[str, ...] = get_args(ScoringKind)
 WINDOW_STRIDES = 2
 THESIS_WINDOW_S = 2.0
 #: A force step counts towards a sign-alternating run (:func:`sign_alternating_steps`) when it
-#: is larger than this, N (1/800 of the PAM's 80 N range; the chatter of an unstable loop steps at the slew ceiling,
-#: 1.28-5.12 N per sample at 1280-5120 N/s).
+#: is larger than this, N (1/800 of the PAM's 80 N range; the chatter of an unstable loop steps
+#: at the slew ceiling, 1.28-5.12 N per sample at 1280-5120 N/s).
 ALTERNATION_THRESHOLD_N = 0.1
 
 
