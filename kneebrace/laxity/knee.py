@@ -343,6 +343,60 @@ class KneeLaxityModel:
         own, extra = self._injured_tables(curves, reference)
         return replace(self, reference=reference, curves=curves, _own=own, _extra=extra)
 
+    def with_curves(
+        self,
+        curves: Mapping[str, tuple[MonotoneCurve, ...]],
+        *,
+        reference: KneeLaxityModel | None = None,
+    ) -> KneeLaxityModel:
+        """This knee with other curves on the same angles and load knots (no refit).
+
+        For an injured knee ``reference`` is its new healthy reference knee (default: the one it
+        has); its extra laxity ratio is recomputed as the injured/reference displacement ratio
+        between zero and the largest measured load of each angle. :attr:`data` stays the data the
+        original curves were fitted to. Used by :mod:`kneebrace.laxity.scaling` (virtual
+        patients scaled from the cadaver knees).
+
+        Raises
+        ------
+        ValueError
+            If a DoF, an angle or a curve's load knots differ from this knee's.
+        """
+        for dof in DOFS:
+            new, old = curves[dof], self.curves[dof]
+            if len(new) != len(old) or any(
+                not np.array_equal(a.knots_load, b.knots_load) for a, b in zip(new, old, strict=True)
+            ):
+                raise ValueError(f"new {dof.upper()} curves need this knee's angles and load knots")
+        frozen = {dof: tuple(curves[dof]) for dof in DOFS}
+        if self.reference is None:
+            if reference is not None:
+                raise ValueError("a reference applies to an injured knee only")
+            own = {dof: _Tables.from_curves(self.flexion_deg_by_dof[dof], frozen[dof]) for dof in DOFS}
+            return replace(self, curves=frozen, _own=own)
+        healthy = self.reference if reference is None else reference
+        ratios = {}
+        for dof in DOFS:
+            top = self.measured_load_range(dof)[1]
+            dof_ratios = []
+            for curve, base in zip(frozen[dof], healthy.curves[dof], strict=True):
+                zero = np.array([0.0, top])
+                injured = curve.displacement_at(zero)
+                healthy_x = base.displacement_at(zero)
+                dof_ratios.append(
+                    float((injured[1] - injured[0]) / (healthy_x[1] - healthy_x[0]))
+                )
+            ratios[dof] = tuple(dof_ratios)
+        own, extra = self._injured_tables(frozen, healthy)
+        return replace(
+            self,
+            curves=frozen,
+            reference=healthy,
+            extra_laxity_ratio=ratios,
+            _own=own,
+            _extra=extra,
+        )
+
     @property
     def fitted_flexion_deg(self) -> tuple[float, ...]:
         """Sorted union of the fitted flexion angles of both DoFs (deg)."""
