@@ -73,6 +73,12 @@ def _experiments() -> ModuleType:
     return experiments
 
 
+def _cohort() -> ModuleType:
+    from kneebrace.commands import cohort
+
+    return cohort
+
+
 def _calibrate() -> ModuleType:
     from kneebrace.commands import calibrate
 
@@ -90,6 +96,7 @@ SCIENCE_COMMANDS: dict[str, Command] = {
     "simulate": (_simulate, "run one patient's braced knee through gait"),
     "experiments": (_experiments, "reproduce thesis Chapter 5"),
     "calibrate": (_calibrate, "re-run the brace calibration against App. J (minutes)"),
+    "cohort": (_cohort, "a virtual-cohort study: many patients, controllers, settings"),
 }
 
 

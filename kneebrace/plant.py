@@ -402,10 +402,9 @@ class KneeBracePlant:
         if np.any(medial < 0) or np.any(lateral < 0):
             raise ValueError("PAM forces pull only: f_medial_n and f_lateral_n must be >= 0")
 
-        intact_ap = self._intact.evaluate("ap", ap_force, flexion)[0]
-        intact_ie = self._intact.evaluate("ie", ie_torque, flexion)[0]
-        deficient_ap = self._deficient.evaluate("ap", ap_force, flexion)[0]
-        deficient_ie = self._deficient.evaluate("ie", ie_torque, flexion)[0]
+        intact_ap, intact_ie, deficient_ap, deficient_ie = self._unbraced(
+            flexion, ap_force, ie_torque
+        )
         braced_ap, braced_ie, brace_ap, brace_ie, outside = self._solve_braced(
             flexion, ap_force, ie_torque, medial, lateral, deficient_ap, deficient_ie
         )
@@ -424,6 +423,28 @@ class KneeBracePlant:
             brace_ie_torque_nmm=brace_ie,
             outside_operating_range=outside,
             outside_measured_range=extrapolated,
+        )
+
+    def solve_unbraced(
+        self, flexion_deg: ArrayLike, ap_force_n: ArrayLike, ie_torque_nmm: ArrayLike
+    ) -> tuple[Array, Array, Array, Array]:
+        """The healthy and the injured knee without the brace, vectorized over samples: intact
+        AP (mm) and IE (deg), deficient AP (mm) and IE (deg), as :meth:`solve` gives them
+        (without the braced knee's Newton solve). Arguments as :meth:`solve`."""
+        flexion, ap_force, ie_torque = np.broadcast_arrays(
+            *(np.asarray(v, dtype=float) for v in (flexion_deg, ap_force_n, ie_torque_nmm))
+        )
+        check_operating_range(flexion, ap_force, ie_torque)
+        return self._unbraced(flexion, ap_force, ie_torque)
+
+    def _unbraced(
+        self, flexion: Array, ap_force: Array, ie_torque: Array
+    ) -> tuple[Array, Array, Array, Array]:
+        return (
+            self._intact.evaluate("ap", ap_force, flexion)[0],
+            self._intact.evaluate("ie", ie_torque, flexion)[0],
+            self._deficient.evaluate("ap", ap_force, flexion)[0],
+            self._deficient.evaluate("ie", ie_torque, flexion)[0],
         )
 
     def measured_load_range(self, dof: Dof) -> LoadRange:
