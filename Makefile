@@ -8,10 +8,10 @@ STAMP := $(VENV)/.installed
 
 # Every install takes its versions from the lock file (constraints.txt); `make lock` refreshes it
 # from what PyPI offers today (then run `make test` and commit both). The development venv has
-# every extra: the product (app), the tests and the docs tools; `pip install kneebrace` alone is
-# the science library (pyproject.toml).
+# every extra: the product (app), the tests, the docs tools and the Dask cluster engine (cluster);
+# `pip install kneebrace` alone is the science library (pyproject.toml).
 LOCK := constraints.txt
-EXTRAS := app,test,docs
+EXTRAS := app,test,docs,cluster
 PIP_VERSION := 26.3.1
 
 $(STAMP): pyproject.toml $(LOCK)

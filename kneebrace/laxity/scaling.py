@@ -7,9 +7,10 @@ compliance c(F) = dx/dF scaled per degree of freedom, at every fitted angle and 
 * the injured knee: ``c_def'(F) = k (c_int(F) + s (c_def(F) - c_int(F)))`` (``s`` >= 0 scales the
   extra laxity of the ACL tear, which is >= 0 and only on the anterior/internal branch).
 
-Both are clipped to the curves' stiffness bounds (:data:`~kneebrace.laxity.MAX_STIFFNESS`, the
-knee's :class:`~kneebrace.laxity.MinStiffness`) and integrated from the zero-load displacement,
-so every curve stays strictly increasing (c > 0), C1, exactly invertible, and the injured knee is
+Unit scales give the fitted curves bit for bit. Where a scaled compliance leaves the curves'
+stiffness bounds (:data:`~kneebrace.laxity.MAX_STIFFNESS`, the knee's
+:class:`~kneebrace.laxity.MinStiffness`) it is clipped and integrated again from the zero-load
+displacement, so every curve stays strictly increasing (c > 0), C1, exactly invertible, and the injured knee is
 never stiffer than its healthy one; the posterior/external branch (F <= 0) of the injured knee is
 the scaled healthy one bit for bit, as in the fitted pair (thesis Sec. 3.3.5.1, 3.3.6.1).
 Scaling takes about a millisecond per knee pair, against seconds for a fit.
@@ -54,6 +55,44 @@ def _integrated(knots: np.ndarray, compliance: np.ndarray, zero_disp: float) -> 
     return disp
 
 
+def _scaled_pair(
+    base: MonotoneCurve, torn: MonotoneCurve, k: float, s: float, low: float, high: float
+) -> tuple[MonotoneCurve, MonotoneCurve]:
+    """One angle's healthy and injured curve scaled (module docstring).
+
+    Written as the fitted curve plus its change, so unit scales give the fitted curves bit for
+    bit; where a stiffness bound binds, the clipped compliance is integrated again.
+    """
+    knots = base.knots_load
+    c_int = base.compliance + (k - 1.0) * base.compliance
+    c_def = torn.compliance + (k * s - 1.0) * (torn.compliance - base.compliance) + (k - 1.0) * (
+        base.compliance
+    )
+    zero = knots == 0.0
+    x0 = float(base.displacement[zero][0])
+    inside = (
+        np.all((c_int >= low) & (c_int <= high))
+        and np.all((c_def >= low) & (c_def <= high))
+        and np.all(c_def >= c_int)
+    )
+    if inside:
+        x_int = base.displacement + (k - 1.0) * (base.displacement - x0)
+        x_def = (
+            torn.displacement
+            + (k * s - 1.0) * (torn.displacement - base.displacement)
+            + (k - 1.0) * (base.displacement - x0)
+        )
+    else:
+        c_int = np.clip(c_int, low, high)
+        c_def = np.maximum(np.clip(c_def, low, high), c_int)
+        c_def[knots <= 0] = c_int[knots <= 0]
+        x_int, x_def = _integrated(knots, c_int, x0), _integrated(knots, c_def, x0)
+    return (
+        MonotoneCurve(knots.copy(), c_int, x_int),
+        MonotoneCurve(knots.copy(), c_def, x_def),
+    )
+
+
 def scaled_knee_pair(
     intact: KneeLaxityModel,
     deficient: KneeLaxityModel,
@@ -95,18 +134,9 @@ def scaled_knee_pair(
         pairs = zip(intact.curves[dof], deficient.curves[dof], strict=True)
         healthy_curves, injured_curves = [], []
         for base, torn in pairs:
-            knots = base.knots_load
-            extra = np.maximum(torn.compliance - base.compliance, 0.0)
-            c_int = np.clip(k * base.compliance, low, high)
-            c_def = np.maximum(np.clip(k * (base.compliance + s * extra), low, high), c_int)
-            c_def[knots <= 0] = c_int[knots <= 0]
-            zero_disp = float(base.displacement[knots == 0.0][0])
-            healthy_curves.append(
-                MonotoneCurve(knots.copy(), c_int, _integrated(knots, c_int, zero_disp))
-            )
-            injured_curves.append(
-                MonotoneCurve(knots.copy(), c_def, _integrated(knots, c_def, zero_disp))
-            )
+            healthy_curve, injured_curve = _scaled_pair(base, torn, k, s, low, high)
+            healthy_curves.append(healthy_curve)
+            injured_curves.append(injured_curve)
         healthy[dof], injured[dof] = tuple(healthy_curves), tuple(injured_curves)
     new_intact = intact.with_curves(healthy)
     return new_intact, deficient.with_curves(injured, reference=new_intact)
