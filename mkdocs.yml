@@ -54,6 +54,7 @@ nav:
       - Gait: gait.md
       - Controller: controller.md
       - Safety: safety.md
+      - Virtual cohort: cohort.md
   - The product:
       - Dashboard: dashboard.md
       - REST API: api.md
@@ -73,6 +74,14 @@ nav:
       - control.ilc: reference/kneebrace.control.ilc.md
       - control.inverse_plant: reference/kneebrace.control.inverse_plant.md
       - control.saturation: reference/kneebrace.control.saturation.md
+      - cohort: reference/kneebrace.cohort.md
+      - cohort.population: reference/kneebrace.cohort.population.md
+      - cohort.virtual: reference/kneebrace.cohort.virtual.md
+      - cohort.study: reference/kneebrace.cohort.study.md
+      - cohort.bounds: reference/kneebrace.cohort.bounds.md
+      - cohort.runs: reference/kneebrace.cohort.runs.md
+      - cohort.engine: reference/kneebrace.cohort.engine.md
+      - cohort.report: reference/kneebrace.cohort.report.md
       - conventions: reference/kneebrace.conventions.md
       - datasets: reference/kneebrace.datasets.md
       - errors: reference/kneebrace.errors.md
@@ -115,6 +124,7 @@ nav:
       - laxity.knee: reference/kneebrace.laxity.knee.md
       - laxity.deficient: reference/kneebrace.laxity.deficient.md
       - laxity.cadaver: reference/kneebrace.laxity.cadaver.md
+      - laxity.scaling: reference/kneebrace.laxity.scaling.md
       - laxity_report: reference/kneebrace.laxity_report.md
       - live: reference/kneebrace.live.md
       - loop: reference/kneebrace.loop.md

@@ -128,9 +128,7 @@ def _run_on_dask(
     else:
         cluster, client = None, Client(address)
     try:
-        futures = [
-            client.submit(simulate_chunk, chunk, **options, pure=False) for chunk in chunks
-        ]
+        futures = [client.submit(simulate_chunk, chunk, **options, pure=False) for chunk in chunks]
         index = {future.key: i for i, future in enumerate(futures)}
         for future in as_completed(futures):
             finished(index[future.key], future.result())

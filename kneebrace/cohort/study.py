@@ -20,12 +20,13 @@ import pandas as pd
 
 from kneebrace.cohort.bounds import oracle_recovery_pct
 from kneebrace.cohort.population import check_cohort
+from kneebrace.cohort.runs import run_isolated
 from kneebrace.cohort.virtual import (
     internal_rotation_increase_deg,
     virtual_gait,
     virtual_loop_model,
 )
-from kneebrace.kernel import LoopModel, RunConfig, loop_inputs, run_batch
+from kneebrace.kernel import LoopModel
 from kneebrace.laxity.scaling import anterior_side_to_side_mm
 from kneebrace.loop import run_config
 from kneebrace.metrics import _recovery_from_means  # Eq. 5.1 from two mean absolute errors
@@ -175,49 +176,6 @@ def _strides_to_converge(
     return math.nan if first >= starts.size else float(first)
 
 
-def _run_all(
-    models: list[LoopModel], runs: list[RunConfig], inputs: dict[str, np.ndarray], n: int, dt_s: float,
-    window: int, threads: int,
-) -> tuple[list[dict[str, np.ndarray] | None], list[tuple[float, float]], list[str], list[str]]:  # fmt: skip
-    """Step all runs at once; if a plant solve fails, again one by one to find which."""
-    try:
-        batches = [(list(range(len(runs))), _batch(models, runs, inputs, n, dt_s, window, threads))]
-    except RuntimeError:
-        batches = []
-        for r in range(len(runs)):
-            one = {k: v[r : r + 1] for k, v in inputs.items()}
-            try:
-                batches.append(([r], _batch(models, [runs[r]], one, n, dt_s, window, 1)))
-            except RuntimeError as error:
-                batches.append(([r], error))
-    columns: list[dict[str, np.ndarray] | None] = [None] * len(runs)
-    errors_mae: list[tuple[float, float]] = [(math.nan, math.nan)] * len(runs)
-    faults, failures = [""] * len(runs), [""] * len(runs)
-    for indices, result in batches:
-        if isinstance(result, RuntimeError):
-            failures[indices[0]] = str(result)
-            continue
-        for j, r in enumerate(indices):
-            columns[r] = {name: values[j] for name, values in result.columns.items()}
-            errors_mae[r] = (float(result.mean_abs_error[j, 0]), float(result.mean_abs_error[j, 1]))
-            faults[r] = result.fault_kind(j) or ""
-    return columns, errors_mae, faults, failures
-
-
-def _batch(models, runs, inputs, n, dt_s, window, threads):  # type: ignore[no-untyped-def]
-    return run_batch(
-        models,
-        runs,
-        loop_inputs(len(runs), **inputs),
-        n_samples=n,
-        dt_s=dt_s,
-        record=_RECORDED,
-        error_window_samples=window,
-        log_size=64,
-        threads=threads,
-    )
-
-
 def simulate_chunk(
     cohort: pd.DataFrame,
     arms: Sequence[StudyArm],
@@ -258,8 +216,15 @@ def simulate_chunk(
         name: np.repeat(np.stack([p.gait_inputs[name] for p in patients]), len(arms), axis=0)
         for name in patients[0].gait_inputs
     }
-    columns, maes, faults, failures = _run_all(
-        [p.model for p in patients], runs, inputs, n, dt_s, window, threads
+    outcomes = run_isolated(
+        [p.model for p in patients],
+        runs,
+        inputs,
+        n_samples=n,
+        dt_s=dt_s,
+        window_samples=window,
+        record=_RECORDED,
+        threads=threads,
     )
     oracle_cache: dict[tuple[int, float, float], tuple[float, float]] = {}
     records = []
@@ -289,7 +254,11 @@ def simulate_chunk(
                 "stride_time_s": float(patient.row["stride_time_s"]),
                 **laxity,
             }
-            recovery = tuple(_recovery(maes[r][d], deficient_mae[d]) for d in range(2))
+            outcome = outcomes[r]
+            recovery = (
+                _recovery(outcome.mean_abs_error[0], deficient_mae[0]),
+                _recovery(outcome.mean_abs_error[1], deficient_mae[1]),
+            )
             oracle = (math.nan, math.nan)
             if with_oracle:
                 key = (i, settings.priority_r, settings.f_max_n)
@@ -308,7 +277,7 @@ def simulate_chunk(
                         f_max_n=settings.f_max_n,
                     )
                 oracle = oracle_cache[key]
-            cols = columns[r]
+            cols = outcome.columns
             record |= {
                 "recovery_ap_pct": recovery[0],
                 "recovery_ie_pct": recovery[1],
@@ -323,12 +292,12 @@ def simulate_chunk(
                 else _strides_to_converge(
                     patient, (cols["braced_ap_mm"], cols["braced_ie_deg"]), recovery
                 ),
-                "fault": faults[r],
+                "fault": outcome.fault,
                 "extrapolated_pct": math.nan
                 if cols is None
                 else 100.0 * float(np.count_nonzero(cols["extrapolated"])) / n,
                 "negative_recovery": bool(recovery[0] < 0 or recovery[1] < 0),
-                "error": failures[r],
+                "error": outcome.error,
             }
             record["failed"] = bool(
                 record["negative_recovery"] or record["fault"] or record["error"]

@@ -23,12 +23,14 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from kneebrace.conventions import KneeSide
 from kneebrace.gait import CONTROL_RATE_HZ, normative_at_phase
 from kneebrace.kernel import LoopModel
 from kneebrace.laxity import KneeLaxityModel, default_knee_models
 from kneebrace.laxity.scaling import anterior_side_to_side_mm, scaled_knee_pair
 from kneebrace.loop import identify_patient_inverse_plant
 from kneebrace.model import build_plant, default_geometry
+from kneebrace.plant import LaxityModel
 
 __all__ = [
     "IE_INCREASE_FLEXION_DEG",
@@ -68,7 +70,7 @@ def virtual_knees(row: Any) -> tuple[KneeLaxityModel, KneeLaxityModel]:
     )
 
 
-def internal_rotation_increase_deg(intact: KneeLaxityModel, deficient: KneeLaxityModel) -> float:
+def internal_rotation_increase_deg(intact: LaxityModel, deficient: LaxityModel) -> float:
     """Injured minus healthy internal rotation from 0 to 5 N*m at 30 deg flexion, deg."""
     torques = np.array([0.0, IE_INCREASE_TORQUE_NMM])
     injured = deficient.ie_rotation_deg(torques, IE_INCREASE_FLEXION_DEG)
@@ -79,7 +81,8 @@ def internal_rotation_increase_deg(intact: KneeLaxityModel, deficient: KneeLaxit
 def virtual_loop_model(row: Any) -> LoopModel:
     """The closed-loop model (plant, brace, inverse plant) of a cohort row."""
     intact, deficient = virtual_knees(row)
-    geometry = dataclasses.replace(default_geometry(), knee_side=str(row["knee_side"]))
+    side: KneeSide = "left" if row["knee_side"] == "left" else "right"
+    geometry = dataclasses.replace(default_geometry(), knee_side=side)
     plant = build_plant(intact=intact, deficient=deficient, geometry=geometry)
     return LoopModel(plant=plant, geometry=geometry, tables=identify_patient_inverse_plant(plant))
 
@@ -98,9 +101,7 @@ class VirtualGait:
     rate_hz: float
 
 
-def virtual_gait(
-    row: Any, *, duration_s: float, rate_hz: float = CONTROL_RATE_HZ
-) -> VirtualGait:
+def virtual_gait(row: Any, *, duration_s: float, rate_hz: float = CONTROL_RATE_HZ) -> VirtualGait:
     """``duration_s`` of walking of a cohort row at ``rate_hz`` (see the module docstring)."""
     n = int(round(duration_s * rate_hz))
     mean_s = float(row["stride_time_s"])

@@ -365,17 +365,20 @@ class KneeLaxityModel:
         for dof in DOFS:
             new, old = curves[dof], self.curves[dof]
             if len(new) != len(old) or any(
-                not np.array_equal(a.knots_load, b.knots_load) for a, b in zip(new, old, strict=True)
+                not np.array_equal(a.knots_load, b.knots_load)
+                for a, b in zip(new, old, strict=True)
             ):
                 raise ValueError(f"new {dof.upper()} curves need this knee's angles and load knots")
-        frozen = {dof: tuple(curves[dof]) for dof in DOFS}
+        frozen: dict[str, tuple[MonotoneCurve, ...]] = {dof: tuple(curves[dof]) for dof in DOFS}
         if self.reference is None:
             if reference is not None:
                 raise ValueError("a reference applies to an injured knee only")
-            own = {dof: _Tables.from_curves(self.flexion_deg_by_dof[dof], frozen[dof]) for dof in DOFS}
+            own: dict[str, _Tables] = {
+                dof: _Tables.from_curves(self.flexion_deg_by_dof[dof], frozen[dof]) for dof in DOFS
+            }
             return replace(self, curves=frozen, _own=own)
         healthy = self.reference if reference is None else reference
-        ratios = {}
+        ratios: dict[str, tuple[float, ...]] = {}
         for dof in DOFS:
             top = self.measured_load_range(dof)[1]
             dof_ratios = []
@@ -383,17 +386,15 @@ class KneeLaxityModel:
                 zero = np.array([0.0, top])
                 injured = curve.displacement_at(zero)
                 healthy_x = base.displacement_at(zero)
-                dof_ratios.append(
-                    float((injured[1] - injured[0]) / (healthy_x[1] - healthy_x[0]))
-                )
+                dof_ratios.append(float((injured[1] - injured[0]) / (healthy_x[1] - healthy_x[0])))
             ratios[dof] = tuple(dof_ratios)
-        own, extra = self._injured_tables(frozen, healthy)
+        injured_own, extra = self._injured_tables(frozen, healthy)
         return replace(
             self,
             curves=frozen,
             reference=healthy,
             extra_laxity_ratio=ratios,
-            _own=own,
+            _own=injured_own,
             _extra=extra,
         )
 

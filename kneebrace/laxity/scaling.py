@@ -10,10 +10,10 @@ compliance c(F) = dx/dF scaled per degree of freedom, at every fitted angle and 
 Unit scales give the fitted curves bit for bit. Where a scaled compliance leaves the curves'
 stiffness bounds (:data:`~kneebrace.laxity.MAX_STIFFNESS`, the knee's
 :class:`~kneebrace.laxity.MinStiffness`) it is clipped and integrated again from the zero-load
-displacement, so every curve stays strictly increasing (c > 0), C1, exactly invertible, and the injured knee is
-never stiffer than its healthy one; the posterior/external branch (F <= 0) of the injured knee is
-the scaled healthy one bit for bit, as in the fitted pair (thesis Sec. 3.3.5.1, 3.3.6.1).
-Scaling takes about a millisecond per knee pair, against seconds for a fit.
+displacement, so every curve stays strictly increasing (c > 0), C1, exactly invertible, and the
+injured knee is never stiffer than its healthy one; the posterior/external branch (F <= 0) of the
+injured knee is the scaled healthy one bit for bit, as in the fitted pair (thesis Sec. 3.3.5.1,
+3.3.6.1). Scaling takes about 2 ms per knee pair, against seconds for a fit.
 
 >>> from kneebrace.laxity import default_knee_models
 >>> knees = default_knee_models()
@@ -30,6 +30,7 @@ import numpy as np
 from kneebrace.conventions import DOFS
 from kneebrace.laxity.curve import MAX_STIFFNESS, MonotoneCurve
 from kneebrace.laxity.knee import KneeLaxityModel
+from kneebrace.plant import LaxityModel
 
 __all__ = [
     "SIDE_TO_SIDE_FLEXION_DEG",
@@ -65,8 +66,10 @@ def _scaled_pair(
     """
     knots = base.knots_load
     c_int = base.compliance + (k - 1.0) * base.compliance
-    c_def = torn.compliance + (k * s - 1.0) * (torn.compliance - base.compliance) + (k - 1.0) * (
-        base.compliance
+    c_def = (
+        torn.compliance
+        + (k * s - 1.0) * (torn.compliance - base.compliance)
+        + (k - 1.0) * (base.compliance)
     )
     zero = knots == 0.0
     x0 = float(base.displacement[zero][0])
@@ -143,8 +146,8 @@ def scaled_knee_pair(
 
 
 def anterior_side_to_side_mm(
-    intact: KneeLaxityModel,
-    deficient: KneeLaxityModel,
+    intact: LaxityModel,
+    deficient: LaxityModel,
     *,
     load_n: float = SIDE_TO_SIDE_LOAD_N,
     flexion_deg: float = SIDE_TO_SIDE_FLEXION_DEG,
