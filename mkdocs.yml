@@ -141,4 +141,5 @@ nav:
       - safety: reference/kneebrace.safety.md
       - settings: reference/kneebrace.settings.md
       - simulation: reference/kneebrace.simulation.md
+      - tuning: reference/kneebrace.tuning.md
       - version: reference/kneebrace.version.md

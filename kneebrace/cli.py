@@ -79,6 +79,12 @@ def _cohort() -> ModuleType:
     return cohort
 
 
+def _tune() -> ModuleType:
+    from kneebrace.commands import tune
+
+    return tune
+
+
 def _calibrate() -> ModuleType:
     from kneebrace.commands import calibrate
 
@@ -97,6 +103,7 @@ SCIENCE_COMMANDS: dict[str, Command] = {
     "experiments": (_experiments, "reproduce thesis Chapter 5"),
     "calibrate": (_calibrate, "re-run the brace calibration against App. J (minutes)"),
     "cohort": (_cohort, "a virtual-cohort study: many patients, controllers, settings"),
+    "tune": (_tune, "suggested settings for one patient within clinician bounds"),
 }
 
 

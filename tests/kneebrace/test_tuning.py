@@ -1,0 +1,86 @@
+"""Per-patient tuning: close to an exhaustive grid's best, within the clinician's bounds."""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+
+from kneebrace.cli import main
+from kneebrace.patient import Patient
+from kneebrace.settings import BraceSettings
+from kneebrace.tuning import (
+    TuningBounds,
+    evaluate_settings,
+    preference_score,
+    tune_settings,
+    tuning_case,
+)
+
+PATIENT = Patient()
+
+
+@pytest.fixture(scope="module")
+def case():
+    return tuning_case(PATIENT)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("ap_weight", [0.5])
+def test_the_tuner_reaches_95_pct_of_an_exhaustive_grid(case, ap_weight: float) -> None:
+    grid = [
+        BraceSettings(priority_r=r, gamma_ap_n_per_mm=a, gamma_ie_n_per_deg=i, slew_rate_n_per_s=s)
+        for r, a, i, s in itertools.product(
+            np.linspace(0.0, 1.0, 6),
+            (1, 2, 4, 8, 14, 20),
+            (0.25, 0.5, 1, 2, 4, 8),
+            (320, 1280, 5120),
+        )
+    ]
+    scores = [
+        preference_score(e.recovery_ap_pct, e.recovery_ie_pct, ap_weight)
+        for e in evaluate_settings(case, grid)
+        if e.feasible
+    ]
+    best = max(scores)
+    result = tune_settings(PATIENT, case=case, ap_weight=ap_weight)
+    assert best > 0
+    assert result.score >= 0.95 * best
+    assert result.suggested.feasible and result.score > result.current_score
+
+
+def test_the_suggestion_keeps_to_the_bounds_and_the_seed(case) -> None:
+    bounds = TuningBounds(
+        {
+            "priority_r": (0.4, 0.6),
+            "gamma_ie_n_per_deg": (1.0, 1.0),
+            "slew_rate_n_per_s": (640, 1280),
+        }
+    )
+    runs = [
+        tune_settings(PATIENT, case=case, bounds=bounds, generations=2, population=3, seed=4)
+        for _ in range(2)
+    ]
+    assert runs[0].suggested.settings == runs[1].suggested.settings
+    suggested = runs[0].suggested.settings
+    assert bounds.contains(suggested)
+    assert suggested.gamma_ie_n_per_deg == 1.0
+    assert round(suggested.priority_r / 0.05, 9) % 1 == 0  # on the slider's step
+    assert runs[0].current.settings == BraceSettings()
+
+
+def test_bounds_outside_a_settings_range_are_refused() -> None:
+    with pytest.raises(ValueError, match="gamma_ap_n_per_mm = 25"):
+        TuningBounds({"gamma_ap_n_per_mm": (1.0, 25.0)})
+    with pytest.raises(ValueError, match="not tuned: f_max_n"):
+        TuningBounds({"f_max_n": (10.0, 20.0)})
+
+
+def test_the_tune_command_prints_json(capsys) -> None:
+    argv = ["tune", "--json", "--time-budget", "0", "--bound", "priority_r=1:1"]
+    assert main(argv + ["--bound", "slew_rate_n_per_s=1280:1280"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["suggested"]["settings"]["priority_r"] == 1.0
+    assert result["evaluations"] >= 2
