@@ -32,30 +32,6 @@ class RunOutcome:
     """Why the run has no result, or ''."""
 
 
-def _batch(
-    models: Sequence[LoopModel],
-    runs: Sequence[RunConfig],
-    inputs: Mapping[str, np.ndarray],
-    *,
-    n_samples: int,
-    dt_s: float,
-    window_samples: int,
-    record: Sequence[str],
-    threads: int | None,
-) -> BatchResult:
-    return run_batch(
-        models,
-        runs,
-        loop_inputs(len(runs), **inputs),
-        n_samples=n_samples,
-        dt_s=dt_s,
-        record=record,
-        error_window_samples=window_samples,
-        log_size=64,
-        threads=threads,
-    )
-
-
 def run_isolated(
     models: Sequence[LoopModel],
     runs: Sequence[RunConfig],
@@ -74,14 +50,15 @@ def run_isolated(
     def batch(
         chosen: Sequence[RunConfig], chosen_inputs: Mapping[str, np.ndarray], n_threads: int | None
     ) -> BatchResult:
-        return _batch(
+        return run_batch(
             models,
             chosen,
-            chosen_inputs,
+            loop_inputs(len(chosen), **chosen_inputs),
             n_samples=n_samples,
             dt_s=dt_s,
-            window_samples=window_samples,
             record=tuple(record),
+            error_window_samples=window_samples,
+            log_size=64,
             threads=n_threads,
         )
 
