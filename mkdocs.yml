@@ -82,6 +82,7 @@ nav:
       - cohort.runs: reference/kneebrace.cohort.runs.md
       - cohort.engine: reference/kneebrace.cohort.engine.md
       - cohort.report: reference/kneebrace.cohort.report.md
+      - cohort.position: reference/kneebrace.cohort.position.md
       - conventions: reference/kneebrace.conventions.md
       - datasets: reference/kneebrace.datasets.md
       - errors: reference/kneebrace.errors.md

@@ -6,6 +6,7 @@ import itertools
 import json
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from kneebrace.cli import main
@@ -84,3 +85,28 @@ def test_the_tune_command_prints_json(capsys) -> None:
     result = json.loads(capsys.readouterr().out)
     assert result["suggested"]["settings"]["priority_r"] == 1.0
     assert result["evaluations"] >= 2
+
+
+def test_the_tune_command_places_the_patient_in_a_cohort(tmp_path, capsys) -> None:
+    # A study table of ten patients: side-to-side 1..10 mm, AP recovery 0..90 %.
+    table = pd.DataFrame(
+        {
+            "arm": "thesis",
+            "ap_side_to_side_mm": np.arange(1.0, 11.0),
+            "ie_increase_deg": np.linspace(2.0, 11.0, 10),
+            "recovery_ap_pct": np.arange(0.0, 100.0, 10.0),
+            "recovery_ie_pct": -1.0,
+        }
+    )
+    path = tmp_path / "results.csv"
+    table.to_csv(path, index=False)
+    argv = ["tune", "--json", "--time-budget", "0", "--cohort-results", str(path)]
+    assert main(argv + ["--bound", "priority_r=1:1", "--bound", "slew_rate_n_per_s=1280:1280"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    current = out["cohort_position"]["current"]
+    ssd = current["values"]["ap_side_to_side_mm"]  # the cadaver's: 3.87 mm
+    assert 3.8 < ssd < 3.9
+    assert current["percentiles"]["ap_side_to_side_mm"] == 30.0
+    ap = current["values"]["recovery_ap_pct"]
+    assert current["percentiles"]["recovery_ap_pct"] == 10.0 * (np.floor(ap / 10.0) + 1)
+    assert current["patients"] == 10
