@@ -121,10 +121,10 @@ def run(args: argparse.Namespace) -> int:
         if label in positions:
             at = positions[label].percentiles
             print(
-                f"{'':>9}  in the cohort ({positions[label].arm}): side-to-side difference at the "
-                f"{at['ap_side_to_side_mm']:.0f}th percentile, rotation increase "
-                f"{at['ie_increase_deg']:.0f}th, AP recovery {at['recovery_ap_pct']:.0f}th, "
-                f"IE recovery {at['recovery_ie_pct']:.0f}th"
+                f"{'':>9}  percentile in the cohort ({positions[label].arm}): side-to-side "
+                f"difference {at['ap_side_to_side_mm']:.0f}, rotation increase "
+                f"{at['ie_increase_deg']:.0f}, AP recovery {at['recovery_ap_pct']:.0f}, "
+                f"IE recovery {at['recovery_ie_pct']:.0f}"
             )
     return 0
 
