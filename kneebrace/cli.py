@@ -79,6 +79,18 @@ def _robustness() -> ModuleType:
     return robustness
 
 
+def _cohort() -> ModuleType:
+    from kneebrace.commands import cohort
+
+    return cohort
+
+
+def _tune() -> ModuleType:
+    from kneebrace.commands import tune
+
+    return tune
+
+
 def _calibrate() -> ModuleType:
     from kneebrace.commands import calibrate
 
@@ -97,6 +109,8 @@ SCIENCE_COMMANDS: dict[str, Command] = {
     "experiments": (_experiments, "reproduce thesis Chapter 5"),
     "robustness": (_robustness, "every controller under stride, noise, mismatch and slow PAMs"),
     "calibrate": (_calibrate, "re-run the brace calibration against App. J (minutes)"),
+    "cohort": (_cohort, "a virtual-cohort study: many patients, controllers, settings"),
+    "tune": (_tune, "suggested settings for one patient within clinician bounds"),
 }
 
 
