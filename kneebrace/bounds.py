@@ -19,6 +19,7 @@ scoring windows, never on what a controller did, so runs of the same conditions 
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -31,10 +32,60 @@ from kneebrace.metrics import MIN_DEFICIENT_MAE, ScoringWindow
 from kneebrace.oracle import OracleSolution, oracle_forces, slew_limited_oracle_forces
 
 __all__ = [
+    "MIN_BOUND_RECOVERY_PCT",
     "BoundKind",
     "RunBounds",
+    "pct_of_bound",
+    "prioritised_pct_of_bound",
     "run_bounds",
 ]
+
+#: "% of the bound" is reported only where the bound's recovery is at least this (%): a ratio
+#: to a bound near zero says nothing.
+MIN_BOUND_RECOVERY_PCT = 5.0
+
+
+def pct_of_bound(value: float | None, bound: float | None) -> tuple[float | None, str | None]:
+    """``value`` as % of ``bound`` (recoveries or J, %), or None with the reason where the ratio
+    says nothing (undefined, or the bound below :data:`MIN_BOUND_RECOVERY_PCT`).
+
+    >>> pct_of_bound(45.0, 90.0)
+    (50.0, None)
+    """
+    if value is None or bound is None or not (math.isfinite(value) and math.isfinite(bound)):
+        return None, "recovery undefined in the window (the injury does not show)"
+    if bound < MIN_BOUND_RECOVERY_PCT:
+        return None, (
+            f"the bound's recovery ({bound:.1f} %) is below {MIN_BOUND_RECOVERY_PCT:g} %: "
+            "no force pattern does much better than no brace here, so a ratio says nothing"
+        )
+    return 100.0 * value / bound, None
+
+
+def prioritised_pct_of_bound(
+    priority_r: float,
+    recovery: tuple[float | None, float | None],
+    bound: tuple[float | None, float | None],
+) -> dict[str, float | None]:
+    """Where a ratio to the bound is one: ``{"ap": ..., "ie": ..., "j": ...}`` with AP at
+    r = 1, IE at r = 0 and ``J = r Rec_AP + (1 - r) Rec_IE`` at 0 < r < 1 (each bound bounds
+    only that), None elsewhere. ``recovery`` and ``bound`` are (AP %, IE %) over one window,
+    the bound's the optimum of that window's J."""
+    out: dict[str, float | None] = {"ap": None, "ie": None, "j": None}
+    if priority_r == 1.0:
+        out["ap"] = pct_of_bound(recovery[0], bound[0])[0]
+    elif priority_r == 0.0:
+        out["ie"] = pct_of_bound(recovery[1], bound[1])[0]
+    else:
+        out["j"] = pct_of_bound(_j(priority_r, *recovery), _j(priority_r, *bound))[0]
+    return out
+
+
+def _j(r: float, ap: float | None, ie: float | None) -> float | None:
+    if ap is None or ie is None or not (math.isfinite(ap) and math.isfinite(ie)):
+        return None
+    return r * ap + (1.0 - r) * ie
+
 
 BoundKind = Literal["per_sample", "slew_limited"]
 #: A per-sample optimum's step may exceed ``slew * dt`` by this (N) before the slew "binds".

@@ -24,7 +24,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-from kneebrace.bounds import RunBounds, run_bounds
+from kneebrace.bounds import MIN_BOUND_RECOVERY_PCT, RunBounds, pct_of_bound, run_bounds
 from kneebrace.conditions import RunConditions, mismatched_controller_model
 from kneebrace.control.inverse_plant import InversePlantVariant
 from kneebrace.conventions import DOFS, FLEXION_MAX_DEG, FLEXION_MIN_DEG
@@ -72,9 +72,8 @@ __all__ = [
 Array = npt.NDArray[np.float64]
 Flexion = float | Literal["gait"]
 
-#: "% of the oracle" is reported only where the oracle's recovery is at least this (%): a ratio
-#: to a bound near zero says nothing.
-MIN_ORACLE_RECOVERY_PCT = 5.0
+#: "% of the oracle" is reported only where the bound's recovery is at least this (%).
+MIN_ORACLE_RECOVERY_PCT = MIN_BOUND_RECOVERY_PCT
 #: ``cycles_to_90pct_of_oracle``: the fraction of the bound a stride must reach and keep.
 CYCLES_TO_FRACTION = 0.9
 #: Default duration of a batch run, s (thesis Ch. 5 runs 12 s).
@@ -735,11 +734,11 @@ def with_oracle_bound(
             continue
         value = getattr(summary.last_window, f"recovery_{dof}_pct")
         best = getattr(last, f"recovery_{dof}_pct")
-        pct[dof], reason[dof] = _pct_of_bound(value, best)
+        pct[dof], reason[dof] = pct_of_bound(value, best)
     j_pct: float | None = None
     j_reason: str | None = f"at r = {r:g} J is one DOF's recovery: see pct_of_oracle"
     if 0.0 < r < 1.0:
-        j_pct, j_reason = _pct_of_bound(summary.weighted_recovery_pct, oracle.weighted_recovery_pct)
+        j_pct, j_reason = pct_of_bound(summary.weighted_recovery_pct, oracle.weighted_recovery_pct)
     return dataclasses.replace(
         summary,
         oracle=oracle,
@@ -766,14 +765,3 @@ def _cycles_to_fraction(summary: RunSummary, oracle: OracleSummary, r: float) ->
     else:
         bounds = [j(bound[k]) for k in strides]
     return first_stride_staying_above(strides, values, bounds, CYCLES_TO_FRACTION)
-
-
-def _pct_of_bound(value: float | None, bound: float | None) -> tuple[float | None, str | None]:
-    if value is None or bound is None:
-        return None, "recovery undefined in the window (the injury does not show)"
-    if bound < MIN_ORACLE_RECOVERY_PCT:
-        return None, (
-            f"the oracle's recovery ({bound:.1f} %) is below {MIN_ORACLE_RECOVERY_PCT:g} %: "
-            "no force pattern does much better than no brace here, so a ratio says nothing"
-        )
-    return 100.0 * value / bound, None

@@ -16,8 +16,10 @@ from dataclasses import dataclass
 from typing import Final
 
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 
+from kneebrace.bounds import prioritised_pct_of_bound
 from kneebrace.cohort.bounds import oracle_recovery_pct
 from kneebrace.cohort.population import check_cohort
 from kneebrace.cohort.runs import run_isolated
@@ -39,17 +41,22 @@ __all__ = [
     "WINDOW_S",
     "StudyArm",
     "controller_arms",
+    "scoring_slice",
     "simulate_chunk",
 ]
 
-#: Recovery is scored over the final window of each run, s (as a run's ``last_window``).
+#: The shortest run, s (recovery is scored over the last 2 complete strides, as a run's
+#: ``last_window``: :func:`scoring_slice`).
 WINDOW_S: Final = 2.0
 #: A run has converged from the first stride after which every stride's recovery (AP and IE)
 #: stays within this many percentage points of the final window's.
 CONVERGED_WITHIN_PCT: Final = 5.0
-#: The oracle is solved on every ``ORACLE_EVERY``-th sample of the final window (the plant is
-#: static, so samples are independent; the subsample's mean error estimates the window's).
-ORACLE_EVERY: Final = 10
+#: The bound is solved on every ``ORACLE_EVERY``-th sample of the final window: every sample,
+#: so that it bounds the run's recovery over the same samples (a subsample's optimum only
+#: estimates the window's, and a run could beat the estimate). It is the per-sample optimum of
+#: the window's J (kneebrace.oracle), a bound at any slew rate, looser than the slew-limited
+#: bound where the PAMs' slew binds.
+ORACLE_EVERY: Final = 1
 
 _RECORDED: Final = ("braced_ap_mm", "braced_ie_deg", "medial_n", "lateral_n", "extrapolated")
 
@@ -66,12 +73,16 @@ RESULT_COLUMNS: Final[dict[str, str]] = {
     "stride_time_s": "mean stride time, s",
     "ap_side_to_side_mm": "anterior side-to-side difference (30 deg, 133 N) of the model, mm",
     "ie_increase_deg": "internal-rotation increase (30 deg, 5 N*m) of the model, deg",
-    "recovery_ap_pct": "Eq. 5.1 AP recovery over the final window, %",
-    "recovery_ie_pct": "Eq. 5.1 IE recovery over the final window, %",
-    "oracle_ap_pct": "the oracle's AP recovery over the final window, %",
-    "oracle_ie_pct": "the oracle's IE recovery over the final window, %",
-    "pct_of_oracle_ap": "AP recovery as % of the oracle's (NaN where the oracle < 1 %)",
-    "pct_of_oracle_ie": "IE recovery as % of the oracle's (NaN where the oracle < 1 %)",
+    "recovery_ap_pct": "Eq. 5.1 AP recovery over the last 2 complete strides, %",
+    "recovery_ie_pct": "Eq. 5.1 IE recovery over the last 2 complete strides, %",
+    "oracle_ap_pct": "the bound's AP recovery over the last 2 complete strides, %",
+    "oracle_ie_pct": "the bound's IE recovery over the last 2 complete strides, %",
+    "pct_of_oracle_ap": "AP recovery as % of the bound's, at r = 1 only (NaN elsewhere, and "
+    "where the bound is below 5 %: kneebrace.bounds.prioritised_pct_of_bound)",
+    "pct_of_oracle_ie": "IE recovery as % of the bound's, at r = 0 only (NaN elsewhere, and "
+    "where the bound is below 5 %)",
+    "j_reduction_pct_of_oracle": "J = r Rec_AP + (1 - r) Rec_IE as % of the bound's J, at "
+    "0 < r < 1 only (NaN elsewhere)",
     "peak_medial_n": "largest medial PAM force, N",
     "peak_lateral_n": "largest lateral PAM force, N",
     "strides_to_converge": "strides before recovery settles (CONVERGED_WITHIN_PCT); NaN: never",
@@ -81,8 +92,6 @@ RESULT_COLUMNS: Final[dict[str, str]] = {
     "error": "why the run has no result ('' = it ran)",
     "failed": "negative recovery, a fault or an error",
 }
-
-_MIN_ORACLE_PCT: Final = 1.0
 
 
 @dataclass(frozen=True)
@@ -141,6 +150,21 @@ def _prepare(row: pd.Series, duration_s: float) -> _Patient:
         period_samples=gait.period_samples,
         rate_hz=gait.rate_hz,
     )
+
+
+def scoring_slice(stride_starts: npt.ArrayLike, n: int) -> slice:
+    """The samples a run of ``n`` samples is scored over: its last 2 complete strides (heel
+    strike to heel strike inside the run), as a run's ``last_window``
+    (:func:`kneebrace.metrics.scoring_windows`); the whole run if it has fewer than 2.
+
+    >>> scoring_slice([0, 100, 200, 300], 350)
+    slice(100, 300, None)
+    """
+    starts = [int(a) for a in np.asarray(stride_starts)]
+    ends = [k for k in range(len(starts) - 1) if starts[k + 1] <= n]  # the next heel strike
+    if len(ends) < 2:
+        return slice(0, n)
+    return slice(starts[ends[-2]], starts[ends[-1] + 1])
 
 
 def _mean_abs(a: np.ndarray, b: np.ndarray) -> float:
@@ -230,7 +254,7 @@ def simulate_chunk(
     records = []
     for i, patient in enumerate(patients):
         refs = (patient.gait_inputs["reference_ap_mm"], patient.gait_inputs["reference_ie_deg"])
-        tail = slice(n - window, n)
+        tail = scoring_slice(patient.stride_starts, n)
         deficient_mae = tuple(
             _mean_abs(patient.deficient[d][tail], refs[d][tail]) for d in range(2)
         )
@@ -255,15 +279,24 @@ def simulate_chunk(
                 **laxity,
             }
             outcome = outcomes[r]
+            cols = outcome.columns
             recovery = (
-                _recovery(outcome.mean_abs_error[0], deficient_mae[0]),
-                _recovery(outcome.mean_abs_error[1], deficient_mae[1]),
+                (math.nan, math.nan)
+                if cols is None
+                else (
+                    _recovery(
+                        _mean_abs(cols["braced_ap_mm"][tail], refs[0][tail]), deficient_mae[0]
+                    ),
+                    _recovery(
+                        _mean_abs(cols["braced_ie_deg"][tail], refs[1][tail]), deficient_mae[1]
+                    ),
+                )
             )
             oracle = (math.nan, math.nan)
             if with_oracle:
                 key = (i, settings.priority_r, settings.f_max_n)
                 if key not in oracle_cache:
-                    pick = slice(n - window, n, ORACLE_EVERY)
+                    pick = slice(tail.start, tail.stop, ORACLE_EVERY)
                     oracle_cache[key] = oracle_recovery_pct(
                         plant,
                         flexion_deg=patient.gait_inputs["flexion_deg"][pick],
@@ -277,14 +310,23 @@ def simulate_chunk(
                         f_max_n=settings.f_max_n,
                     )
                 oracle = oracle_cache[key]
-            cols = outcome.columns
             record |= {
                 "recovery_ap_pct": recovery[0],
                 "recovery_ie_pct": recovery[1],
                 "oracle_ap_pct": oracle[0],
                 "oracle_ie_pct": oracle[1],
-                "pct_of_oracle_ap": _pct_of(recovery[0], oracle[0]),
-                "pct_of_oracle_ie": _pct_of(recovery[1], oracle[1]),
+                **{
+                    column: math.nan if value is None else value
+                    for column, value in zip(
+                        ("pct_of_oracle_ap", "pct_of_oracle_ie", "j_reduction_pct_of_oracle"),
+                        prioritised_pct_of_bound(
+                            settings.priority_r,
+                            (_finite(recovery[0]), _finite(recovery[1])),
+                            (_finite(oracle[0]), _finite(oracle[1])),
+                        ).values(),
+                        strict=True,
+                    )
+                },
                 "peak_medial_n": math.nan if cols is None else float(cols["medial_n"].max()),
                 "peak_lateral_n": math.nan if cols is None else float(cols["lateral_n"].max()),
                 "strides_to_converge": math.nan
@@ -307,7 +349,5 @@ def simulate_chunk(
     return table
 
 
-def _pct_of(value: float, bound: float) -> float:
-    if not (math.isfinite(value) and math.isfinite(bound)) or bound < _MIN_ORACLE_PCT:
-        return math.nan
-    return 100.0 * value / bound
+def _finite(value: float) -> float | None:
+    return value if math.isfinite(value) else None

@@ -178,12 +178,15 @@ def test_the_cadaver_row_recovers_as_the_built_in_patient() -> None:
     table = simulate_chunk(pd.DataFrame([_cadaver_row()]), controller_arms(["thesis"]))
     summary = simulate_patient(Patient(), settings, duration_s=12.0).summary
     row = table.iloc[0]
-    # 12 000 samples here, 12 001 (0 to 12 s inclusive) there: windows differ by a sample.
-    assert row["recovery_ap_pct"] == pytest.approx(summary.last_window.recovery_ap_pct, abs=0.2)
-    assert row["recovery_ie_pct"] == pytest.approx(summary.last_window.recovery_ie_pct, abs=0.2)
+    # both over the last 2 complete strides (8 and 9)
+    assert row["recovery_ap_pct"] == pytest.approx(summary.last_window.recovery_ap_pct, abs=1e-6)
+    assert row["recovery_ie_pct"] == pytest.approx(summary.last_window.recovery_ie_pct, abs=1e-6)
     assert row["peak_medial_n"] == pytest.approx(summary.peak_force_n["medial"], abs=1e-6)
+    # The cohort's bound is the per-sample optimum (ideal PAMs): never below the slew-limited
+    # bound simulate_patient reports at the default 1280 N/s, and above the run itself.
     oracle = summary.oracle.last_window
-    assert row["oracle_ap_pct"] == pytest.approx(oracle.recovery_ap_pct, abs=2.0)
+    assert oracle.recovery_ap_pct - 1e-6 <= row["oracle_ap_pct"] <= 100.0 + 1e-9
+    assert row["recovery_ap_pct"] <= row["oracle_ap_pct"]
 
 
 def test_chunks_are_independent_and_every_controller_runs() -> None:
