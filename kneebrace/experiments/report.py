@@ -110,14 +110,19 @@ def thesis_table(results: Results) -> str:
 
 def _sweep(experiment: Experiment, runs: tuple[Run, ...], results: Results) -> str:
     lines = [
-        "| value | AP | IE | AP oracle | IE oracle | IE excess step [deg] |",
-        "|---|---|---|---|---|---|",
+        "| value | AP | IE | AP oracle | IE oracle | J | J oracle | IE excess step [deg] |",
+        "|---|---|---|---|---|---|---|---|",
     ]
+
+    def text(value: float | None) -> str:
+        return "-" if value is None else f"{value:.1f}"
+
     for value, run in zip(experiment.values, runs, strict=True):
         r = result_of(results, run.key)
         lines.append(
             f"| {value:g} | {r.recovery('ap'):.1f} | {r.recovery('ie'):.1f} | "
             f"{r.oracle_recovery('ap'):.1f} | {r.oracle_recovery('ie'):.1f} | "
+            f"{text(r.weighted())} | {text(r.weighted(oracle=True))} | "
             f"{r.chatter['ie_excess_step_deg']:.4f} |"
         )
     lines += ["", f"![{experiment.xlabel}]({experiment.figure})"]

@@ -128,9 +128,11 @@ def test_report_puts_ours_beside_the_thesis_and_the_oracle(tmp_path) -> None:
             summary={
                 "last_window": {"recovery_ap_pct": 42.0, "recovery_ie_pct": 17.0},
                 "first_window": {"recovery_ap_pct": 5.0, "recovery_ie_pct": 1.0},
+                "weighted_recovery_pct": 30.0,
                 "oracle": {
                     "last_window": {"recovery_ap_pct": 84.0, "recovery_ie_pct": 34.0},
                     "first_window": {"recovery_ap_pct": 84.0, "recovery_ie_pct": 34.0},
+                    "weighted_recovery_pct": 60.0,
                 },
                 "settings": {"priority_r": run.settings.priority_r},
                 "rate_hz": 1000.0,
@@ -155,6 +157,8 @@ def test_report_puts_ours_beside_the_thesis_and_the_oracle(tmp_path) -> None:
     assert f"| 5.3 ILC only, r = 0: IE | 17.0 | {ilc_r0_ie:.1f} | 34.0 | 50 |" in text
     assert "| gait_r0 | 42.0 | 42.0, 42.0 | 17.0 | 17.0, 17.0 |" in text
     assert "IE 32.0-33.0 %" in text
+    # the sweeps show J = r AP + (1 - r) IE beside its bound
+    assert "| 0.5 | 42.0 | 17.0 | 84.0 | 34.0 | 30.0 | 60.0 | 0.0100 |" in text
     assert (tmp_path / "fig_5_9.png").is_file()
 
 
