@@ -25,6 +25,7 @@ import numpy.typing as npt
 import pandas as pd
 
 from kneebrace.bounds import RunBounds, run_bounds
+from kneebrace.conditions import RunConditions, mismatched_controller_model
 from kneebrace.conventions import DOFS, FLEXION_MAX_DEG, FLEXION_MIN_DEG
 from kneebrace.datasets import COLUMNS
 from kneebrace.extrapolation import ExtrapolationCount
@@ -256,6 +257,7 @@ class RunSummary:
     j_reduction_pct_of_oracle: float | None = None
     j_reduction_pct_of_oracle_reason: str | None = None
     cycles_to_90pct_of_oracle: int | None = None
+    conditions: dict[str, Any] = field(default_factory=dict)
 
     @property
     def recovery_ap_pct(self) -> float | None:
@@ -340,6 +342,8 @@ def simulate(
     patient: Patient | None = None,
     sensor: Sensor | None = None,
     scoring: ScoringKind = "last_2_strides",
+    controller_model: tuple[KneeBracePlant, BraceGeometry] | None = None,
+    conditions: RunConditions | None = None,
 ) -> SimulationResult:
     """Run the braced knee through ``gait`` with the clinician's settings.
 
@@ -370,6 +374,13 @@ def simulate(
     sensor:
         What the sensors report (:data:`kneebrace.loop.Sensor`: noise, NaN, dropouts); default
         the true pose, exactly.
+    controller_model:
+        The controller's own model of the knee and brace (default: the plant itself); the
+        thesis controller's inverse plant is identified on it (model mismatch,
+        :mod:`kneebrace.conditions`).
+    conditions:
+        What the summary records about the run's conditions (:func:`simulate_patient` passes
+        them; the gait, sensor and controller model above already carry them out).
     """
     settings = settings or BraceSettings()
     n = gait.n_samples
@@ -378,7 +389,8 @@ def simulate(
     ap_force = np.asarray(gait.ap_force_n, dtype=float)
     ie_torque = np.asarray(gait.ie_torque_nmm, dtype=float)
     check_operating_range(flexion_deg, ap_force, ie_torque, what="gait")
-    tables = identify_patient_inverse_plant(plant, flexion_deg=grid)
+    internal = plant if controller_model is None else controller_model[0]
+    tables = identify_patient_inverse_plant(internal, flexion_deg=grid)
     stride = _stride_samples(gait)
     loop = build_closed_loop(
         plant=plant,
@@ -451,6 +463,8 @@ def simulate(
         patient=patient,
         measured_load_range={COLUMNS[dof][1]: list(plant.measured_load_range(dof)) for dof in DOFS},
     )
+    if conditions is not None:
+        summary = dataclasses.replace(summary, conditions=conditions.to_dict())
     if with_oracle:
         summary = with_oracle_bound(summary, plant, series)
     return SimulationResult(
@@ -467,9 +481,14 @@ def simulate_patient(
     with_oracle: bool = True,
     inverse_plant_relaxation: float = 0.5,
     scoring: ScoringKind = "last_2_strides",
+    conditions: RunConditions | None = None,
 ) -> SimulationResult:
     """A batch run of this patient: the loop of :func:`kneebrace.loop.build_closed_loop` on the
     patient's knees, over the patient's gait cycle repeated for ``duration_s`` (s).
+
+    ``conditions`` (:class:`kneebrace.conditions.RunConditions`, default nominal) vary the
+    stride times, add sensor noise, choose the normative load timing or give the controller a
+    mismatched model.
 
     This is the run a REST simulation and ``kneebrace simulate --profile`` make, and the sample
     stream a dashboard session of the patient plays (bit for bit: the unbraced reference is
@@ -483,11 +502,12 @@ def simulate_patient(
         Gait loads beyond the knee model's hard limit (loads beyond the measured range inside
         it are extrapolated and counted in the summary).
     """
+    conditions = conditions or RunConditions()
     plant, geometry = patient_plant(patient)
-    cycle = patient.gait_cycle(CONTROL_RATE_HZ)
-    gait = cycle.profile(duration_s)
+    cycle = conditions.gait_cycle(patient, CONTROL_RATE_HZ)
+    gait = conditions.profile(cycle, duration_s)
     reference = None
-    if flexion == "gait":
+    if flexion == "gait" and not conditions.stride_variability:
         unbraced = plant.solve(cycle.flexion_deg, cycle.ap_force_n, cycle.ie_torque_nmm, 0.0, 0.0)
         at = cycle.sample_index(0, gait.n_samples)
         reference = (
@@ -508,6 +528,11 @@ def simulate_patient(
         sources=patient.sources(),
         patient=patient,
         scoring=scoring,
+        sensor=conditions.sensor(),
+        controller_model=mismatched_controller_model(patient)
+        if conditions.model_mismatch
+        else None,
+        conditions=conditions,
     )
 
 
