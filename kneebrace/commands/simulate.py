@@ -21,6 +21,7 @@ from kneebrace.conditions import RunConditions
 from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG, PAM_MAX_FORCE_N
 from kneebrace.errors import KneebraceDataError, OperatingRangeError
 from kneebrace.gait import LOAD_TIMINGS
+from kneebrace.metrics import SCORING_KINDS
 from kneebrace.model import LAXITY_FILES
 from kneebrace.patient import InputFile, Patient
 from kneebrace.plots import plot_forces, plot_motion, save_figure
@@ -60,6 +61,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     run.add_argument(
         "--duration", type=float, default=DEFAULT_DURATION_S, help="simulated time, s (default 12)"
+    )
+    run.add_argument(
+        "--scoring",
+        choices=SCORING_KINDS,
+        default="last_2_strides",
+        help="recovery over the last 2 complete strides (default) or the thesis's last 2 s "
+        "('thesis_2s', for reproduction)",
     )
     run.add_argument("--json", action="store_true", help="print the summary as JSON")
     run.add_argument("--out", type=Path, default=None, help="write CSV, JSON and PNG plots here")
@@ -217,6 +225,7 @@ def run(args: argparse.Namespace) -> int:
             duration_s=args.duration,
             flexion=args.flexion,
             conditions=conditions,
+            scoring=args.scoring,
         )
     except (KneebraceDataError, OperatingRangeError, ValueError, OSError) as error:
         print(f"kneebrace simulate: {error}", file=sys.stderr)
@@ -242,15 +251,32 @@ def _pct(value: float | None) -> str:
 
 def _text(summary: Any) -> str:
     window = summary.last_window
+    if window.kind == "last_2_strides":
+        strides = ", ".join(str(k) for k in window.strides)
+        span = f"strides {strides} ({window.start_s:.2f}-{window.end_s:.2f} s)"
+    else:
+        span = f"the last 2 s ({window.start_s:.2f}-{window.end_s:.2f} s)"
     lines = [
-        f"recovery over the last {window.end_s - window.start_s:g} s: "
-        f"AP {_pct(window.recovery_ap_pct)}, IE {_pct(window.recovery_ie_pct)}"
+        f"recovery over {span}: AP {_pct(window.recovery_ap_pct)}, "
+        f"IE {_pct(window.recovery_ie_pct)}"
     ]
     if summary.oracle is not None:
         best = summary.oracle.last_window
+        kind = summary.oracle.kind.replace("_", "-")
         lines.append(
-            f"oracle bound: AP {_pct(best.recovery_ap_pct)}, IE {_pct(best.recovery_ie_pct)}"
+            f"bound ({kind}): AP {_pct(best.recovery_ap_pct)}, IE {_pct(best.recovery_ie_pct)}"
         )
+        shares = [
+            f"{dof.upper()} {_pct(v)} of the bound"
+            for dof, v in summary.pct_of_oracle.items()
+            if v is not None
+        ]
+        if summary.j_reduction_pct_of_oracle is not None:
+            shares.append(
+                f"J = r AP + (1 - r) IE {_pct(summary.j_reduction_pct_of_oracle)} of the bound"
+            )
+        if shares:
+            lines.append("run: " + ", ".join(shares))
     if summary.extrapolation_notice:
         lines.append(f"knee model: {summary.extrapolation_notice}")
     return "\n".join(lines)
