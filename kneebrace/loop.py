@@ -12,9 +12,11 @@ simulate`), a REST job, the CLI, the Chapter 5 experiments and the live dashboar
 
 1. the sensors report the braced knee as it was at the end of the previous sample (a real sensor
    is one sample old) and the flexion now; a :data:`Sensor` model adds noise, NaN or dropouts;
-2. the thesis controller (inverse plant, Arimoto ILC, Appendix E; the reference is
-   :class:`~kneebrace.control.controller.ThesisController`) turns the reference (the ACL-intact
-   knee under the same loads, thesis Sec. 4.3) and that measurement into a request for both PAMs;
+2. the controller of the settings turns the reference (the ACL-intact knee under the same
+   loads, thesis Sec. 4.3) and that measurement into a request for both PAMs: the
+   phase-learning controller (default, :mod:`kneebrace.control.phase_learning`) or the thesis
+   controller (inverse plant, Arimoto ILC, Appendix E; the reference is
+   :class:`~kneebrace.control.controller.ThesisController`);
 3. the safety supervisor turns the request into the PAM command (limits, slew, faults, watchdog,
    soft limits); the PAM stage reads that command and nothing else (``docs/safety.md``);
 4. the PAM model applies the actuator's own force range, slew rates (thesis Sec. 5.5) and the
@@ -32,9 +34,11 @@ settings mean for each part is decided here once:
 * the clinician's ``slew_rate_n_per_s`` is both the PAM model's rise/fall rate and the
   supervisor's slew limit; after a fault the supervisor ramps down at 16 N_max/s, or at the
   slew rate if that is slower;
-* the inverse plant is identified on the patient's braced knee over the PAM's full range (so a
-  live change of ``f_max_n`` needs no new identification) at every fitted flexion angle of the
-  knee (or only at the fixed angle of a discrete-flexion run);
+* the inverse plant is identified on the controller's model of the braced knee (the patient's,
+  unless a ``controller_model`` models mismatch) over the PAM's full range (so a live change of
+  ``f_max_n`` needs no new identification) at every fitted flexion angle of the knee (or only at
+  the fixed angle of a discrete-flexion run); the phase-learning controller's Jacobian comes
+  from the same controller model;
 * the simulated sensor is noise-free, so bit-identical readings are not taken as frozen (a
   stuck sequence number still is).
 """
@@ -74,12 +78,14 @@ from kneebrace.kernel.pack import (
     write_controller_settings,
     write_pam_settings,
 )
+from kneebrace.kernel.phase_learning import MARGIN_N
 from kneebrace.kernel.state import (
     ControllerStateArrays,
     StateArrays,
     bytes_per_run,
     new_state,
     raise_for_status,
+    reset_phase_learning,
 )
 from kneebrace.kernel.supervision import KernelSupervisor
 from kneebrace.model import build_plant, default_plant
@@ -90,6 +96,7 @@ from kneebrace.settings import BraceSettings
 
 __all__ = [
     "COLUMNS",
+    "ControllerModel",
     "FAULT_RAMP_N_PER_S",
     "ClosedLoop",
     "LoopInputs",
@@ -209,6 +216,10 @@ Sensor = Callable[[int, int], SensorReadings]
 #: solving a small optimisation) does so here, on :attr:`ClosedLoop.controller_state`.
 StrideHook = Callable[["ClosedLoop"], None]
 
+#: The controller's own model of the knee and brace, ``(plant, geometry)`` (another fit, the
+#: uncalibrated geometry: model mismatch); None = the patient's plant.
+ControllerModel = tuple[KneeBracePlant, BraceGeometry]
+
 #: Columns a loop records by default (everything :func:`kneebrace.simulation.simulate` keeps).
 SIMULATION_COLUMNS: Final = COLUMNS
 
@@ -222,6 +233,7 @@ def build_closed_loop(
     dt_s: float,
     tables: InversePlantTables | None = None,
     inverse_plant_relaxation: float = 0.5,
+    controller_model: ControllerModel | None = None,
 ) -> ClosedLoop:
     """The closed loop for these settings: controller -> supervisor -> PAMs -> plant.
 
@@ -236,12 +248,18 @@ def build_closed_loop(
     dt_s:
         Sample period, s.
     tables:
-        The identified inverse plant (default :func:`identify_patient_inverse_plant`).
+        The thesis controller's identified inverse plant (default
+        :func:`identify_patient_inverse_plant` on the controller's model).
     inverse_plant_relaxation:
         Research option of the thesis controller (0.5 default, 1 = literal Eq. 4.1).
+    controller_model:
+        The controller's model ``(plant, geometry)`` when it differs from the patient's (model
+        mismatch); default the patient's ``plant`` and ``geometry``.
     """
     if tables is None:
-        tables = identify_patient_inverse_plant(plant)
+        tables = identify_patient_inverse_plant(
+            plant if controller_model is None else controller_model[0]
+        )
     return ClosedLoop(
         plant=plant,
         geometry=geometry,
@@ -250,6 +268,7 @@ def build_closed_loop(
         period_samples=period_samples,
         dt_s=dt_s,
         relaxation=inverse_plant_relaxation,
+        controller_model=controller_model,
     )
 
 
@@ -276,6 +295,8 @@ class ClosedLoop:
         Inverse-plant relaxation alpha in (0, 1] (research option; 1 = literal Eq. 4.1).
     log_size:
         Supervisor events kept per log.
+    controller_model:
+        The controller's own model ``(plant, geometry)`` (None: ``plant`` and ``geometry``).
     """
 
     def __init__(
@@ -289,6 +310,7 @@ class ClosedLoop:
         dt_s: float,
         relaxation: float = 0.5,
         log_size: int = 1000,
+        controller_model: ControllerModel | None = None,
     ) -> None:
         self._lock = threading.RLock()
         state = new_state([_check_period(period_samples)], log_size=1)
@@ -296,7 +318,7 @@ class ClosedLoop:
         self._controller_state = state.controller
         self._pam_state = state.pam
         self._error_sums = np.zeros((1, 2))
-        self.set_plant(plant, geometry, tables)
+        self.set_plant(plant, geometry, tables, controller_model=controller_model)
         arrays = new_settings(1, dt_s=dt_s)
         write_controller_settings(arrays.controller, 0, settings, relaxation)
         write_pam_settings(arrays.pam, 0, pam_limits_for(settings))
@@ -435,7 +457,12 @@ class ClosedLoop:
             self._clamp_learned()
 
     def _clamp_learned(self) -> None:
-        """Anti-windup (``ArimotoILC.bounds``): the whole learned signal is clamped at once."""
+        """Anti-windup (``ArimotoILC.bounds``): the whole learned signal is clamped at once; the
+        phase-learning memory always stays within ``f_max_n`` plus its margin."""
+        c = self._controller_state
+        np.clip(
+            c.phase_memory[0], -MARGIN_N, self._settings.f_max_n + MARGIN_N, out=c.phase_memory[0]
+        )
         if self._settings.anti_windup:
             c = self._controller_state
             f_max = self._settings.f_max_n
@@ -452,23 +479,45 @@ class ClosedLoop:
             self.apply_settings(settings)
 
     def set_plant(
-        self, plant: KneeBracePlant, geometry: BraceGeometry, tables: InversePlantTables
+        self,
+        plant: KneeBracePlant,
+        geometry: BraceGeometry,
+        tables: InversePlantTables,
+        *,
+        controller_model: ControllerModel | None = None,
     ) -> None:
         """Run another knee (a new laxity upload): the learned signals, time and the supervisor
         go on; the inverse-plant feedforward starts afresh on the new tables
-        (``ThesisController.set_tables``)."""
-        model = pack_models([LoopModel(plant=plant, geometry=geometry, tables=tables)])
+        (``ThesisController.set_tables``). ``controller_model``: the controller's own model
+        (None: this plant)."""
+        control_plant, control_geometry = (
+            (None, None) if controller_model is None else controller_model
+        )
+        model = pack_models(
+            [
+                LoopModel(
+                    plant=plant,
+                    geometry=geometry,
+                    tables=tables,
+                    controller_plant=control_plant,
+                    controller_geometry=control_geometry,
+                )
+            ]
+        )
         with self._lock:
             self.plant, self.geometry, self.tables = plant, geometry, tables
+            self.controller_model = controller_model
             self._model = model
             self._controller_state.feedforward[0] = 0.0
 
     # -- the rare operations on the state ----------------------------------------------------
     def reset_learning(self) -> None:
         """Forget the learned ILC signals and the feedforward state
-        (``ThesisController.reset_learning``): zero signals, phase 0."""
+        (``ThesisController.reset_learning``): zero signals, phase 0; the phase-learning
+        controller starts afresh too (memory, phase estimate, error scales)."""
         with self._lock:
             c = self._controller_state
+            reset_phase_learning(c, 0)
             c.ilc_signal[0] = 0.0
             c.ilc_phase[0] = 0
             c.ilc_iteration[0] = 0
@@ -516,6 +565,10 @@ class ClosedLoop:
                 if c.ilc_pending[0, dof] >= 0:
                     c.ilc_pending[0, dof] = (phase - 1) % new_n
             c.ilc_period[0] = new_n
+            # The phase-learning controller's nominal rate (its cadence it estimates itself).
+            c.phase_nominal_rate[0] = 1.0 / new_n
+            if not c.phase_armed[0]:
+                c.phase_rate[0] = 1.0 / new_n
             self._controller_state = c
             self._clamp_learned()
 
@@ -553,9 +606,19 @@ class ClosedLoop:
         return int(self._controller_state.ilc_phase[0, AP])
 
     def learned_signal_n(self) -> tuple[Array, Array]:
-        """Copies of the learned AP and IE signals over one iteration, N."""
+        """Copies of the learned AP and IE signals over one iteration, N (the phase-learning
+        controller's memory over one stride from its phase 0, as Eq. 4.4-4.5's AP and IE parts
+        ``(m + l) / 2`` and ``m - l``, resampled to the period)."""
         c = self._controller_state
         n = self.period_samples
+        if self._settings.controller == "phase_learning":
+            memory = c.phase_memory[0]
+            bins = memory.shape[1]
+            centres = (np.arange(bins) + 0.5) / bins
+            phase = np.arange(n) / n
+            medial = np.interp(phase, centres, memory[0], period=1.0)
+            lateral = np.interp(phase, centres, memory[1], period=1.0)
+            return 0.5 * (medial + lateral), medial - lateral
         return c.ilc_signal[0, AP, :n].copy(), c.ilc_signal[0, IE, :n].copy()
 
     @property

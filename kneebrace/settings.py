@@ -1,7 +1,8 @@
 """Everything a clinician can tune, stated once: :class:`BraceSettings`.
 
-One frozen dataclass holds the settings of the brace's control loop: which controller, the AP-IE
-priority r, the learning gains, the inverse plant, the ILC anti-windup, the PAM slew rate and
+One frozen dataclass holds the settings of the brace's control loop: which controller (the
+phase-learning controller by default, or the thesis's), the AP-IE priority r, the learning speed
+and gains, the inverse plant, the ILC anti-windup, the PAM slew rate and
 force limit, and the soft limits. Each numeric field carries its :class:`NumberSpec` (unit,
 range, slider step, one docstring) as dataclass metadata; the storage schema and the REST models
 (``app.schemas``), the dashboard sliders and the ``kneebrace simulate`` flags are generated from
@@ -52,8 +53,10 @@ __all__ = [
     "switch_specs",
 ]
 
-#: Controllers a clinician can choose (``kneebrace.loop`` builds each).
-ControllerKind = Literal["thesis"]
+#: Controllers a clinician can choose (``kneebrace.loop`` builds each): ``"phase_learning"`` (the
+#: default; ``docs/controller.md``, "The phase-learning controller") and ``"thesis"`` (inverse
+#: plant, Arimoto ILC and the Appendix E saturation handler, thesis Ch. 4).
+ControllerKind = Literal["phase_learning", "thesis"]
 CONTROLLER_KINDS: Final[tuple[str, ...]] = get_args(ControllerKind)
 
 
@@ -227,10 +230,12 @@ class BraceSettings:
     """
 
     controller: ControllerKind = field(
-        default="thesis",
+        default="phase_learning",
         metadata={
-            "doc": "Controller: 'thesis' = inverse plant + Arimoto ILC + saturation handler "
-            "(thesis Ch. 4)."
+            "doc": "Controller: 'phase_learning' (default) = the two PAM forces learned per gait "
+            "phase (estimated from flexion) by an r-weighted, box-constrained Gauss-Newton step "
+            "on the knee model (not in the thesis; docs/controller.md); 'thesis' = inverse plant "
+            "+ Arimoto ILC + saturation handler (thesis Ch. 4)."
         },
     )
     priority_r: float = _number(
@@ -249,6 +254,23 @@ class BraceSettings:
             "worse than without a brace.",
         ),
     )
+    learning_speed: float = _number(
+        0.5,
+        NumberSpec(
+            label="Learning speed",
+            unit="",
+            low=0.0,
+            high=1.0,
+            step=0.05,
+            doc="Phase-learning controller: gain of its per-phase Gauss-Newton learning (about "
+            "1 - exp(-3 x speed) of a correction is learned per stride, decaying after 3 strides "
+            "to 15 % of it; 0 = it does not learn). The thesis controller ignores it.",
+            cli_flag="--learning-speed",
+            hint="How quickly the brace adapts its pull to the patient's steps: faster finds "
+            "the right pull in fewer steps, slower is calmer when the sensors are noisy "
+            "(0 = it does not learn).",
+        ),
+    )
     gamma_ap_n_per_mm: float = _number(
         4.0,
         NumberSpec(
@@ -257,7 +279,8 @@ class BraceSettings:
             low=0.0,
             high=20.0,
             step=0.1,
-            doc="Arimoto learning gain of the AP ILC (thesis Eq. 4.3; default 4, Sec. 5.2).",
+            doc="Thesis controller: Arimoto learning gain of the AP ILC (thesis Eq. 4.3; "
+            "default 4, Sec. 5.2).",
             cli_flag="--gamma-ap",
             hint="How much the brace corrects its forward-shift pull after each step (0 = it "
             "does not learn).",
@@ -272,8 +295,8 @@ class BraceSettings:
             low=0.0,
             high=20.0,
             step=0.1,
-            doc="Arimoto learning gain of the IE ILC (thesis Eq. 4.3; default 1, oscillatory "
-            "above about 2, Sec. 5.2).",
+            doc="Thesis controller: Arimoto learning gain of the IE ILC (thesis Eq. 4.3; "
+            "default 1, oscillatory above about 2, Sec. 5.2).",
             cli_flag="--gamma-ie",
             hint="How much the brace corrects its twisting pull after each step; above about 2 "
             "the rotation can start to swing.",
@@ -390,8 +413,9 @@ class BraceSettings:
 def number_specs() -> dict[str, NumberSpec]:
     """Field name -> :class:`NumberSpec` of every numeric :class:`BraceSettings` field, in order.
 
-    >>> list(number_specs())
-    ['priority_r', 'gamma_ap_n_per_mm', 'gamma_ie_n_per_deg', 'slew_rate_n_per_s', 'f_max_n']
+    >>> list(number_specs())  # doctest: +NORMALIZE_WHITESPACE
+    ['priority_r', 'learning_speed', 'gamma_ap_n_per_mm', 'gamma_ie_n_per_deg',
+     'slew_rate_n_per_s', 'f_max_n']
     """
     return {
         f.name: f.metadata["spec"]

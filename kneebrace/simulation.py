@@ -31,6 +31,7 @@ from kneebrace.gait import CONTROL_RATE_HZ, GaitProfile
 from kneebrace.gait_strides import estimate_stride_time_s
 from kneebrace.geometry import BraceGeometry
 from kneebrace.loop import (
+    ControllerModel,
     Sensor,
     build_closed_loop,
     identify_patient_inverse_plant,
@@ -268,6 +269,7 @@ def simulate(
     sources: dict[str, DataSource] | None = None,
     patient: Patient | None = None,
     sensor: Sensor | None = None,
+    controller_model: ControllerModel | None = None,
 ) -> SimulationResult:
     """Run the braced knee through ``gait`` with the clinician's settings.
 
@@ -295,6 +297,10 @@ def simulate(
     sensor:
         What the sensors report (:data:`kneebrace.loop.Sensor`: noise, NaN, dropouts); default
         the true pose, exactly.
+    controller_model:
+        The controller's own model ``(plant, geometry)`` (model mismatch: another fit, the
+        uncalibrated brace geometry); default ``plant`` and ``geometry``. The thesis
+        controller's inverse plant is identified on it.
     """
     settings = settings or BraceSettings()
     n = gait.n_samples
@@ -303,7 +309,9 @@ def simulate(
     ap_force = np.asarray(gait.ap_force_n, dtype=float)
     ie_torque = np.asarray(gait.ie_torque_nmm, dtype=float)
     check_operating_range(flexion_deg, ap_force, ie_torque, what="gait")
-    tables = identify_patient_inverse_plant(plant, flexion_deg=grid)
+    tables = identify_patient_inverse_plant(
+        plant if controller_model is None else controller_model[0], flexion_deg=grid
+    )
     stride = _stride_samples(gait)
     loop = build_closed_loop(
         plant=plant,
@@ -313,6 +321,7 @@ def simulate(
         dt_s=dt_s,
         tables=tables,
         inverse_plant_relaxation=inverse_plant_relaxation,
+        controller_model=controller_model,
     )
     if reference is None:
         unbraced = plant.solve(flexion_deg, ap_force, ie_torque, 0.0, 0.0)
@@ -383,13 +392,15 @@ def simulate_patient(
     flexion: Flexion = "gait",
     with_oracle: bool = True,
     inverse_plant_relaxation: float = 0.5,
+    controller_model: ControllerModel | None = None,
 ) -> SimulationResult:
     """A batch run of this patient: the loop of :func:`kneebrace.loop.build_closed_loop` on the
     patient's knees, over the patient's gait cycle repeated for ``duration_s`` (s).
 
     This is the run a REST simulation and ``kneebrace simulate --profile`` make, and the sample
     stream a dashboard session of the patient plays (bit for bit: the unbraced reference is
-    solved once per cycle and repeated, as the live session does).
+    solved once per cycle and repeated, as the live session does). ``controller_model``: the
+    controller's own model of the knee and brace (model mismatch), as for :func:`simulate`.
 
     Raises
     ------
@@ -423,6 +434,7 @@ def simulate_patient(
         reference=reference,
         sources=patient.sources(),
         patient=patient,
+        controller_model=controller_model,
     )
 
 

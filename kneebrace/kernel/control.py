@@ -1,6 +1,9 @@
-"""Compiled thesis controller: inverse plant, Arimoto ILC, Appendix E saturation (Sec. 4.4-4.5).
+"""Compiled controllers: the thesis controller (inverse plant, Arimoto ILC, Appendix E
+saturation, Sec. 4.4-4.5) and, chosen per run by ``settings.kind``, the phase-learning
+controller (:mod:`kneebrace.kernel.phase_learning`).
 
-One call per sample, as :meth:`kneebrace.control.controller.ThesisController.step`:
+The thesis controller, one call per sample, as
+:meth:`kneebrace.control.controller.ThesisController.step`:
 
 1. inverse-plant feedforward (Eq. 4.1-4.2), ``F = f(x_ref) - f(x_meas)`` relaxed by ``alpha``
    (:mod:`kneebrace.control.inverse_plant`: ``alpha = 0.5`` is the discrete equivalent of the
@@ -20,22 +23,30 @@ import math
 
 from kneebrace.kernel._jit import code, kernel_function, py_max, py_min
 from kneebrace.kernel.inverse_plant import force_difference
+from kneebrace.kernel.phase_learning import phase_learning_step
 
 __all__ = [
     "AP",
     "ERROR_STATE",
     "IE",
+    "PHASE_LEARNING",
+    "THESIS",
     "controller_step",
     "feedforward_step",
     "ilc_bounds",
     "ilc_step",
     "saturation_handler",
+    "thesis_step",
 ]
 
 AP = code(0)
 IE = code(1)
 #: Appendix E's error branch (only NaN reaches it) and the state of a failed request.
 ERROR_STATE = -1
+#: Controller kinds (``ControllerSettingsArrays.kind``), in the order of
+#: :data:`kneebrace.settings.CONTROLLER_KINDS` reversed by :mod:`kneebrace.kernel.pack`.
+THESIS = 0
+PHASE_LEARNING = 1
 
 
 # -- inverse-plant feedforward (Eq. 4.1-4.2) -------------------------------------------------
@@ -159,8 +170,32 @@ def saturation_handler(m_in, l_in, r, f_min, f_max):
 
 @kernel_function
 def controller_step(
-    model, m, settings, state, r, flexion_deg, ref_ap, ref_ie, valid, meas_ap, meas_ie
-):
+    model, m, settings, state, r, flexion_deg, ref_ap, ref_ie, valid, meas_ap, meas_ie, cmd_m,
+    cmd_l,
+):  # fmt: skip
+    """Requested PAM forces for one sample: the run's controller kind.
+
+    ``cmd_m``, ``cmd_l`` are the forces the supervisor commanded in the previous sample (the
+    phase-learning controller learns from the pose they gave; the thesis controller does not
+    read them). The phase-learning controller returns its forces with saturation state 0, no
+    feedforward and the learned AP and IE parts (Eq. 4.4-4.5 inverted: ``(m + l) / 2``,
+    ``m - l``); its ILC phase counter advances without learning (stride hooks, displays).
+    """
+    if settings.kind[r] == PHASE_LEARNING:
+        ilc_step(settings, state, r, AP, False, 0.0)
+        ilc_step(settings, state, r, IE, False, 0.0)
+        medial, lateral = phase_learning_step(
+            model, m, settings, state, r, flexion_deg, ref_ap, ref_ie, valid, meas_ap, meas_ie,
+            cmd_m, cmd_l,
+        )  # fmt: skip
+        return medial, lateral, 0, 0.0, 0.0, 0.5 * (medial + lateral), medial - lateral
+    return thesis_step(
+        model, m, settings, state, r, flexion_deg, ref_ap, ref_ie, valid, meas_ap, meas_ie
+    )
+
+
+@kernel_function
+def thesis_step(model, m, settings, state, r, flexion_deg, ref_ap, ref_ie, valid, meas_ap, meas_ie):
     """Requested PAM forces for one sample (``ThesisController.step``).
 
     ``valid`` is False when there is no finite measurement: the ILC then plays back without

@@ -6,8 +6,8 @@ Sec. 4.2-4.5):
 1. the sensors report the braced knee as it was at the end of the previous sample (plus the
    sensor model's offset; a missing sample reports nothing, a NaN/inf offset a non-finite
    reading);
-2. the thesis controller turns the reference and that measurement into a request
-   (:mod:`kneebrace.kernel.control`);
+2. the run's controller (phase learning or the thesis's) turns the reference and that
+   measurement into a request (:mod:`kneebrace.kernel.control`);
 3. the safety supervisor turns the request into the PAM command
    (:mod:`kneebrace.kernel.supervisor`);
 4. the PAMs take that command, and only that one, and apply their range, slew and Eq. 2.2
@@ -162,7 +162,7 @@ def loop_sample(
     ref_ie = _input_at(inputs.reference_ie_deg, r, col)
     req_m, req_l, sat, ff_ap, ff_ie, learned_ap, learned_ie = controller_step(
         model, m, settings.controller, state.controller, r, flexion, ref_ap, ref_ie, valid,
-        measured_ap, measured_ie,
+        measured_ap, measured_ie, state.supervisor.output_n[r, 0], state.supervisor.output_n[r, 1],
     )  # fmt: skip
 
     sequence = plant.sequence[r]

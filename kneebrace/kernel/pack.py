@@ -25,6 +25,7 @@ from kneebrace.control.inverse_plant import InversePlantTables, check_relaxation
 from kneebrace.conventions import AP_LOAD_LIMIT_N, IE_TORQUE_LIMIT_NMM
 from kneebrace.conventions import DOFS as KNEE_DOFS
 from kneebrace.geometry import BraceGeometry, GeometricBrace
+from kneebrace.kernel.control import PHASE_LEARNING, THESIS
 from kneebrace.kernel.inverse_plant import InversePlantArrays, pack_inverse_plant
 from kneebrace.laxity import KneeLaxityModel
 from kneebrace.plant import _QUADRATIC_STEP, KneeBracePlant
@@ -33,6 +34,7 @@ from kneebrace.settings import BraceSettings
 
 __all__ = [
     "DOFS",
+    "CONTROLLER_CODES",
     "BraceArrays",
     "ControllerSettingsArrays",
     "LaxityArrays",
@@ -120,13 +122,17 @@ class NewtonArrays(NamedTuple):
 
 
 class ModelArrays(NamedTuple):
-    """Everything physical the kernel needs, for ``M`` models (patients)."""
+    """Everything physical the kernel needs, for ``M`` models (patients): the plant's
+    (``deficient``, ``brace``) and the controller's own model of it (``control_deficient``,
+    ``control_brace``: the same unless a run models mismatch)."""
 
     deficient: LaxityArrays
     brace: BraceArrays
     inverse: InversePlantArrays
     pam: PamModelArrays
     newton: NewtonArrays
+    control_deficient: LaxityArrays
+    control_brace: BraceArrays
 
     @property
     def n_models(self) -> int:
@@ -146,29 +152,52 @@ class LoopModel:
     geometry:
         The brace geometry (PAM lines of action).
     tables:
-        The inverse plant identified on ``plant``
+        The thesis controller's inverse plant, identified on the controller's model
         (:func:`~kneebrace.control.inverse_plant.identify_inverse_plant`).
     pam_model:
         PAM dimensions and pressure limit (Eq. 2.2).
+    controller_plant, controller_geometry:
+        The controller's model of the knee and brace (the phase-learning controller's
+        Jacobian); None (default) = ``plant`` and ``geometry``. Another fit or the uncalibrated
+        brace geometry models mismatch. Both or neither.
     """
 
     plant: KneeBracePlant
     geometry: BraceGeometry
     tables: InversePlantTables
     pam_model: PamModel = field(default=DEFAULT_PAM_MODEL)
+    controller_plant: KneeBracePlant | None = None
+    controller_geometry: BraceGeometry | None = None
 
     def __post_init__(self) -> None:
-        knee = self.plant.deficient
-        if not isinstance(knee, KneeLaxityModel) or knee.interpolation != "displacement":
-            raise ValueError(
-                "the kernel models a deficient KneeLaxityModel in 'displacement' interpolation"
-            )
-        for dof in DOFS:
-            if len(knee.flexion_deg_by_dof[dof]) < 2:
-                raise ValueError(f"the deficient knee needs >= 2 fitted {dof.upper()} angles")
-        brace = self.plant.brace
-        if not isinstance(brace, GeometricBrace) or brace.geometry != self.geometry:
-            raise ValueError("the plant's brace must be GeometricBrace(geometry)")
+        if (self.controller_plant is None) != (self.controller_geometry is None):
+            raise ValueError("give both controller_plant and controller_geometry, or neither")
+        _check_kernel_plant(self.plant, self.geometry)
+        _check_kernel_plant(self.control_plant, self.control_geometry)
+
+    @property
+    def control_plant(self) -> KneeBracePlant:
+        """The controller's plant (``controller_plant``, else ``plant``)."""
+        return self.plant if self.controller_plant is None else self.controller_plant
+
+    @property
+    def control_geometry(self) -> BraceGeometry:
+        """The controller's brace geometry (``controller_geometry``, else ``geometry``)."""
+        return self.geometry if self.controller_geometry is None else self.controller_geometry
+
+
+def _check_kernel_plant(plant: KneeBracePlant, geometry: BraceGeometry) -> None:
+    knee = plant.deficient
+    if not isinstance(knee, KneeLaxityModel) or knee.interpolation != "displacement":
+        raise ValueError(
+            "the kernel models a deficient KneeLaxityModel in 'displacement' interpolation"
+        )
+    for dof in DOFS:
+        if len(knee.flexion_deg_by_dof[dof]) < 2:
+            raise ValueError(f"the deficient knee needs >= 2 fitted {dof.upper()} angles")
+    brace = plant.brace
+    if not isinstance(brace, GeometricBrace) or brace.geometry != geometry:
+        raise ValueError("the plant's brace must be GeometricBrace(geometry)")
 
 
 def _padded(rows: Sequence[npt.ArrayLike], width: int) -> Array:
@@ -179,14 +208,12 @@ def _padded(rows: Sequence[npt.ArrayLike], width: int) -> Array:
     return out
 
 
-def pack_models(models: Sequence[LoopModel]) -> ModelArrays:
-    """The models' data as :class:`ModelArrays` (model ``m`` is ``models[m]``)."""
-    if not models:
-        raise ValueError("need at least one model")
-    tables = [[m.plant.deficient.displacement_tables(dof) for dof in DOFS] for m in models]  # type: ignore[attr-defined]
+def _pack_laxity(plants: Sequence[KneeBracePlant]) -> LaxityArrays:
+    """The deficient knees' displacement tables of ``plants`` (model ``m`` is ``plants[m]``)."""
+    tables = [[p.deficient.displacement_tables(dof) for dof in DOFS] for p in plants]  # type: ignore[attr-defined]
     n_angles = max(len(t[0]) for per_dof in tables for t in per_dof)
     n_knots = max(len(t[1]) for per_dof in tables for t in per_dof)
-    n_models = len(models)
+    n_models = len(plants)
     laxity = LaxityArrays(
         angles_deg=np.zeros((n_models, 2, n_angles)),
         n_angles=np.zeros((n_models, 2), dtype=np.int64),
@@ -196,7 +223,7 @@ def pack_models(models: Sequence[LoopModel]) -> ModelArrays:
         compliance=np.zeros((n_models, 2, n_angles, n_knots)),
         load_limit=np.array([AP_LOAD_LIMIT_N, IE_TORQUE_LIMIT_NMM]),
         measured_load=np.array(
-            [[m.plant.measured_load_range(dof) for dof in KNEE_DOFS] for m in models],
+            [[p.measured_load_range(dof) for dof in KNEE_DOFS] for p in plants],
             dtype=np.float64,
         ),
     )
@@ -209,16 +236,26 @@ def pack_models(models: Sequence[LoopModel]) -> ModelArrays:
             laxity.n_knots[m, d] = k
             laxity.displacement[m, d, :a, :k] = disp
             laxity.compliance[m, d, :a, :k] = comp
+    return laxity
 
-    inverse = pack_inverse_plant([m.tables for m in models])
 
-    geometries = [m.geometry for m in models]
-    brace = BraceArrays(
+def _pack_brace(geometries: Sequence[BraceGeometry]) -> BraceArrays:
+    return BraceArrays(
         *(
             np.array([getattr(g, name) for g in geometries], dtype=float)
             for name in BraceArrays._fields
         )
     )
+
+
+def pack_models(models: Sequence[LoopModel]) -> ModelArrays:
+    """The models' data as :class:`ModelArrays` (model ``m`` is ``models[m]``)."""
+    if not models:
+        raise ValueError("need at least one model")
+    n_models = len(models)
+    laxity = _pack_laxity([m.plant for m in models])
+    inverse = pack_inverse_plant([m.tables for m in models])
+    brace = _pack_brace([m.geometry for m in models])
     pams = [m.pam_model for m in models]
     # The bracket constants are the PamModel's own cached values (the same floats Eq. 2.2 uses).
     brackets = np.array([p._bracket_coefficients for p in pams], dtype=float)
@@ -236,23 +273,39 @@ def pack_models(models: Sequence[LoopModel]) -> ModelArrays:
         max_iterations=np.array([p.max_iterations for p in plants], dtype=np.int64),
         quadratic_step=np.full(n_models, _QUADRATIC_STEP),
     )
-    return ModelArrays(deficient=laxity, brace=brace, inverse=inverse, pam=pam, newton=newton)
+    return ModelArrays(
+        deficient=laxity,
+        brace=brace,
+        inverse=inverse,
+        pam=pam,
+        newton=newton,
+        control_deficient=_pack_laxity([m.control_plant for m in models]),
+        control_brace=_pack_brace([m.control_geometry for m in models]),
+    )
 
 
 # -- settings ----------------------------------------------------------------------------------
 
 
 class ControllerSettingsArrays(NamedTuple):
-    """The thesis controller's part of :class:`~kneebrace.settings.BraceSettings` per run (same
-    field names), and its research option ``relaxation`` (the inverse-plant relaxation alpha)."""
+    """The controller's part of :class:`~kneebrace.settings.BraceSettings` per run (same field
+    names): ``kind`` (:data:`~kneebrace.kernel.control.THESIS` or
+    :data:`~kneebrace.kernel.control.PHASE_LEARNING`), the settings each controller reads, and the
+    thesis controller's research option ``relaxation`` (the inverse-plant relaxation alpha)."""
 
+    kind: IntArray
     priority_r: Array
     gamma_ap_n_per_mm: Array
     gamma_ie_n_per_deg: Array
     inverse_plant: BoolArray
     f_max_n: Array
     anti_windup: BoolArray
+    learning_speed: Array
     relaxation: Array
+
+
+#: Kernel code of each :data:`~kneebrace.settings.CONTROLLER_KINDS` value.
+CONTROLLER_CODES = {"thesis": THESIS, "phase_learning": PHASE_LEARNING}
 
 
 class SupervisorSettingsArrays(NamedTuple):
@@ -363,7 +416,9 @@ def new_settings(n_runs: int, *, dt_s: float, soft_points: int = 1) -> SettingsA
         model_index=np.zeros(n_runs, dtype=np.int64),
         dt_s=np.full(n_runs, float(dt_s)),
         controller=ControllerSettingsArrays(
-            **zeros(ControllerSettingsArrays, bools=("inverse_plant", "anti_windup"))
+            **zeros(
+                ControllerSettingsArrays, bools=("inverse_plant", "anti_windup"), ints=("kind",)
+            )
         ),
         supervisor=SupervisorSettingsArrays(
             **zeros(
@@ -383,9 +438,10 @@ def write_controller_settings(
     and ``relaxation``."""
     if not isinstance(settings, BraceSettings):
         raise TypeError("settings must be kneebrace.settings.BraceSettings")
-    if settings.controller != "thesis":
+    if settings.controller not in CONTROLLER_CODES:
         raise ValueError(f"the kernel has no controller {settings.controller!r}")
-    for name in ControllerSettingsArrays._fields[:-1]:
+    arrays.kind[r] = CONTROLLER_CODES[settings.controller]
+    for name in ControllerSettingsArrays._fields[1:-1]:
         getattr(arrays, name)[r] = getattr(settings, name)
     arrays.relaxation[r] = check_relaxation(relaxation)
 

@@ -16,6 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from kneebrace.kernel.events import N_ACTIVE, N_FAULTS, NO_FAULT, RECORD_SIZE
+from kneebrace.kernel.phase_learning import N_BINS
 from kneebrace.safety import UnsupervisedCommandError
 
 __all__ = [
@@ -32,6 +33,7 @@ __all__ = [
     "new_state",
     "new_supervisor_state",
     "raise_for_status",
+    "reset_phase_learning",
 ]
 
 Array = npt.NDArray[np.float64]
@@ -64,7 +66,9 @@ class PlantStateArrays(NamedTuple):
 
 
 class ControllerStateArrays(NamedTuple):
-    """Inverse-plant feedforward and the two Arimoto ILCs (index 0 AP, 1 IE)."""
+    """Inverse-plant feedforward and the two Arimoto ILCs (index 0 AP, 1 IE) of the thesis
+    controller; the ``phase_*`` fields are the phase-learning controller's
+    (:mod:`kneebrace.kernel.phase_learning`). Both exist for every run; a run uses its kind's."""
 
     feedforward: Array
     """[R, 2] last relaxed feedforward components, N."""
@@ -82,6 +86,38 @@ class ControllerStateArrays(NamedTuple):
     """[R, 2] stored sample the next error is credited to (-1: none)."""
     ilc_iteration: IntArray
     """[R, 2] completed iterations."""
+    phase_memory: Array
+    """[R, 2, B] learned medial (0) and lateral (1) force per phase bin, N."""
+    phase_value: Array
+    """[R] gait phase of the last output, in [0, 1)."""
+    phase_rate: Array
+    """[R] estimated phase advance per sample (1 / stride samples)."""
+    phase_nominal_rate: Array
+    """[R] 1 / the loop's nominal period (the phase's rate before any crossing)."""
+    phase_pending: Array
+    """[R] phase the next measurement is credited to (-1: none)."""
+    phase_previous_flexion: Array
+    """[R] measured flexion of the last output, deg."""
+    phase_flexion_range: Array
+    """[R, 2] tracked lowest and highest measured flexion, deg."""
+    phase_armed: BoolArray
+    """[R] flexion crossings are used as phase anchors."""
+    phase_above: BoolArray
+    """[R] flexion is above the middle of its range (the crossing hysteresis state)."""
+    phase_anchor: Array
+    """[R, 2] phase of the upward and the downward flexion crossing."""
+    phase_has_anchor: BoolArray
+    """[R, 2]"""
+    phase_last_up: IntArray
+    """[R] sample of the last upward crossing (-1: none)."""
+    phase_samples: IntArray
+    """[R] samples the phase estimator has seen."""
+    phase_strides: IntArray
+    """[R] strides (phase cycles) completed, for the gain schedule."""
+    phase_error_scale: Array
+    """[R, 2] sums of the unbraced knee's absolute AP and IE error (controller's model)."""
+    phase_scale_count: IntArray
+    """[R] samples in those sums."""
 
 
 class SupervisorStateArrays(NamedTuple):
@@ -194,7 +230,34 @@ def new_controller_state(period_samples: npt.ArrayLike) -> ControllerStateArrays
         ilc_phase=np.zeros((n_runs, 2), dtype=np.int64),
         ilc_pending=np.full((n_runs, 2), -1, dtype=np.int64),
         ilc_iteration=np.zeros((n_runs, 2), dtype=np.int64),
+        phase_memory=np.zeros((n_runs, 2, N_BINS)),
+        phase_value=np.zeros(n_runs),
+        phase_rate=1.0 / periods,
+        phase_nominal_rate=1.0 / periods,
+        phase_pending=np.full(n_runs, -1.0),
+        phase_previous_flexion=np.zeros(n_runs),
+        phase_flexion_range=np.zeros((n_runs, 2)),
+        phase_armed=np.zeros(n_runs, dtype=np.bool_),
+        phase_above=np.zeros(n_runs, dtype=np.bool_),
+        phase_anchor=np.zeros((n_runs, 2)),
+        phase_has_anchor=np.zeros((n_runs, 2), dtype=np.bool_),
+        phase_last_up=np.full(n_runs, -1, dtype=np.int64),
+        phase_samples=np.zeros(n_runs, dtype=np.int64),
+        phase_strides=np.zeros(n_runs, dtype=np.int64),
+        phase_error_scale=np.zeros((n_runs, 2)),
+        phase_scale_count=np.zeros(n_runs, dtype=np.int64),
     )
+
+
+def reset_phase_learning(state: ControllerStateArrays, r: int) -> None:
+    """Run ``r``'s phase-learning controller as new: nothing learned, phase 0 at the nominal
+    rate, no crossings seen."""
+    for name in ControllerStateArrays._fields:
+        if name.startswith("phase_") and name != "phase_nominal_rate":
+            getattr(state, name)[r] = 0
+    state.phase_rate[r] = state.phase_nominal_rate[r]
+    state.phase_pending[r] = -1.0
+    state.phase_last_up[r] = -1
 
 
 def new_state(period_samples: npt.ArrayLike, *, log_size: int) -> StateArrays:
