@@ -10,17 +10,20 @@ Not in the thesis (``docs/controller.md``, "The phase-learning controller"). Per
    pose with respect to the two PAM forces at the measured pose (implicit differentiation of the
    static equilibrium, the same terms as the plant's Newton step, with the knee's compliance at
    the load that holds it at the measured pose). The target is the minimum of the linearised,
-   r-weighted absolute error ``w_AP |e_AP + J_AP d| + w_IE |e_IE + J_IE d|`` over the box
-   ``f + d in [-margin, f_max + margin]^2`` (exact: the minimum of a convex piecewise-linear
+   r-weighted absolute error ``w_AP |e_AP + J_AP d| + w_IE |e_IE + J_IE d|`` over the
+   actuator's box ``f + d in [0, f_max]^2`` (exact: the minimum of a convex piecewise-linear
    function over a rectangle lies on a vertex of the lines ``e + J d = 0`` and the box, which
-   are enumerated). The correction ``d`` is added to the phase bins around the previous sample's
+   are enumerated); a target on a bound is learned as the margin beyond it. The correction
+   ``d`` is added to the phase bins around the previous sample's
    phase with a triangular weight across phase (the smoothing) and a gain that decays with the
    strides learned; the memory is clipped to ``[-margin, f_max + margin]`` (anti-windup).
-2. **Estimate the gait phase** from the measured flexion only: the phase advances at the
-   estimated cadence and is re-anchored where flexion crosses the middle of its range upward
-   (swing onset) and downward (late swing), with hysteresis; the cadence is the smoothed time
-   between upward crossings. Without crossings (a fixed flexion) the phase runs at the nominal
-   period given to the loop.
+2. **Estimate the gait phase** from the measured flexion only: over the first stride the phase
+   runs at the nominal period given to the loop and the flexion seen is written into a template
+   (flexion per phase bin); from then on the phase advances at the estimated cadence and a
+   phase-locked loop pulls it towards the template point that matches the measured flexion
+   (innovation times slope over slope squared plus a floor: no correction where flexion is flat,
+   none at a fixed flexion), the cadence following the corrections; the template follows the
+   measured flexion slowly.
 3. **Output** the memory interpolated at the phase, clipped to ``[0, f_max]``.
 
 ``w_AP = max(r, floor) / S_AP`` and ``w_IE = max(1 - r, floor) / S_IE``, where ``S`` is the
@@ -43,18 +46,18 @@ from kneebrace.kernel.brace import (
 from kneebrace.kernel.laxity import AP, IE, disp_inverse, extended_forward, weights
 
 __all__ = [
-    "ANCHOR_BLEND",
-    "CADENCE_BLEND",
+    "CADENCE_GAIN",
     "DECAY_START_STRIDES",
     "DECAY_STRIDES",
     "GAIN_FLOOR",
     "HALF_WIDTH_BINS",
-    "HYSTERESIS",
     "LEARNING_SCALE",
     "MARGIN_N",
-    "MIN_FLEXION_RANGE_DEG",
+    "MAX_CORRECTION",
     "N_BINS",
-    "RANGE_LEAK_PER_STRIDE",
+    "PHASE_GAIN",
+    "SLOPE_FLOOR",
+    "TEMPLATE_GAIN",
     "WEIGHT_FLOOR",
     "learn",
     "phase_learning_step",
@@ -78,19 +81,17 @@ DECAY_START_STRIDES = 3.0
 DECAY_STRIDES = 3.0
 #: ... down to this share of it.
 GAIN_FLOOR = 0.15
-#: Flexion must span this much before its crossings are used as phase anchors, deg.
-MIN_FLEXION_RANGE_DEG = 15.0
-#: Hysteresis of a crossing, share of the flexion range either side of its middle.
-HYSTERESIS = 0.15
-#: The tracked flexion extremes relax towards each other by this share of the range per stride.
-RANGE_LEAK_PER_STRIDE = 0.02
-#: Weight of a new stride time in the cadence estimate.
-CADENCE_BLEND = 0.5
-#: Weight of a new observation in the late-swing anchor's phase.
-ANCHOR_BLEND = 0.2
-
-UP = 0
-DOWN = 1
+#: Phase-locked loop on the flexion template: share of the phase error (innovation over slope)
+#: corrected per sample, ...
+PHASE_GAIN = 0.05
+#: ... the slope (deg per stride) below which the correction fades (flat flexion says little),
+SLOPE_FLOOR = 30.0
+#: ... the largest correction per sample, in samples of phase,
+MAX_CORRECTION = 0.5
+#: ... and the cadence's share of a correction (per unit phase and rate).
+CADENCE_GAIN = 0.5
+#: How fast the template follows the measured flexion once it covers a stride (per sample).
+TEMPLATE_GAIN = 0.0
 
 
 @kernel_function
@@ -227,6 +228,17 @@ def _unbraced_error(model, m, flexion_deg, external_ap, external_ie, ref_ap, ref
 
 
 @kernel_function
+def _beyond_bound(cmd, d, f_max, lo, hi):
+    """The step ``d`` from ``cmd``, moved to the margin where ``cmd + d`` is on a bound."""
+    target = cmd + d
+    if target <= 1e-9:
+        return lo - cmd
+    if target >= f_max - 1e-9:
+        return hi - cmd
+    return d
+
+
+@kernel_function
 def learn(model, m, settings, state, r, meas_ap, meas_ie, cmd_m, cmd_l):
     """Credit the measurement (under the commanded ``cmd_m``, ``cmd_l``) to the phase of the
     previous sample (see the module docstring). Returns False if nothing was learned (no
@@ -256,12 +268,16 @@ def learn(model, m, settings, state, r, meas_ap, meas_ie, cmd_m, cmd_l):
     w_ap = py_max(priority, WEIGHT_FLOOR) / s_ap
     w_ie = py_max(1.0 - priority, WEIGHT_FLOOR) / s_ie
     f_max = settings.f_max_n[r]
-    lo = -MARGIN_N
-    hi = f_max + MARGIN_N
     d1, d2 = target_step(
         w_ap, w_ie, meas_ap - ref_ap, meas_ie - ref_ie, j11, j12, j21, j22,
-        lo - cmd_m, hi - cmd_m, lo - cmd_l, hi - cmd_l,
+        -cmd_m, f_max - cmd_m, -cmd_l, f_max - cmd_l,
     )  # fmt: skip
+    # A target on the actuator's bound is learned as the margin beyond it, so that a saturated
+    # stretch of the memory stays saturated under the smoothing (anti-windup: never further).
+    lo = -MARGIN_N
+    hi = f_max + MARGIN_N
+    d1 = _beyond_bound(cmd_m, d1, f_max, lo, hi)
+    d2 = _beyond_bound(cmd_l, d2, f_max, lo, hi)
     memory = state.phase_memory[r]
     n_bins = memory.shape[1]
     strides = float(state.phase_strides[r])
@@ -285,56 +301,55 @@ def learn(model, m, settings, state, r, meas_ap, meas_ie, cmd_m, cmd_l):
 
 
 @kernel_function
+def _template_update(template, n_bins, phase, flexion_deg, gain):
+    """Move the template's two bins around ``phase`` towards ``flexion_deg`` (weights of the
+    linear interpolation times ``gain``)."""
+    q = phase * n_bins - 0.5
+    i0 = int(math.floor(q))
+    w = q - i0
+    a = i0 % n_bins
+    b = (i0 + 1) % n_bins
+    template[a] += gain * (1.0 - w) * (flexion_deg - template[a])
+    template[b] += gain * w * (flexion_deg - template[b])
+
+
+@kernel_function
 def _advance_phase(state, r, flexion_deg):
-    """This sample's gait phase from the measured flexion (see the module docstring)."""
+    """This sample's gait phase from the measured flexion (see the module docstring): the
+    phase advances at the estimated cadence and is pulled towards the point of the learned
+    flexion template that matches the measurement (a phase-locked loop whose error is the
+    flexion innovation over the template's slope), which also corrects the cadence."""
     n = state.phase_samples[r]
     state.phase_samples[r] = n + 1
-    extremes = state.phase_flexion_range[r]
+    template = state.phase_template[r]
+    n_bins = template.shape[0]
     if n == 0:
-        extremes[0] = flexion_deg
-        extremes[1] = flexion_deg
+        template[:] = flexion_deg
         return state.phase_value[r]
     rate = state.phase_rate[r]
     old = state.phase_value[r]
     phase = _wrap(old + rate)
-    leak = RANGE_LEAK_PER_STRIDE * rate * (extremes[1] - extremes[0])
-    extremes[0] = py_min(flexion_deg, extremes[0] + leak)
-    extremes[1] = py_max(flexion_deg, extremes[1] - leak)
-    spread = extremes[1] - extremes[0]
-    middle = 0.5 * (extremes[0] + extremes[1])
-    band = HYSTERESIS * spread
-    nominal = 1.0 / state.phase_nominal_rate[r]
-    if spread >= MIN_FLEXION_RANGE_DEG and n >= nominal:
-        if not state.phase_armed[r]:
+    nominal = state.phase_nominal_rate[r]
+    if not state.phase_armed[r]:
+        # The first stride at the nominal period writes the template.
+        _template_update(template, n_bins, phase, flexion_deg, 1.0)
+        if n * nominal >= 1.0:
             state.phase_armed[r] = True
-            state.phase_above[r] = flexion_deg > middle
-        elif not state.phase_above[r] and flexion_deg > middle + band:
-            state.phase_above[r] = True
-            last_up = state.phase_last_up[r]
-            if last_up >= 0:
-                stride = float(n - last_up)
-                if 0.5 * nominal <= stride <= 2.0 * nominal:
-                    period = 1.0 / rate
-                    rate = 1.0 / (period + CADENCE_BLEND * (stride - period))
-                    state.phase_rate[r] = rate
-            state.phase_last_up[r] = n
-            if state.phase_has_anchor[r, UP]:
-                phase = state.phase_anchor[r, UP]
-            else:
-                state.phase_anchor[r, UP] = phase
-                state.phase_has_anchor[r, UP] = True
-        elif state.phase_above[r] and flexion_deg < middle - band:
-            state.phase_above[r] = False
-            if state.phase_has_anchor[r, DOWN]:
-                anchor = _wrap(
-                    state.phase_anchor[r, DOWN]
-                    + ANCHOR_BLEND * _wrapped_difference(phase, state.phase_anchor[r, DOWN])
-                )
-                state.phase_anchor[r, DOWN] = anchor
-                phase = anchor
-            else:
-                state.phase_anchor[r, DOWN] = phase
-                state.phase_has_anchor[r, DOWN] = True
+    else:
+        q = phase * n_bins - 0.5
+        i0 = int(math.floor(q))
+        w = q - i0
+        a = i0 % n_bins
+        b = (i0 + 1) % n_bins
+        expected = (1.0 - w) * template[a] + w * template[b]
+        slope = (template[b] - template[a]) * n_bins  # deg per stride
+        innovation = flexion_deg - expected
+        correction = PHASE_GAIN * innovation * slope / (slope * slope + SLOPE_FLOOR * SLOPE_FLOOR)
+        correction = py_min(py_max(correction, -MAX_CORRECTION * rate), MAX_CORRECTION * rate)
+        phase = _wrap(phase + correction)
+        rate = py_min(py_max(rate + CADENCE_GAIN * rate * correction, 0.8 * nominal), 1.25 * nominal)
+        state.phase_rate[r] = rate
+        _template_update(template, n_bins, phase, flexion_deg, TEMPLATE_GAIN)
     step = phase - old
     if step < -0.5:
         state.phase_strides[r] += 1

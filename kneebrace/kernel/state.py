@@ -98,18 +98,10 @@ class ControllerStateArrays(NamedTuple):
     """[R] phase the next measurement is credited to (-1: none)."""
     phase_previous_flexion: Array
     """[R] measured flexion of the last output, deg."""
-    phase_flexion_range: Array
-    """[R, 2] tracked lowest and highest measured flexion, deg."""
+    phase_template: Array
+    """[R, B] learned flexion per phase bin, deg (the phase estimator's template)."""
     phase_armed: BoolArray
-    """[R] flexion crossings are used as phase anchors."""
-    phase_above: BoolArray
-    """[R] flexion is above the middle of its range (the crossing hysteresis state)."""
-    phase_anchor: Array
-    """[R, 2] phase of the upward and the downward flexion crossing."""
-    phase_has_anchor: BoolArray
-    """[R, 2]"""
-    phase_last_up: IntArray
-    """[R] sample of the last upward crossing (-1: none)."""
+    """[R] the template covers a stride: the phase is corrected by the measured flexion."""
     phase_samples: IntArray
     """[R] samples the phase estimator has seen."""
     phase_strides: IntArray
@@ -236,12 +228,8 @@ def new_controller_state(period_samples: npt.ArrayLike) -> ControllerStateArrays
         phase_nominal_rate=1.0 / periods,
         phase_pending=np.full(n_runs, -1.0),
         phase_previous_flexion=np.zeros(n_runs),
-        phase_flexion_range=np.zeros((n_runs, 2)),
+        phase_template=np.zeros((n_runs, N_BINS)),
         phase_armed=np.zeros(n_runs, dtype=np.bool_),
-        phase_above=np.zeros(n_runs, dtype=np.bool_),
-        phase_anchor=np.zeros((n_runs, 2)),
-        phase_has_anchor=np.zeros((n_runs, 2), dtype=np.bool_),
-        phase_last_up=np.full(n_runs, -1, dtype=np.int64),
         phase_samples=np.zeros(n_runs, dtype=np.int64),
         phase_strides=np.zeros(n_runs, dtype=np.int64),
         phase_error_scale=np.zeros((n_runs, 2)),
@@ -251,13 +239,12 @@ def new_controller_state(period_samples: npt.ArrayLike) -> ControllerStateArrays
 
 def reset_phase_learning(state: ControllerStateArrays, r: int) -> None:
     """Run ``r``'s phase-learning controller as new: nothing learned, phase 0 at the nominal
-    rate, no crossings seen."""
+    rate, no flexion template."""
     for name in ControllerStateArrays._fields:
         if name.startswith("phase_") and name != "phase_nominal_rate":
             getattr(state, name)[r] = 0
     state.phase_rate[r] = state.phase_nominal_rate[r]
     state.phase_pending[r] = -1.0
-    state.phase_last_up[r] = -1
 
 
 def new_state(period_samples: npt.ArrayLike, *, log_size: int) -> StateArrays:
