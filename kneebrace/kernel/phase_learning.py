@@ -80,10 +80,10 @@ LEARNING_SCALE = 3.0
 DECAY_START_STRIDES = 3.0
 DECAY_STRIDES = 3.0
 #: ... down to this share of it.
-GAIN_FLOOR = 0.15
+GAIN_FLOOR = 0.03
 #: Phase-locked loop on the flexion template: share of the phase error (innovation over slope)
 #: corrected per sample, ...
-PHASE_GAIN = 0.05
+PHASE_GAIN = 0.2
 #: ... the slope (deg per stride) below which the correction fades (flat flexion says little),
 SLOPE_FLOOR = 30.0
 #: ... the largest correction per sample, in samples of phase,
@@ -347,7 +347,9 @@ def _advance_phase(state, r, flexion_deg):
         correction = PHASE_GAIN * innovation * slope / (slope * slope + SLOPE_FLOOR * SLOPE_FLOOR)
         correction = py_min(py_max(correction, -MAX_CORRECTION * rate), MAX_CORRECTION * rate)
         phase = _wrap(phase + correction)
-        rate = py_min(py_max(rate + CADENCE_GAIN * rate * correction, 0.8 * nominal), 1.25 * nominal)
+        rate = py_min(
+            py_max(rate + CADENCE_GAIN * rate * correction, 0.8 * nominal), 1.25 * nominal
+        )
         state.phase_rate[r] = rate
         _template_update(template, n_bins, phase, flexion_deg, TEMPLATE_GAIN)
     step = phase - old
