@@ -194,6 +194,9 @@ def run_benchmark(
 
 # -- the closed loop: the compiled kernel against the reference loop (issue 12) ------------------
 
+#: The reference loop runs the thesis controller only: the kernel is timed and compared on it.
+REFERENCE_SETTINGS = BraceSettings(controller="thesis")
+
 #: A fresh process's first closed loop (imports included), printed as seconds: ``kernel`` is
 #: the import of the kernel and the first call of each compiled entry point on a prebuilt model;
 #: ``simulation`` a whole first 1 s ``simulate_patient`` of the default patient from a cold start.
@@ -237,7 +240,7 @@ class ClosedLoopCase:
         return build_closed_loop(
             plant=self.plant,
             geometry=self.geometry,
-            settings=settings or BraceSettings(),
+            settings=settings or REFERENCE_SETTINGS,
             period_samples=self.stride_samples,
             dt_s=0.001,
             tables=self.tables,
@@ -248,7 +251,7 @@ class ClosedLoopCase:
             plant=self.plant,
             geometry=self.geometry,
             tables=self.tables,
-            settings=BraceSettings(),
+            settings=REFERENCE_SETTINGS,
             period_samples=self.stride_samples,
             dt_s=0.001,
         )
@@ -258,7 +261,7 @@ class ClosedLoopCase:
         rng = np.random.default_rng(12)
         out = []
         for r in range(runs):
-            settings = BraceSettings(
+            settings = REFERENCE_SETTINGS.replace(
                 priority_r=(1.0, 0.5, 0.0)[r % 3],
                 gamma_ap_n_per_mm=4.0 if r == 0 else float(rng.uniform(2.0, 6.0)),
                 gamma_ie_n_per_deg=1.0 if r == 0 else float(rng.uniform(0.5, 2.0)),

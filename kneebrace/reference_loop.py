@@ -212,6 +212,8 @@ class ReferenceLoop:
         dt_s: float,
         relaxation: float = 0.5,
     ) -> None:
+        if settings.controller != "thesis":
+            raise ValueError("the reference loop runs the thesis controller only")
         self.knee = ReferencePlant(plant, geometry)
         self.controller = ThesisController(
             tables, period_samples=period_samples, settings=settings, relaxation=relaxation

@@ -36,7 +36,9 @@ SLEW_RATES_NMAX_PER_S = (1.0, 2.0, 4.0, 8.0, 16.0)
 
 #: The thesis's Chapter 5 set-up: ideal actuators (the supervisor's 5120 N/s ceiling is the only
 #: rate limit) and the unbounded ILC.
-THESIS_SETTINGS = BraceSettings(slew_rate_n_per_s=MAX_SLEW_RATE_N_PER_S, anti_windup=False)
+THESIS_SETTINGS = BraceSettings(
+    controller="thesis", slew_rate_n_per_s=MAX_SLEW_RATE_N_PER_S, anti_windup=False
+)
 ILC_ONLY = THESIS_SETTINGS.replace(inverse_plant=False)
 WITH_INVERSE_PLANT = THESIS_SETTINGS.replace(inverse_plant=True)
 

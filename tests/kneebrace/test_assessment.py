@@ -97,8 +97,8 @@ def test_a_good_recovery_has_no_cause() -> None:
     assert ap.band == "close" and ap.causes == ()
 
 
-def _demo_verdicts(priority_r: float):  # type: ignore[no-untyped-def]
-    settings = BraceSettings(priority_r=priority_r)
+def _demo_verdicts(priority_r: float, controller: str = "phase_learning"):  # type: ignore[no-untyped-def]
+    settings = BraceSettings(priority_r=priority_r, controller=controller)
     run = LiveRun(Patient(code="DEMO", body_weight_kg=87.5), settings)
     run.step(6 * run.cycle_data.stride_samples + 10)
     last = run.completed_cycles()[-1]
@@ -113,8 +113,8 @@ def _demo_verdicts(priority_r: float):  # type: ignore[no-untyped-def]
     )
 
 
-def test_the_demo_patient_at_half_priority_is_worse_than_no_brace_and_says_why() -> None:
-    ap, _ = _demo_verdicts(0.5)
+def test_the_thesis_controller_at_half_priority_is_worse_than_no_brace_and_says_why() -> None:
+    ap, _ = _demo_verdicts(0.5, "thesis")
     assert ap.worse_than_no_brace
     assert {"overcorrected", "priority"} <= set(ap.causes)
     assert "raise the priority towards 1" in ap.text

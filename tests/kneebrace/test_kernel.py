@@ -42,6 +42,7 @@ from kneebrace.kernel import laxity as klaxity
 from kneebrace.kernel import pam as kpam
 from kneebrace.kernel.events import KIND_NAMES
 from kneebrace.kernel.pack import pack_models
+from kneebrace.kernel.phase_learning import N_BINS
 from kneebrace.laxity import default_knee_models
 from kneebrace.loop import (
     ClosedLoop,
@@ -63,6 +64,9 @@ DT_S = 0.001
 STRIDE = 1100  # samples per normative gait cycle (1.1 s at 1 kHz)
 #: The columns both loops record (the reference names the fault, the kernel codes it).
 NUMERIC = tuple(c for c in COLUMNS if c != "fault_kind")
+
+#: The kernel is held to the reference loop, which runs the thesis controller.
+THESIS = BraceSettings(controller="thesis")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,25 +156,25 @@ def _assert_identical(kernel: dict[str, np.ndarray], reference: pd.DataFrame) ->
 # -- whole runs against the reference loop -----------------------------------------------------
 
 RUN_CASES = {
-    "gait r=1": ("gait", BraceSettings(priority_r=1.0), {}),
-    "gait r=0.5": ("gait", BraceSettings(priority_r=0.5), {}),
-    "gait r=0, 12 s": ("gait", BraceSettings(priority_r=0.0), {"duration_s": 12.0}),
-    "30 deg": (30.0, BraceSettings(), {}),
-    "inverse plant off": ("gait", BraceSettings(inverse_plant=False), {}),
-    "no anti-windup": ("gait", BraceSettings(anti_windup=False, priority_r=0.0), {}),
-    "literal Eq. 4.1": (30.0, BraceSettings(), {"relaxation": 1.0}),
-    "slew 2 N_max/s": ("gait", BraceSettings(slew_rate_n_per_s=160.0), {}),
-    "ideal 5120 N/s": ("gait", BraceSettings(slew_rate_n_per_s=5120.0, priority_r=0.5), {}),
+    "gait r=1": ("gait", THESIS.replace(priority_r=1.0), {}),
+    "gait r=0.5": ("gait", THESIS.replace(priority_r=0.5), {}),
+    "gait r=0, 12 s": ("gait", THESIS.replace(priority_r=0.0), {"duration_s": 12.0}),
+    "30 deg": (30.0, THESIS, {}),
+    "inverse plant off": ("gait", THESIS.replace(inverse_plant=False), {}),
+    "no anti-windup": ("gait", THESIS.replace(anti_windup=False, priority_r=0.0), {}),
+    "literal Eq. 4.1": (30.0, THESIS, {"relaxation": 1.0}),
+    "slew 2 N_max/s": ("gait", THESIS.replace(slew_rate_n_per_s=160.0), {}),
+    "ideal 5120 N/s": ("gait", THESIS.replace(slew_rate_n_per_s=5120.0, priority_r=0.5), {}),
     "soft limits": (
         "gait",
-        BraceSettings(
+        THESIS.replace(
             gamma_ap_n_per_mm=1.0,
             soft_limits=SoftLimits.from_points([(0, 3.0, 2.0), (60, 5.0, 4.0)]),
         ),
         {},
     ),
-    "f_max 50 N": ("gait", BraceSettings(f_max_n=50.0, gamma_ie_n_per_deg=3.0), {}),
-    "130 kg, extrapolated": ("gait", BraceSettings(), {"body_weight_kg": 130.0}),
+    "f_max 50 N": ("gait", THESIS.replace(f_max_n=50.0, gamma_ie_n_per_deg=3.0), {}),
+    "130 kg, extrapolated": ("gait", THESIS, {"body_weight_kg": 130.0}),
 }
 
 
@@ -229,7 +233,7 @@ def test_the_sensor_model_is_the_reference_s(case, gait_conditions) -> None:
     else:
         offset_ap[:] = rng.normal(0.0, 0.2, n)
         offset_ie[:] = rng.normal(0.0, 0.3, n)
-    settings_ = BraceSettings(priority_r=0.5)
+    settings_ = THESIS.replace(priority_r=0.5)
     sensor = _trace(offset_ap, offset_ie, missing)
     reference = c.reference(settings_)
     reference.sensor = sensor
@@ -265,7 +269,7 @@ def test_a_batch_of_16_differing_runs_is_16_single_loops(gait_conditions) -> Non
     rng = np.random.default_rng(3)
     configs, offsets, missing = [], np.zeros((16, n)), np.zeros((16, n), dtype=bool)
     for r in range(16):
-        brace_settings = BraceSettings(
+        brace_settings = THESIS.replace(
             priority_r=float(rng.choice([0.0, 0.5, 1.0])),
             gamma_ap_n_per_mm=float(rng.uniform(1.0, 8.0)),
             gamma_ie_n_per_deg=float(rng.uniform(0.5, 3.0)),
@@ -319,8 +323,8 @@ def test_a_batch_of_16_differing_runs_is_16_single_loops(gait_conditions) -> Non
 def test_one_gait_cycle_read_cyclically_is_the_repeated_gait(gait_conditions) -> None:
     c = gait_conditions
     cycle = {k: v[:STRIDE] for k, v in c.inputs.items()}
-    loop_a = c.kernel(BraceSettings())
-    loop_b = c.kernel(BraceSettings())
+    loop_a = c.kernel(THESIS)
+    loop_b = c.kernel(THESIS)
     tiled = {k: np.tile(v, 3) for k, v in cycle.items()}
     repeated = loop_a.step(ClosedLoop.inputs(**tiled), 3 * STRIDE)
     cyclic = loop_b.step(ClosedLoop.inputs(**cycle), 3 * STRIDE, start=0)
@@ -335,7 +339,7 @@ def test_a_live_loop_with_every_live_operation_is_the_reference(gait_conditions)
     """ClosedLoop stepped in uneven chunks, with every operation a LiveRun uses, against the
     reference loop given the same operations at the same samples."""
     c = gait_conditions
-    first = BraceSettings()
+    first = THESIS
     python = c.reference(first)
     kernel = c.kernel(first)
     n = c.n
@@ -393,7 +397,7 @@ def test_a_stride_hook_sees_every_stride_and_what_it_changes_is_learned_on(
     rewrite the controller's memory there. Halving the learned AP signal at every boundary
     equals the reference loop with the same change at the same samples."""
     c = gait_conditions
-    python, kernel = c.reference(BraceSettings()), c.kernel(BraceSettings())
+    python, kernel = c.reference(THESIS), c.kernel(THESIS)
     boundaries: list[int] = []
 
     def halve(loop: ClosedLoop) -> None:
@@ -414,14 +418,16 @@ def test_a_stride_hook_sees_every_stride_and_what_it_changes_is_learned_on(
 
 def test_a_loop_has_a_fixed_memory_and_stops_on_a_plant_failure(fixed_conditions) -> None:
     c = fixed_conditions
-    loop = c.kernel(BraceSettings())
+    loop = c.kernel(THESIS)
     before = loop.state_bytes
     out = loop.step(c.loop_inputs(), 500, record=("braced_ap_mm",))
     assert set(out) == {"braced_ap_mm"} and out["braced_ap_mm"].shape == (500,)
     assert loop.state_bytes == before  # nothing grows while stepping
-    # two ILC signals of one period plus two supervisor rings of 1000 events, and a little else
-    assert before == pytest.approx(2 * STRIDE * 8 + 2 * 1000 * 12 * 8, rel=0.05)
-    assert batch_bytes_per_run(STRIDE, log_size=16) < 25_000
+    # two ILC signals of one period, the phase-learning memory (two forces and the flexion
+    # template per phase bin), two supervisor rings of 1000 events, and a little else
+    phase_learning = 3 * N_BINS * 8
+    assert before == pytest.approx(2 * STRIDE * 8 + phase_learning + 2 * 1000 * 12 * 8, rel=0.05)
+    assert batch_bytes_per_run(STRIDE, log_size=16) < 25_000 + phase_learning
     failing = KneeBracePlant(
         intact=c.plant.intact, deficient=c.plant.deficient, brace=c.plant.brace, max_iterations=1
     )
