@@ -43,6 +43,7 @@ __all__ = [
     "ControllerKind",
     "field_docs",
     "CONTROLLER_KINDS",
+    "CONTROLLER_LABELS",
     "NumberSpec",
     "SOFT_LIMIT_RANGES",
     "SoftLimitRow",
@@ -58,6 +59,11 @@ __all__ = [
 #: plant, Arimoto ILC and the Appendix E saturation handler, thesis Ch. 4).
 ControllerKind = Literal["phase_learning", "thesis"]
 CONTROLLER_KINDS: Final[tuple[str, ...]] = get_args(ControllerKind)
+#: Each controller in a clinician's words (the dashboard's "Control method" choice).
+CONTROLLER_LABELS: Final[dict[str, str]] = {
+    "phase_learning": "Learns the pull for each moment of the step (default)",
+    "thesis": "Original study's controller (2021 thesis)",
+}
 
 
 @dataclass(frozen=True)

@@ -46,7 +46,7 @@ from kneebrace.gait_reading import FlexionSign
 from kneebrace.live import LiveRun, StepBatch
 from kneebrace.patient import InputFile, Patient, sha256_hex
 from kneebrace.plots import plot_forces, plot_motion, plot_recovery_per_cycle
-from kneebrace.settings import BODY_WEIGHT, NumberSpec, number_specs
+from kneebrace.settings import BODY_WEIGHT, CONTROLLER_KINDS, NumberSpec, number_specs
 
 Array = npt.NDArray[np.float64]
 
@@ -221,7 +221,15 @@ class DashboardSession:
                 self._apply_settings(**{name: value})
         return value
 
-    def _apply_settings(self, **changes: float | bool) -> None:
+    def set_controller(self, kind: str) -> str:
+        """Another control method from the next sample on (it starts learning afresh; the
+        supervisor, the PAMs and the knee go on). Returns the kind applied."""
+        if kind not in CONTROLLER_KINDS:
+            raise SettingRefused(f"unknown control method {kind!r}")
+        self._apply_settings(controller=kind)
+        return kind
+
+    def _apply_settings(self, **changes: float | bool | str) -> None:
         with self._lock:
             try:
                 self.run.apply_settings(self.run.settings.replace(**changes))

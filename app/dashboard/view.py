@@ -38,7 +38,7 @@ from kneebrace.errors import DataProblem
 from kneebrace.gait import NORMATIVE_GAIT_NAME
 from kneebrace.live import LiveRun
 from kneebrace.plots import COLOURS
-from kneebrace.settings import SwitchSpec, switch_specs
+from kneebrace.settings import CONTROLLER_LABELS, SwitchSpec, switch_specs
 
 
 def _mesh_dir() -> Path:
@@ -299,6 +299,7 @@ class DashboardView:
         self.legend = gui.add_html(self._legend_html())
         with gui.add_folder("Brace"):
             self._add_slider("priority_r", settings["priority_r"])
+            self._add_slider("learning_speed", settings["learning_speed"])
             gui.add_button(
                 "Start learning again",
                 hint="Forget what the brace has learned for this patient; it learns again from "
@@ -377,6 +378,7 @@ class DashboardView:
             ).on_click(lambda _: self._export())
             self.output_status = gui.add_markdown("")
         with gui.add_folder("Advanced (engineering)", expand_by_default=False):
+            self._add_controller_choice(str(settings["controller"]))
             for name, spec in NUMBER_SETTINGS.items():
                 if spec.advanced:
                     self._add_slider(name, settings[name])
@@ -502,6 +504,28 @@ class DashboardView:
                 handle.value = bool(self.session.settings_dict()[name])  # type: ignore[misc]
 
         return handle
+
+    def _add_controller_choice(self, kind: str) -> None:
+        """The "Control method" dropdown (labels from ``kneebrace.settings``)."""
+        kinds = {label: k for k, label in CONTROLLER_LABELS.items()}
+        handle = self.client.gui.add_dropdown(
+            "Control method",
+            tuple(kinds),
+            initial_value=CONTROLLER_LABELS[kind],
+            hint="How the brace works out its pull. Changing it starts learning again.",
+        )
+        self.controller_choice = handle
+
+        @handle.on_update
+        def _(_: Any) -> None:
+            chosen = kinds[str(handle.value)]
+            if chosen == self.session.settings_dict()["controller"]:
+                return
+            try:
+                self.session.set_controller(chosen)
+            except SettingRefused as refused:
+                self.notice.content = f"**Not applied:** {refused}"
+                handle.value = CONTROLLER_LABELS[self.session.settings_dict()["controller"]]
 
     def _add_slider(self, name: str, value: float | bool) -> None:
         spec = NUMBER_SETTINGS[name]

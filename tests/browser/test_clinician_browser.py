@@ -17,6 +17,7 @@ import pypdf
 import pytest
 
 from kneebrace import __version__
+from kneebrace.settings import CONTROLLER_LABELS
 from tests.browser.server import (
     ARTIFACTS,
     CHROMIUM,
@@ -106,8 +107,8 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             assert "fixedDpr=0.5&" in page.url
 
             # Plain labels, hints, the closed engineering folder, signed in as.
-            for text in ("Priority: rotation", "Start learning again", "Body weight [kg]",
-                         "Motion shown enlarged", "Signed in as", "Clinical report (PDF)",
+            for text in ("Priority: rotation", "Learning speed", "Start learning again",
+                         "Body weight [kg]", "Motion shown enlarged", "Signed in as", "Clinical report (PDF)",
                          "Advanced (engineering)", "healthy knee (target)"):  # fmt: skip
                 page.get_by_text(text).first.wait_for(timeout=30_000)
             for hidden in ("Learning speed, forward shift", "Muscle force limit"):
@@ -128,8 +129,19 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             _shot(page, size, "paused")
             _toggle_pause(page, base, "Resume")
 
-            # r = 0.5 on the demo patient: the forward shift gets worse than without a brace,
-            # and the page says so, with the likely cause and what to try.
+            # The default control method learns per phase of the step; the Advanced folder's
+            # "Control method" switches to the thesis's controller (learning starts afresh).
+            assert sessions(page, base)[0]["settings"]["controller"] == "phase_learning"
+            page.get_by_text("Advanced (engineering)").first.click()
+            choice = page.locator(f'input[value="{CONTROLLER_LABELS["phase_learning"]}"]')
+            choice.first.click(timeout=30_000)
+            page.get_by_role("option", name=CONTROLLER_LABELS["thesis"]).first.click()
+            wait_for(lambda: sessions(page, base)[0]["settings"]["controller"] == "thesis")
+            page.get_by_text("Advanced (engineering)").first.click()
+
+            # r = 0.5 on the demo patient with the thesis controller: the forward shift gets
+            # worse than without a brace, and the page says so, with the likely cause and what
+            # to try.
             _set_priority(page, 0.5)
             wait_for(lambda: abs(sessions(page, base)[0]["settings"]["priority_r"] - 0.5) < 1e-6)
             page.get_by_text("shares its force between", exact=False).first.wait_for()
