@@ -108,8 +108,9 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
 
             # Plain labels, hints, the closed engineering folder, signed in as.
             for text in ("Priority: rotation", "Learning speed", "Start learning again",
-                         "Body weight [kg]", "Motion shown enlarged", "Signed in as", "Clinical report (PDF)",
-                         "Advanced (engineering)", "healthy knee (target)"):  # fmt: skip
+                         "Body weight [kg]", "Motion shown enlarged", "Signed in as",
+                         "Clinical report (PDF)", "Advanced (engineering)",
+                         "healthy knee (target)"):  # fmt: skip
                 page.get_by_text(text).first.wait_for(timeout=30_000)
             for hidden in ("Learning speed, forward shift", "Muscle force limit"):
                 assert not page.get_by_text(hidden).first.is_visible()
