@@ -49,6 +49,7 @@ __all__ = [
     "CADENCE_GAIN",
     "DECAY_START_STRIDES",
     "DECAY_STRIDES",
+    "ERROR_FILTER",
     "GAIN_FLOOR",
     "HALF_WIDTH_BINS",
     "LEARNING_SCALE",
@@ -73,6 +74,9 @@ HALF_WIDTH_BINS = 3.0
 MARGIN_N = 2.0
 #: Weight of the other DOF at r = 1 or r = 0 (ties broken towards it), as the oracle's.
 WEIGHT_FLOOR = 1e-3
+#: Weight of a new sample in the low-passed learning error (an exponential average whose mean
+#: delay, ``(1 - a) / a`` samples, is taken off the phase it is credited to).
+ERROR_FILTER = 0.4
 #: Per-stride learning at learning speed 1: the share of a correction learned in one stride is
 #: about ``1 - exp(-LEARNING_SCALE * speed)``.
 LEARNING_SCALE = 3.0
@@ -268,8 +272,19 @@ def learn(model, m, settings, state, r, meas_ap, meas_ie, cmd_m, cmd_l):
     w_ap = py_max(priority, WEIGHT_FLOOR) / s_ap
     w_ie = py_max(1.0 - priority, WEIGHT_FLOOR) / s_ie
     f_max = settings.f_max_n[r]
+    # The learning error, low-passed against sensor noise; credited to the phase of its mean
+    # delay (below).
+    filtered = state.phase_filtered_error[r]
+    if state.phase_scale_count[r] <= 1:
+        filtered[AP] = meas_ap - ref_ap
+        filtered[IE] = meas_ie - ref_ie
+    else:
+        filtered[AP] += ERROR_FILTER * (meas_ap - ref_ap - filtered[AP])
+        filtered[IE] += ERROR_FILTER * (meas_ie - ref_ie - filtered[IE])
+    e_ap = filtered[AP]
+    e_ie = filtered[IE]
     d1, d2 = target_step(
-        w_ap, w_ie, meas_ap - ref_ap, meas_ie - ref_ie, j11, j12, j21, j22,
+        w_ap, w_ie, e_ap, e_ie, j11, j12, j21, j22,
         -cmd_m, f_max - cmd_m, -cmd_l, f_max - cmd_l,
     )  # fmt: skip
     # A target on the actuator's bound is learned as the margin beyond it, so that a saturated
@@ -287,7 +302,8 @@ def learn(model, m, settings, state, r, meas_ap, meas_ie, cmd_m, cmd_l):
     # Sum of the triangular weights one bin collects over a stride: samples per bin x half-width.
     per_stride = HALF_WIDTH_BINS / (state.phase_rate[r] * n_bins)
     gain = py_min(1.0, LEARNING_SCALE * settings.learning_speed[r] * decay / per_stride)
-    q = state.phase_pending[r] * n_bins - 0.5
+    delay = (1.0 - ERROR_FILTER) / ERROR_FILTER * state.phase_rate[r]
+    q = _wrap(state.phase_pending[r] - delay) * n_bins - 0.5
     first = int(math.ceil(q - HALF_WIDTH_BINS))
     last = int(math.floor(q + HALF_WIDTH_BINS))
     for i in range(first, last + 1):

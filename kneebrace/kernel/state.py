@@ -110,6 +110,8 @@ class ControllerStateArrays(NamedTuple):
     """[R, 2] sums of the unbraced knee's absolute AP and IE error (controller's model)."""
     phase_scale_count: IntArray
     """[R] samples in those sums."""
+    phase_filtered_error: Array
+    """[R, 2] low-passed learning error (AP mm, IE deg)."""
 
 
 class SupervisorStateArrays(NamedTuple):
@@ -234,6 +236,7 @@ def new_controller_state(period_samples: npt.ArrayLike) -> ControllerStateArrays
         phase_strides=np.zeros(n_runs, dtype=np.int64),
         phase_error_scale=np.zeros((n_runs, 2)),
         phase_scale_count=np.zeros(n_runs, dtype=np.int64),
+        phase_filtered_error=np.zeros((n_runs, 2)),
     )
 
 
