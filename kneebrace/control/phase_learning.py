@@ -19,14 +19,12 @@ compiled in :mod:`kneebrace.kernel.phase_learning` (so it runs the same in a liv
   (:data:`MARGIN_N`), the output in ``[0, f_max]``, and every request goes through the safety
   supervisor.
 
-:func:`uncalibrated_controller_model` is a controller model that differs from the default plant
-(model mismatch): the other deficient-knee fit and the uncalibrated brace geometry.
+A mismatched controller model (the other deficient-knee fit and the uncalibrated brace
+geometry) is :func:`kneebrace.conditions.mismatched_controller_model`.
 """
 
 from __future__ import annotations
 
-from kneebrace.conventions import KneeSide
-from kneebrace.geometry import BraceGeometry
 from kneebrace.kernel.phase_learning import (
     DECAY_START_STRIDES,
     DECAY_STRIDES,
@@ -38,9 +36,6 @@ from kneebrace.kernel.phase_learning import (
     PHASE_GAIN,
     WEIGHT_FLOOR,
 )
-from kneebrace.laxity import default_knee_models
-from kneebrace.model import build_plant
-from kneebrace.plant import KneeBracePlant
 
 __all__ = [
     "DECAY_START_STRIDES",
@@ -52,18 +47,4 @@ __all__ = [
     "N_BINS",
     "PHASE_GAIN",
     "WEIGHT_FLOOR",
-    "uncalibrated_controller_model",
 ]
-
-
-def uncalibrated_controller_model(
-    knee_side: KneeSide = "right",
-) -> tuple[KneeBracePlant, BraceGeometry]:
-    """A controller model that is not the default plant: the cadaver knees with the ratio-g
-    deficient fit (``default_knee_models(deficient_fit="ratio")``, not the calibrated one) and
-    the uncalibrated brace geometry (:class:`~kneebrace.geometry.BraceGeometry`'s own defaults,
-    before the App. J calibration), as ``(plant, geometry)`` for ``controller_model=``."""
-    models = default_knee_models(deficient_fit="ratio")
-    geometry = BraceGeometry(knee_side=knee_side)
-    plant = build_plant(intact=models["intact"], deficient=models["deficient"], geometry=geometry)
-    return plant, geometry

@@ -10,7 +10,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from kneebrace.control.phase_learning import MARGIN_N, uncalibrated_controller_model
+from kneebrace.conditions import mismatched_controller_model
+from kneebrace.control.phase_learning import MARGIN_N
 from kneebrace.gait import normative_gait
 from kneebrace.kernel import LoopModel, loop_inputs, run_batch
 from kneebrace.kernel.phase_learning import target_step
@@ -23,6 +24,7 @@ from kneebrace.loop import (
 from kneebrace.metrics import recovery_pct
 from kneebrace.model import default_plant
 from kneebrace.oracle import oracle_forces
+from kneebrace.patient import Patient
 from kneebrace.settings import BraceSettings
 from kneebrace.simulation import simulate
 
@@ -244,7 +246,7 @@ def test_the_allocation_step_zeroes_both_errors_when_it_can() -> None:
 
 def test_the_controller_model_is_packed_on_its_own_and_used(setup) -> None:  # type: ignore[no-untyped-def]
     plant, geometry, gait = setup
-    other_plant, other_geometry = uncalibrated_controller_model(geometry.knee_side)
+    other_plant, other_geometry = mismatched_controller_model(Patient(knee_side=geometry.knee_side))
     with pytest.raises(ValueError, match="both"):
         LoopModel(
             plant=plant, geometry=geometry, tables=_tables(plant), controller_plant=other_plant
