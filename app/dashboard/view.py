@@ -525,7 +525,7 @@ class DashboardView:
                 self.session.set_controller(chosen)
             except SettingRefused as refused:
                 self.notice.content = f"**Not applied:** {refused}"
-                handle.value = CONTROLLER_LABELS[self.session.settings_dict()["controller"]]
+                handle.value = CONTROLLER_LABELS[self.session.settings_dict()["controller"]]  # type: ignore[misc]
 
     def _add_slider(self, name: str, value: float | bool) -> None:
         spec = NUMBER_SETTINGS[name]
