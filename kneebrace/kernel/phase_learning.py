@@ -55,6 +55,7 @@ __all__ = [
     "LEARNING_SCALE",
     "MARGIN_N",
     "MAX_CORRECTION",
+    "MAX_LEAD_STRIDES",
     "N_BINS",
     "PHASE_GAIN",
     "SLOPE_FLOOR",
@@ -77,6 +78,8 @@ WEIGHT_FLOOR = 1e-3
 #: Weight of a new sample in the low-passed learning error (an exponential average whose mean
 #: delay, ``(1 - a) / a`` samples, is taken off the phase it is credited to).
 ERROR_FILTER = 0.4
+#: The longest a slew-limited force change is learned ahead of the error it causes, strides.
+MAX_LEAD_STRIDES = 0.15
 #: Per-stride learning at learning speed 1: the share of a correction learned in one stride is
 #: about ``1 - exp(-LEARNING_SCALE * speed)``.
 LEARNING_SCALE = 3.0
@@ -302,17 +305,31 @@ def learn(model, m, settings, state, r, meas_ap, meas_ie, cmd_m, cmd_l):
     # Sum of the triangular weights one bin collects over a stride: samples per bin x half-width.
     per_stride = HALF_WIDTH_BINS / (state.phase_rate[r] * n_bins)
     gain = py_min(1.0, LEARNING_SCALE * settings.learning_speed[r] * decay / per_stride)
-    delay = (1.0 - ERROR_FILTER) / ERROR_FILTER * state.phase_rate[r]
-    q = _wrap(state.phase_pending[r] - delay) * n_bins - 0.5
-    first = int(math.ceil(q - HALF_WIDTH_BINS))
-    last = int(math.floor(q + HALF_WIDTH_BINS))
-    for i in range(first, last + 1):
-        w = 1.0 - abs(i - q) / HALF_WIDTH_BINS
-        if w <= 0.0:
-            continue
-        b = i % n_bins
-        memory[0, b] = py_min(py_max(memory[0, b] + gain * w * d1, lo), hi)
-        memory[1, b] = py_min(py_max(memory[1, b] + gain * w * d2, lo), hi)
+    rate = state.phase_rate[r]
+    delay = (1.0 - ERROR_FILTER) / ERROR_FILTER * rate
+    previous_request = state.phase_previous_request[r]
+    previous_command = state.phase_previous_command[r]
+    for side in range(2):
+        cmd = cmd_m if side == 0 else cmd_l
+        d = d1 if side == 0 else d2
+        # Slow PAMs: where the command is still slewing towards the request in the direction
+        # the step wants, the change has to start earlier, by the samples the PAM needs to
+        # cover the step at the rate it is moving.
+        lead = 0.0
+        moving = abs(cmd - previous_command[side])
+        behind = previous_request[side] - cmd
+        if moving > 1e-9 and behind * d > 0.0 and abs(behind) > moving:
+            lead = py_min(abs(d) / moving, MAX_LEAD_STRIDES / rate)
+        q = _wrap(state.phase_pending[r] - delay - lead * rate) * n_bins - 0.5
+        first = int(math.ceil(q - HALF_WIDTH_BINS))
+        last = int(math.floor(q + HALF_WIDTH_BINS))
+        for i in range(first, last + 1):
+            w = 1.0 - abs(i - q) / HALF_WIDTH_BINS
+            if w <= 0.0:
+                continue
+            b = i % n_bins
+            memory[side, b] = py_min(py_max(memory[side, b] + gain * w * d, lo), hi)
+        previous_command[side] = cmd
     return True
 
 
@@ -397,6 +414,8 @@ def phase_learning_step(
     medial = py_min(py_max(phase_output(memory, n_bins, phase, 0), 0.0), f_max)
     lateral = py_min(py_max(phase_output(memory, n_bins, phase, 1), 0.0), f_max)
     state.phase_pending[r] = phase
+    state.phase_previous_request[r, 0] = medial
+    state.phase_previous_request[r, 1] = lateral
     state.phase_previous_flexion[r] = flexion_deg
     state.previous_reference[r, AP] = ref_ap
     state.previous_reference[r, IE] = ref_ie

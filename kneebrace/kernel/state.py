@@ -112,6 +112,10 @@ class ControllerStateArrays(NamedTuple):
     """[R] samples in those sums."""
     phase_filtered_error: Array
     """[R, 2] low-passed learning error (AP mm, IE deg)."""
+    phase_previous_request: Array
+    """[R, 2] medial and lateral force requested in the last sample, N."""
+    phase_previous_command: Array
+    """[R, 2] the supervisor's command the last learning step saw, N."""
 
 
 class SupervisorStateArrays(NamedTuple):
@@ -237,6 +241,8 @@ def new_controller_state(period_samples: npt.ArrayLike) -> ControllerStateArrays
         phase_error_scale=np.zeros((n_runs, 2)),
         phase_scale_count=np.zeros(n_runs, dtype=np.int64),
         phase_filtered_error=np.zeros((n_runs, 2)),
+        phase_previous_request=np.zeros((n_runs, 2)),
+        phase_previous_command=np.zeros((n_runs, 2)),
     )
 
 
