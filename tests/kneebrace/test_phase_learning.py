@@ -138,14 +138,7 @@ def test_every_request_is_finite_in_range_and_supervised(
     loop.sensor = lambda first, n: SensorReadings(
         ap_offset_mm=rng.normal(0.0, noise_mm, n), ie_offset_deg=rng.normal(0.0, 1.5 * noise_mm, n)
     )
-    unbraced = plant.solve(gait.flexion_deg, gait.ap_force_n, gait.ie_torque_nmm, 0.0, 0.0)
-    inputs = loop.inputs(
-        flexion_deg=gait.flexion_deg,
-        ap_force_n=gait.ap_force_n,
-        ie_torque_nmm=gait.ie_torque_nmm,
-        reference_ap_mm=unbraced.intact_ap_mm,
-        reference_ie_deg=unbraced.intact_ie_deg,
-    )
+    inputs = loop.inputs(**_signals(plant, gait))
     out = loop.step(inputs, 1300)
     for side in ("medial", "lateral"):
         requested = out[f"requested_{side}_n"]
@@ -162,6 +155,18 @@ def test_every_request_is_finite_in_range_and_supervised(
 _TABLES: dict[int, object] = {}
 
 
+def _signals(plant, gait) -> dict[str, np.ndarray]:  # type: ignore[no-untyped-def]
+    """The gait's inputs of a loop, with the intact knee's motion as the reference."""
+    unbraced = plant.solve(gait.flexion_deg, gait.ap_force_n, gait.ie_torque_nmm, 0.0, 0.0)
+    return dict(
+        flexion_deg=gait.flexion_deg,
+        ap_force_n=gait.ap_force_n,
+        ie_torque_nmm=gait.ie_torque_nmm,
+        reference_ap_mm=unbraced.intact_ap_mm,
+        reference_ie_deg=unbraced.intact_ie_deg,
+    )
+
+
 def _tables(plant):  # type: ignore[no-untyped-def]
     if id(plant) not in _TABLES:
         _TABLES[id(plant)] = identify_patient_inverse_plant(plant)
@@ -174,14 +179,7 @@ def test_switching_controllers_live_starts_learning_afresh(setup) -> None:  # ty
         plant=plant, geometry=geometry, settings=IDEAL.replace(controller="thesis"),
         period_samples=STRIDE, dt_s=0.001, tables=_tables(plant),
     )  # fmt: skip
-    unbraced = plant.solve(gait.flexion_deg, gait.ap_force_n, gait.ie_torque_nmm, 0.0, 0.0)
-    inputs = loop.inputs(
-        flexion_deg=gait.flexion_deg,
-        ap_force_n=gait.ap_force_n,
-        ie_torque_nmm=gait.ie_torque_nmm,
-        reference_ap_mm=unbraced.intact_ap_mm,
-        reference_ie_deg=unbraced.intact_ie_deg,
-    )
+    inputs = loop.inputs(**_signals(plant, gait))
     loop.step(inputs, STRIDE)
     assert np.any(loop.learned_signal_n()[0] != 0.0)  # the thesis ILC learned
     with pytest.raises(ValueError, match="restart_controller"):
@@ -268,14 +266,7 @@ def test_the_controller_model_is_packed_on_its_own_and_used(setup) -> None:  # t
 def test_a_batch_runs_the_controller_as_the_live_loop(setup) -> None:  # type: ignore[no-untyped-def]
     plant, geometry, gait = setup
     tables = _tables(plant)
-    unbraced = plant.solve(gait.flexion_deg, gait.ap_force_n, gait.ie_torque_nmm, 0.0, 0.0)
-    signals = dict(
-        flexion_deg=gait.flexion_deg,
-        ap_force_n=gait.ap_force_n,
-        ie_torque_nmm=gait.ie_torque_nmm,
-        reference_ap_mm=unbraced.intact_ap_mm,
-        reference_ie_deg=unbraced.intact_ie_deg,
-    )
+    signals = _signals(plant, gait)
     runs = [
         IDEAL.replace(priority_r=r, learning_speed=s)
         for r, s in itertools.product((1.0, 0.0), (0.5, 1.0))
