@@ -132,6 +132,16 @@ def _cost(w_ap, w_ie, e_ap, e_ie, j11, j12, j21, j22, d1, d2):
 
 
 @kernel_function
+def _on_line(e, a_fixed, a_free, fixed, lo, hi):
+    """The free coordinate on the zero line ``e + a_fixed fixed + a_free free = 0`` and whether
+    it lies in ``[lo, hi]``."""
+    if abs(a_free) > 1e-12:
+        free = -(e + a_fixed * fixed) / a_free
+        return free, lo <= free <= hi
+    return 0.0, False
+
+
+@kernel_function
 def target_step(w_ap, w_ie, e_ap, e_ie, j11, j12, j21, j22, lo1, hi1, lo2, hi2):
     """``(d1, d2)`` minimising ``w_ap |e_ap + J_1 d| + w_ie |e_ie + J_2 d|`` over the box
     ``[lo1, hi1] x [lo2, hi2]`` (which contains 0): the best of the box corners, the crossings
@@ -154,18 +164,10 @@ def target_step(w_ap, w_ie, e_ap, e_ie, j11, j12, j21, j22, lo1, hi1, lo2, hi2):
             a2 = j12 if line == 0 else j22
             if edge < 2:  # d1 fixed
                 d1 = lo1 if edge == 0 else hi1
-                if abs(a2) > 1e-12:
-                    d2 = -(e + a1 * d1) / a2
-                    ok = lo2 <= d2 <= hi2
-                else:
-                    ok = False
+                d2, ok = _on_line(e, a1, a2, d1, lo2, hi2)
             else:  # d2 fixed
                 d2 = lo2 if edge == 2 else hi2
-                if abs(a1) > 1e-12:
-                    d1 = -(e + a2 * d2) / a1
-                    ok = lo1 <= d1 <= hi1
-                else:
-                    ok = False
+                d1, ok = _on_line(e, a2, a1, d2, lo1, hi1)
         else:  # both zero lines
             det = j11 * j22 - j12 * j21
             scale = abs(j11 * j22) + abs(j12 * j21)
