@@ -73,9 +73,11 @@ def upgrade_profile(document: Mapping[str, Any]) -> dict[str, Any]:
     Version 1 had no ``format_version`` and kept the settings under ``controller`` with the
     names ``r``, ``gamma_ap``, ``gamma_ie``; the ILC anti-windup was not stored (the REST
     simulation ran without it, the dashboard with it): it reads as the current default (on).
+    Version 1 knew only the thesis controller, so an upgraded profile keeps it (the default
+    controller is now the phase-learning one).
 
     >>> upgrade_profile({"controller": {"r": 0.5, "gamma_ap": 2.0}})["settings"]
-    {'priority_r': 0.5, 'gamma_ap_n_per_mm': 2.0}
+    {'priority_r': 0.5, 'gamma_ap_n_per_mm': 2.0, 'controller': 'thesis'}
     """
     doc = dict(document)
     version = doc.get("format_version", 1)
@@ -88,6 +90,7 @@ def upgrade_profile(document: Mapping[str, Any]) -> dict[str, Any]:
     if unknown:
         raise ValueError(f"unknown version-1 controller setting(s): {', '.join(unknown)}")
     doc["settings"] = {_V1_SETTING_NAMES[k]: v for k, v in old.items()}
+    doc["settings"]["controller"] = "thesis"
     doc["format_version"] = PROFILE_FORMAT_VERSION
     return doc
 

@@ -255,6 +255,8 @@ def test_version_1_profiles_read_as_version_2() -> None:
         1.5,
     )
     assert settings.slew_rate_n_per_s == 640.0
+    # Version 1 knew only the thesis controller: it keeps it (the default changed since).
+    assert settings.controller == "thesis" and BraceSettings().controller == "phase_learning"
     assert upgrade_profile(upgrade_profile(v1)) == upgrade_profile(v1)
     with pytest.raises(ValueError, match="unknown"):
         upgrade_profile({"controller": {"gamma": 1.0}})
