@@ -141,8 +141,11 @@ def test_moving_r_changes_the_allocation_at_the_next_sample() -> None:
 
 
 def test_gain_controls_learning_and_reset_learning_forgets() -> None:
-    learning = _session(inverse_plant=False)
-    frozen = _session(inverse_plant=False, gamma_ap_n_per_mm=0.0, gamma_ie_n_per_deg=0.0)
+    # The thesis controller's gains (the phase-learning controller's speed: test_phase_learning).
+    learning = _session(controller="thesis", inverse_plant=False)
+    frozen = _session(
+        controller="thesis", inverse_plant=False, gamma_ap_n_per_mm=0.0, gamma_ie_n_per_deg=0.0
+    )
     for _ in range(40):
         learning.advance(33)
         frozen.advance(33)
@@ -186,8 +189,11 @@ def test_session_steps_exactly_like_the_batch_run_of_its_patient() -> None:
 
 
 def test_learning_raises_ap_recovery_over_cycles() -> None:
-    learning = _session(slew_rate_n_per_s=5120.0)
-    fixed = _session(slew_rate_n_per_s=5120.0, gamma_ap_n_per_mm=0.0, gamma_ie_n_per_deg=0.0)
+    # The thesis controller: its inverse plant alone against it with the ILC.
+    learning = _session(controller="thesis", slew_rate_n_per_s=5120.0)
+    fixed = _session(
+        controller="thesis", slew_rate_n_per_s=5120.0, gamma_ap_n_per_mm=0.0, gamma_ie_n_per_deg=0.0
+    )
     cycle_samples = learning.run.cycle_data.n_samples
     for session in (learning, fixed):
         for _ in range(5):
@@ -268,6 +274,7 @@ def test_profile_soft_limits_reach_the_supervisor_and_restrain() -> None:
         _context(
             knee_side="left",
             body_weight_kg=70.0,
+            controller="thesis",  # its gains at zero: no controller force at all
             priority_r=0.5,
             gamma_ap_n_per_mm=0.0,
             gamma_ie_n_per_deg=0.0,
@@ -278,7 +285,7 @@ def test_profile_soft_limits_reach_the_supervisor_and_restrain() -> None:
     assert limits.soft_limits is not None and limits.soft_limits.max_ap_mm_at(45.0) == 0.0
     assert limited.run.settings.priority_r == 0.5 and limited.patient.body_weight_kg == 70.0
     assert limited.run.geometry.knee_side == "left"
-    free = DashboardSession(_context(body_weight_kg=70.0))
+    free = DashboardSession(_context(body_weight_kg=70.0, controller="thesis"))
     for session in (limited, free):
         session.set_value("inverse_plant", False)
         session.set_value("gamma_ap_n_per_mm", 0.0)
@@ -794,3 +801,20 @@ def test_rest_fault_log_shows_a_fault_injected_in_a_live_session(served_app) -> 
     latched = [f for f in faults if f["severity"] == "fault"]
     assert latched and latched[0]["kind"] == "non_finite_measurement"
     assert latched[0]["source"] == "supervisor"
+
+
+def test_the_control_method_switches_live_and_starts_learning_afresh() -> None:
+    session = _session(slew_rate_n_per_s=5120.0)
+    assert session.settings_dict()["controller"] == "phase_learning"  # the default
+    session.advance(1200)
+    loop = session.run.loop
+    assert loop.controller_state.phase_memory[0].max() > 1.0  # it learned
+    with pytest.raises(SettingRefused, match="unknown control method"):
+        session.set_controller("pid")
+    assert session.set_controller("thesis") == "thesis"
+    assert session.settings_dict()["controller"] == "thesis"
+    assert np.all(loop.controller_state.phase_memory[0] == 0.0)
+    batch = session.advance(50)
+    assert np.all(np.isfinite(batch.f_medial_n))
+    change = session.run.changes[-1]
+    assert (change.what, change.old, change.new) == ("controller", "phase_learning", "thesis")
