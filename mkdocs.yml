@@ -72,6 +72,7 @@ nav:
       - control.controller: reference/kneebrace.control.controller.md
       - control.ilc: reference/kneebrace.control.ilc.md
       - control.inverse_plant: reference/kneebrace.control.inverse_plant.md
+      - control.phase_learning: reference/kneebrace.control.phase_learning.md
       - control.saturation: reference/kneebrace.control.saturation.md
       - conditions: reference/kneebrace.conditions.md
       - conventions: reference/kneebrace.conventions.md
@@ -105,6 +106,7 @@ nav:
       - kernel.loop: reference/kneebrace.kernel.loop.md
       - kernel.pack: reference/kneebrace.kernel.pack.md
       - kernel.pam: reference/kneebrace.kernel.pam.md
+      - kernel.phase_learning: reference/kneebrace.kernel.phase_learning.md
       - kernel.plant: reference/kneebrace.kernel.plant.md
       - kernel.state: reference/kneebrace.kernel.state.md
       - kernel.supervision: reference/kneebrace.kernel.supervision.md
