@@ -63,6 +63,16 @@ def _set_priority(page: Any, value: float) -> None:
     box.press("Tab")
 
 
+def _choose_thesis_controller(page: Any, base: str) -> None:
+    """The Advanced folder's "Control method": the thesis's controller (for every session)."""
+    page.get_by_text("Advanced (engineering)").first.click()
+    choice = page.locator(f'input[value="{CONTROLLER_LABELS["phase_learning"]}"]')
+    choice.first.click(timeout=30_000)
+    page.get_by_role("option", name=CONTROLLER_LABELS["thesis"]).first.click()
+    wait_for(lambda: all(s["settings"]["controller"] == "thesis" for s in sessions(page, base)))
+    page.get_by_text("Advanced (engineering)").first.click()
+
+
 def _toggle_pause(page: Any, base: str, label: str) -> None:
     page.get_by_text(label, exact=True).click(force=True)
     wait_for(lambda: sessions(page, base)[0]["paused"] == (label == "Pause"))
@@ -133,12 +143,7 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             # The default control method learns per phase of the step; the Advanced folder's
             # "Control method" switches to the thesis's controller (learning starts afresh).
             assert sessions(page, base)[0]["settings"]["controller"] == "phase_learning"
-            page.get_by_text("Advanced (engineering)").first.click()
-            choice = page.locator(f'input[value="{CONTROLLER_LABELS["phase_learning"]}"]')
-            choice.first.click(timeout=30_000)
-            page.get_by_role("option", name=CONTROLLER_LABELS["thesis"]).first.click()
-            wait_for(lambda: sessions(page, base)[0]["settings"]["controller"] == "thesis")
-            page.get_by_text("Advanced (engineering)").first.click()
+            _choose_thesis_controller(page, base)
 
             # r = 0.5 on the demo patient with the thesis controller: the forward shift gets
             # worse than without a brace, and the page says so, with the likely cause and what
@@ -167,7 +172,7 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             code = sessions(page, base)[0]["patient_code"]
             assert code in text and "admin" in text and __version__ in text
             assert re.search(r"Date \d{4}-\d{2}-\d{2}", text), text
-            assert re.search(r"Settings history \(1 change", text), text
+            assert re.search(r"Settings history \(2 changes", text), text
             assert re.search(r"step \d+: Priority: rotation . forward shift 1 -> 0\.5", text), text
 
             # The same at 1920x1080 in a second browser (signed in with the new password); the
@@ -179,6 +184,7 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             wide.get_by_text("Forward shift of the shin bone (AP):").first.wait_for(timeout=60_000)
             _shot(wide, SIZES[1], "running")
             assert "fixedDpr=0.36&" in wide.url  # sqrt(512 * 512 / (1920 * 1080)) = 0.356
+            _choose_thesis_controller(wide, base)
             _set_priority(wide, 0.5)
             wide.get_by_text("WORSE than without the brace", exact=False).first.wait_for(
                 timeout=90_000
