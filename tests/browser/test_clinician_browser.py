@@ -172,7 +172,8 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             code = sessions(page, base)[0]["patient_code"]
             assert code in text and "admin" in text and __version__ in text
             assert re.search(r"Date \d{4}-\d{2}-\d{2}", text), text
-            assert re.search(r"Settings history \(2 changes", text), text
+            assert re.search(r"Settings history \(2 change", text), text
+            assert re.search(r"step \d+: controller phase_learning -> thesis", text), text
             assert re.search(r"step \d+: Priority: rotation . forward shift 1 -> 0\.5", text), text
 
             # The same at 1920x1080 in a second browser (signed in with the new password); the
