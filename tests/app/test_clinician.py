@@ -17,6 +17,7 @@ from app.dashboard.report import build_pdf, safety_summary
 from app.dashboard.session import DashboardSession, PatientContext, build_report
 from app.dashboard.signin import SIGN_IN_SCRIPT, sign_in_page
 from app.main import create_app
+from app.schemas import ProfileData, SettingsModel
 from app.services.bootstrap import first_start
 from kneebrace import __version__
 from tests.app.conftest import ORIGIN, PASSWORD, World, make_settings
@@ -105,7 +106,9 @@ def test_the_sign_in_page_says_errors_in_words_and_has_one_script() -> None:
 
 
 def _session_with_history() -> DashboardSession:
-    session = DashboardSession(PatientContext(patient_code="P-REPORT"), owner="t")
+    # The thesis controller: at r = 0.5 the demo knee's forward shift gets worse than no brace.
+    profile = ProfileData(settings=SettingsModel(controller="thesis"))
+    session = DashboardSession(PatientContext(patient_code="P-REPORT", profile=profile), owner="t")
     session.advance(2500)
     session.set_value("priority_r", 0.5)
     session.advance(2500)
