@@ -75,6 +75,7 @@ nav:
       - control.controller: reference/kneebrace.control.controller.md
       - control.ilc: reference/kneebrace.control.ilc.md
       - control.inverse_plant: reference/kneebrace.control.inverse_plant.md
+      - control.phase_learning: reference/kneebrace.control.phase_learning.md
       - control.saturation: reference/kneebrace.control.saturation.md
       - cohort: reference/kneebrace.cohort.md
       - cohort.population: reference/kneebrace.cohort.population.md
@@ -117,6 +118,7 @@ nav:
       - kernel.loop: reference/kneebrace.kernel.loop.md
       - kernel.pack: reference/kneebrace.kernel.pack.md
       - kernel.pam: reference/kneebrace.kernel.pam.md
+      - kernel.phase_learning: reference/kneebrace.kernel.phase_learning.md
       - kernel.plant: reference/kneebrace.kernel.plant.md
       - kernel.state: reference/kneebrace.kernel.state.md
       - kernel.supervision: reference/kneebrace.kernel.supervision.md

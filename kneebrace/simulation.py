@@ -34,6 +34,7 @@ from kneebrace.gait import CONTROL_RATE_HZ, GaitProfile
 from kneebrace.gait_strides import estimate_stride_time_s
 from kneebrace.geometry import BraceGeometry
 from kneebrace.loop import (
+    ControllerModel,
     Sensor,
     build_closed_loop,
     identify_patient_inverse_plant,
@@ -341,7 +342,7 @@ def simulate(
     sources: dict[str, DataSource] | None = None,
     patient: Patient | None = None,
     sensor: Sensor | None = None,
-    controller_model: tuple[KneeBracePlant, BraceGeometry] | None = None,
+    controller_model: ControllerModel | None = None,
     conditions: RunConditions | None = None,
     scoring: ScoringKind = "last_2_strides",
     inverse_plant_identification: InversePlantVariant = "fine",
@@ -407,6 +408,7 @@ def simulate(
         dt_s=dt_s,
         tables=tables,
         inverse_plant_relaxation=inverse_plant_relaxation,
+        controller_model=controller_model,
     )
     if reference is None:
         unbraced = plant.solve(flexion_deg, ap_force, ie_torque, 0.0, 0.0)

@@ -16,6 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from kneebrace.kernel.events import N_ACTIVE, N_FAULTS, NO_FAULT, RECORD_SIZE
+from kneebrace.kernel.phase_learning import N_BINS
 from kneebrace.safety import UnsupervisedCommandError
 
 __all__ = [
@@ -32,6 +33,7 @@ __all__ = [
     "new_state",
     "new_supervisor_state",
     "raise_for_status",
+    "reset_phase_learning",
 ]
 
 Array = npt.NDArray[np.float64]
@@ -64,7 +66,9 @@ class PlantStateArrays(NamedTuple):
 
 
 class ControllerStateArrays(NamedTuple):
-    """Inverse-plant feedforward and the two Arimoto ILCs (index 0 AP, 1 IE)."""
+    """Inverse-plant feedforward and the two Arimoto ILCs (index 0 AP, 1 IE) of the thesis
+    controller; the ``phase_*`` fields are the phase-learning controller's
+    (:mod:`kneebrace.kernel.phase_learning`). Both exist for every run; a run uses its kind's."""
 
     feedforward: Array
     """[R, 2] last relaxed feedforward components, N."""
@@ -82,6 +86,36 @@ class ControllerStateArrays(NamedTuple):
     """[R, 2] stored sample the next error is credited to (-1: none)."""
     ilc_iteration: IntArray
     """[R, 2] completed iterations."""
+    phase_memory: Array
+    """[R, 2, B] learned medial (0) and lateral (1) force per phase bin, N."""
+    phase_value: Array
+    """[R] gait phase of the last output, in [0, 1)."""
+    phase_rate: Array
+    """[R] estimated phase advance per sample (1 / stride samples)."""
+    phase_nominal_rate: Array
+    """[R] 1 / the loop's nominal period (the phase's rate before any crossing)."""
+    phase_pending: Array
+    """[R] phase the next measurement is credited to (-1: none)."""
+    phase_previous_flexion: Array
+    """[R] measured flexion of the last output, deg."""
+    phase_template: Array
+    """[R, B] learned flexion per phase bin, deg (the phase estimator's template)."""
+    phase_armed: BoolArray
+    """[R] the template covers a stride: the phase is corrected by the measured flexion."""
+    phase_samples: IntArray
+    """[R] samples the phase estimator has seen."""
+    phase_strides: IntArray
+    """[R] strides (phase cycles) completed, for the gain schedule."""
+    phase_error_scale: Array
+    """[R, 2] sums of the unbraced knee's absolute AP and IE error (controller's model)."""
+    phase_scale_count: IntArray
+    """[R] samples in those sums."""
+    phase_filtered_error: Array
+    """[R, 2] low-passed learning error (AP mm, IE deg)."""
+    phase_previous_request: Array
+    """[R, 2] medial and lateral force requested in the last sample, N."""
+    phase_previous_command: Array
+    """[R, 2] the supervisor's command the last learning step saw, N."""
 
 
 class SupervisorStateArrays(NamedTuple):
@@ -194,7 +228,32 @@ def new_controller_state(period_samples: npt.ArrayLike) -> ControllerStateArrays
         ilc_phase=np.zeros((n_runs, 2), dtype=np.int64),
         ilc_pending=np.full((n_runs, 2), -1, dtype=np.int64),
         ilc_iteration=np.zeros((n_runs, 2), dtype=np.int64),
+        phase_memory=np.zeros((n_runs, 2, N_BINS)),
+        phase_value=np.zeros(n_runs),
+        phase_rate=1.0 / periods,
+        phase_nominal_rate=1.0 / periods,
+        phase_pending=np.full(n_runs, -1.0),
+        phase_previous_flexion=np.zeros(n_runs),
+        phase_template=np.zeros((n_runs, N_BINS)),
+        phase_armed=np.zeros(n_runs, dtype=np.bool_),
+        phase_samples=np.zeros(n_runs, dtype=np.int64),
+        phase_strides=np.zeros(n_runs, dtype=np.int64),
+        phase_error_scale=np.zeros((n_runs, 2)),
+        phase_scale_count=np.zeros(n_runs, dtype=np.int64),
+        phase_filtered_error=np.zeros((n_runs, 2)),
+        phase_previous_request=np.zeros((n_runs, 2)),
+        phase_previous_command=np.zeros((n_runs, 2)),
     )
+
+
+def reset_phase_learning(state: ControllerStateArrays, r: int) -> None:
+    """Run ``r``'s phase-learning controller as new: nothing learned, phase 0 at the nominal
+    rate, no flexion template."""
+    for name in ControllerStateArrays._fields:
+        if name.startswith("phase_") and name != "phase_nominal_rate":
+            getattr(state, name)[r] = 0
+    state.phase_rate[r] = state.phase_nominal_rate[r]
+    state.phase_pending[r] = -1.0
 
 
 def new_state(period_samples: npt.ArrayLike, *, log_size: int) -> StateArrays:

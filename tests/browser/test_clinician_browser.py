@@ -17,6 +17,7 @@ import pypdf
 import pytest
 
 from kneebrace import __version__
+from kneebrace.settings import CONTROLLER_LABELS
 from tests.browser.server import (
     ARTIFACTS,
     CHROMIUM,
@@ -60,6 +61,16 @@ def _set_priority(page: Any, value: float) -> None:
     box = _priority_input(page)
     box.fill(f"{value:g}")
     box.press("Tab")
+
+
+def _choose_thesis_controller(page: Any, base: str) -> None:
+    """The Advanced folder's "Control method": the thesis's controller (for every session)."""
+    page.get_by_text("Advanced (engineering)").first.click()
+    choice = page.locator(f'input[value="{CONTROLLER_LABELS["phase_learning"]}"]')
+    choice.first.click(timeout=30_000)
+    page.get_by_role("option", name=CONTROLLER_LABELS["thesis"]).first.click()
+    wait_for(lambda: all(s["settings"]["controller"] == "thesis" for s in sessions(page, base)))
+    page.get_by_text("Advanced (engineering)").first.click()
 
 
 def _toggle_pause(page: Any, base: str, label: str) -> None:
@@ -106,9 +117,10 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             assert "fixedDpr=0.5&" in page.url
 
             # Plain labels, hints, the closed engineering folder, signed in as.
-            for text in ("Priority: rotation", "Start learning again", "Body weight [kg]",
-                         "Motion shown enlarged", "Signed in as", "Clinical report (PDF)",
-                         "Advanced (engineering)", "healthy knee (target)"):  # fmt: skip
+            for text in ("Priority: rotation", "Learning speed", "Start learning again",
+                         "Body weight [kg]", "Motion shown enlarged", "Signed in as",
+                         "Clinical report (PDF)", "Advanced (engineering)",
+                         "healthy knee (target)"):  # fmt: skip
                 page.get_by_text(text).first.wait_for(timeout=30_000)
             for hidden in ("Learning speed, forward shift", "Muscle force limit"):
                 assert not page.get_by_text(hidden).first.is_visible()
@@ -128,8 +140,14 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             _shot(page, size, "paused")
             _toggle_pause(page, base, "Resume")
 
-            # r = 0.5 on the demo patient: the forward shift gets worse than without a brace,
-            # and the page says so, with the likely cause and what to try.
+            # The default control method learns per phase of the step; the Advanced folder's
+            # "Control method" switches to the thesis's controller (learning starts afresh).
+            assert sessions(page, base)[0]["settings"]["controller"] == "phase_learning"
+            _choose_thesis_controller(page, base)
+
+            # r = 0.5 on the demo patient with the thesis controller: the forward shift gets
+            # worse than without a brace, and the page says so, with the likely cause and what
+            # to try.
             _set_priority(page, 0.5)
             wait_for(lambda: abs(sessions(page, base)[0]["settings"]["priority_r"] - 0.5) < 1e-6)
             page.get_by_text("shares its force between", exact=False).first.wait_for()
@@ -154,7 +172,8 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             code = sessions(page, base)[0]["patient_code"]
             assert code in text and "admin" in text and __version__ in text
             assert re.search(r"Date \d{4}-\d{2}-\d{2}", text), text
-            assert re.search(r"Settings history \(1 change", text), text
+            assert re.search(r"Settings history \(2 change", text), text
+            assert re.search(r"step \d+: controller phase_learning -> thesis", text), text
             assert re.search(r"step \d+: Priority: rotation . forward shift 1 -> 0\.5", text), text
 
             # The same at 1920x1080 in a second browser (signed in with the new password); the
@@ -166,6 +185,7 @@ def test_a_clinician_session_in_a_real_browser(fresh_app: LiveApp) -> None:
             wide.get_by_text("Forward shift of the shin bone (AP):").first.wait_for(timeout=60_000)
             _shot(wide, SIZES[1], "running")
             assert "fixedDpr=0.36&" in wide.url  # sqrt(512 * 512 / (1920 * 1080)) = 0.356
+            _choose_thesis_controller(wide, base)
             _set_priority(wide, 0.5)
             wide.get_by_text("WORSE than without the brace", exact=False).first.wait_for(
                 timeout=90_000
