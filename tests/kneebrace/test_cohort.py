@@ -174,7 +174,7 @@ def test_stride_times_vary_by_the_row_and_are_seeded() -> None:
 
 def test_the_cadaver_row_recovers_as_the_built_in_patient() -> None:
     """A row that is the built-in patient scores as simulate_patient's last window."""
-    settings = BraceSettings()
+    settings = BraceSettings(controller="thesis")
     table = simulate_chunk(pd.DataFrame([_cadaver_row()]), controller_arms(["thesis"]))
     summary = simulate_patient(Patient(), settings, duration_s=12.0).summary
     row = table.iloc[0]
