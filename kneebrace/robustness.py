@@ -354,5 +354,5 @@ def plot_study(table: Sequence[dict[str, Any]], timing: str) -> Figure:
         ax.set_ylim(-50.0, 110.0)
     axes[-1].set_xticks([k + 0.4 - width / 2 for k in range(len(names))], names, rotation=15)
     axes[0].legend(loc="lower left")
-    fig.suptitle(f"Robustness, load timing {timing} (dotted: target)")
+    fig.suptitle(f"Robustness, load timing {timing} (dotted: target; bars clipped at -50 %)")
     return fig
