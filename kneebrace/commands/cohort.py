@@ -20,6 +20,7 @@ from tqdm import tqdm
 from kneebrace.cohort import StudyArm, draw_cohort, read_cohort_csv, write_cohort_csv
 from kneebrace.cohort.engine import ENGINES, run_study
 from kneebrace.cohort.report import arm_summary, write_report
+from kneebrace.commands import add_setting_flags
 from kneebrace.settings import CONTROLLER_KINDS, BraceSettings, number_specs
 
 __all__ = ["add_arguments", "arms_from_args", "run"]
@@ -56,16 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-oracle", dest="oracle", action="store_false", help="skip the oracle bound"
     )
     settings = parser.add_argument_group("settings (each value given makes arms)")
-    for name, spec in number_specs().items():
-        unit = f" {spec.unit}" if spec.unit else ""
-        settings.add_argument(
-            spec.cli_flag,
-            dest=name,
-            type=float,
-            nargs="+",
-            default=None,
-            help=f"{spec.label}, {spec.low:g}-{spec.high:g}{unit}",
-        )
+    add_setting_flags(settings, many=True)
 
 
 def arms_from_args(args: argparse.Namespace) -> tuple[StudyArm, ...]:

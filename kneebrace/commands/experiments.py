@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from kneebrace.commands import add_pool_flags
 from kneebrace.experiments import run_experiments
 
 __all__ = [
@@ -16,13 +17,7 @@ __all__ = [
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="folder for report.md and figures")
     parser.add_argument("--duration", type=float, default=12.0, help="seconds per run (default 12)")
-    parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    parser.add_argument(
-        "--progress",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="progress bar on stderr (default: only if stderr is a terminal)",
-    )
+    add_pool_flags(parser)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from kneebrace.commands import add_pool_flags
 from kneebrace.gait import LOAD_TIMINGS
 from kneebrace.robustness import PRIORITIES, STUDY_CONDITIONS, run_study, study_runs
 from kneebrace.settings import CONTROLLER_KINDS
@@ -46,13 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--seeds", type=int, default=5, help="seeds per random condition (default 5)"
     )
-    parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    parser.add_argument(
-        "--progress",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="progress bar on stderr (default: only if stderr is a terminal)",
-    )
+    add_pool_flags(parser)
 
 
 def run(args: argparse.Namespace) -> int:

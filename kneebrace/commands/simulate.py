@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from kneebrace.commands import add_setting_flags
 from kneebrace.conditions import RunConditions
 from kneebrace.conventions import FLEXION_MAX_DEG, FLEXION_MIN_DEG, PAM_MAX_FORCE_N
 from kneebrace.errors import KneebraceDataError, OperatingRangeError
@@ -26,7 +27,7 @@ from kneebrace.model import LAXITY_FILES
 from kneebrace.patient import InputFile, Patient
 from kneebrace.plots import plot_forces, plot_motion, save_figure
 from kneebrace.profile import read_profile_export
-from kneebrace.settings import BODY_WEIGHT, CONTROLLER_KINDS, BraceSettings, number_specs
+from kneebrace.settings import BODY_WEIGHT, CONTROLLER_KINDS, BraceSettings
 from kneebrace.simulation import DEFAULT_DURATION_S, SimulationResult, simulate_patient
 
 __all__ = [
@@ -135,15 +136,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     settings = parser.add_argument_group("settings (default: the profile's, or the defaults)")
     settings.add_argument("--controller", choices=CONTROLLER_KINDS, default=None)
-    for name, spec in number_specs().items():
-        unit = f" {spec.unit}" if spec.unit else ""
-        settings.add_argument(
-            spec.cli_flag,
-            dest=name,
-            type=float,
-            default=None,
-            help=f"{spec.doc} {spec.low:g}-{spec.high:g}{unit}",
-        )
+    add_setting_flags(settings)
     settings.add_argument(
         "--slew-rate-nmax",
         type=float,
