@@ -23,6 +23,7 @@ from app.db.session import Database
 from app.services.bootstrap import first_start
 from app.services.jobs import SimulationService
 from app.services.profiles import ProfileService
+from app.services.tuning import TuningService
 from app.services.workers import WorkerPool
 from kneebrace import __version__
 
@@ -155,6 +156,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         clinic_quota=settings.simulation_clinic_quota,
     )
     simulations = SimulationService(db, profiles, pool=pool)
+    tuning = TuningService(simulations, profiles)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
@@ -182,6 +184,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.db = db
     app.state.profiles = profiles
     app.state.simulations = simulations
+    app.state.tuning = tuning
     app.state.workers = pool
     app.state.login_limiter = AddressLimiter(per_minute=settings.login_rate_per_minute)
     install_error_handlers(app)

@@ -179,6 +179,50 @@ else:
     SettingsModel = _settings_model()
 
 
+class Recovery(_Strict):
+    """Eq. 5.1 recovery over the final 2 s of the walk, % (null: the run failed)."""
+
+    ap_pct: float | None = None
+    ie_pct: float | None = None
+
+
+class PatientLaxity(_Strict):
+    """The patient's injury as the cohort study measures it (``kneebrace.cohort.position``)."""
+
+    ap_side_to_side_mm: float = Field(description="anterior side-to-side difference, mm")
+    ie_increase_deg: float = Field(description="internal-rotation increase, deg")
+
+
+class TuningStudy(_Strict):
+    """The search that produced a suggestion (``kneebrace.tuning.suggestion_document``)."""
+
+    optimiser: str = Field(max_length=200)
+    bounds: dict[str, tuple[float, float]] = Field(description="tuned setting -> [low, high]")
+    ap_weight: float = Field(ge=0.0, le=1.0, description="score = w AP + (1 - w) IE")
+    min_recovery_pct: float | None = None
+    score: float
+    current_score: float | None = None
+    evaluations: int = Field(ge=0)
+    seconds: float = Field(ge=0.0)
+    seed: int
+    duration_s: float = Field(gt=0.0)
+    time_budget_s: float = Field(gt=0.0)
+    based_on_version: int = Field(ge=1, description="the profile version that was tuned")
+    software_version: str = Field(max_length=64)
+    created_at: datetime
+
+
+class SuggestedSettings(_Strict):
+    """Settings a tuning study suggests for this patient; they run only once applied (a new
+    version whose ``settings`` are these)."""
+
+    settings: SettingsModel
+    expected_recovery: Recovery
+    current_recovery: Recovery = Field(description="of the settings that were tuned")
+    laxity: PatientLaxity
+    study: TuningStudy
+
+
 class ProfileData(_Strict):
     """Everything saved in one profile version (``kneebrace.profile`` documents the format)."""
 
@@ -194,6 +238,9 @@ class ProfileData(_Strict):
     gait: GaitRef = Field(default_factory=DefaultGait)
     brace: BracePlacement = Field(default_factory=BracePlacement)
     settings: SettingsModel = Field(default_factory=SettingsModel)
+    suggested: SuggestedSettings | None = Field(
+        default=None, description="the last tuning study's suggestion (POST .../tuning)"
+    )
     notes: str = Field(default="", max_length=10_000)
 
 
@@ -388,6 +435,36 @@ class SimulationJobOut(BaseModel):
     profile_version: int
     error: str = ""
     result: SimulationOut | None = None
+
+
+class TuningRequest(_Strict):
+    """A tuning study of the patient's current profile (``kneebrace.tuning.tune_settings``)."""
+
+    ap_weight: float = Field(
+        default=0.5, ge=0.0, le=1.0, description="weight of AP recovery against IE, 0-1"
+    )
+    bounds: dict[str, tuple[float, float]] = Field(
+        default_factory=dict,
+        description="the clinician's [low, high] per tuned setting (priority_r, "
+        "gamma_ap_n_per_mm, gamma_ie_n_per_deg, slew_rate_n_per_s); missing: its full range",
+    )
+    min_recovery_pct: float | None = Field(
+        default=None, ge=-100.0, le=100.0, description="floor on each DoF's recovery, %"
+    )
+    time_budget_s: float = Field(default=60.0, ge=0.1, le=60.0, description="search time, s")
+    seed: int = Field(default=0, ge=0, le=2**31 - 1)
+
+
+class TuningJobOut(BaseModel):
+    job_id: int
+    status: Literal["queued", "running", "done", "failed"]
+    patient_code: str
+    profile_version: int = Field(description="the version that was tuned")
+    error: str = ""
+    suggested_version: int | None = Field(
+        default=None, description="the new version holding the suggestion (when done)"
+    )
+    suggested: SuggestedSettings | None = None
 
 
 class AuditOut(BaseModel):

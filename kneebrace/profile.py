@@ -10,9 +10,27 @@ A profile (one stored version, or the ``profile`` of an export) is a JSON object
               "flexion_sign": "auto" | "positive" | "negative"},
      "brace": {"geometry": "default"},
      "settings": {... kneebrace.settings.BraceSettings.to_dict() ...},
+     "suggested": null | SUGGESTED,
      "notes": ""}
 
 with ``REF = {"source": "default"} | {"source": "upload", "sha256": ..., "file_name": ...}``.
+``SUGGESTED`` is what a tuning study (:func:`kneebrace.tuning.tune_settings`, written by
+:func:`kneebrace.tuning.suggestion_document`) suggests for this patient, and the study::
+
+    {"settings": {... BraceSettings.to_dict() ...},
+     "expected_recovery": {"ap_pct": ..., "ie_pct": ...},   # of the suggested settings
+     "current_recovery": {"ap_pct": ..., "ie_pct": ...},    # of the settings that were tuned
+     "laxity": {"ap_side_to_side_mm": ..., "ie_increase_deg": ...},
+     "study": {"optimiser": ..., "bounds": {NAME: [LOW, HIGH]}, "ap_weight": ...,
+               "min_recovery_pct": null | ..., "score": ..., "current_score": ...,
+               "evaluations": ..., "seconds": ..., "seed": ..., "duration_s": ...,
+               "time_budget_s": ..., "based_on_version": ..., "software_version": ...,
+               "created_at": ISO 8601}}
+
+Recoveries are Eq. 5.1 over the final 2 s of the walk, % (null if the run failed). A
+suggestion never runs by itself: using it writes a new version whose ``settings`` are the
+suggested ones (:func:`suggested_settings_from_profile`); what runs is always ``settings``.
+
 The REST schema (``app.schemas``) describes the same document for clients and validates its
 shape; what the values mean (ranges, files, fits) is checked here, by building the
 :class:`~kneebrace.patient.Patient` and :class:`~kneebrace.settings.BraceSettings` it describes.
@@ -44,6 +62,7 @@ __all__ = [
     "patient_from_profile",
     "read_profile_export",
     "settings_from_profile",
+    "suggested_settings_from_profile",
     "upgrade_profile",
 ]
 
@@ -101,6 +120,26 @@ def settings_from_profile(document: Mapping[str, Any]) -> BraceSettings:
         Naming the setting that is unknown or out of range.
     """
     return BraceSettings.from_dict(upgrade_profile(document).get("settings") or {})
+
+
+def suggested_settings_from_profile(document: Mapping[str, Any]) -> BraceSettings | None:
+    """The suggested settings a profile document stores, or None if it has none.
+
+    >>> suggested_settings_from_profile({"format_version": 2, "suggested": None}) is None
+    True
+    >>> block = {"settings": {"priority_r": 0.8}}
+    >>> suggested_settings_from_profile({"format_version": 2, "suggested": block}).priority_r
+    0.8
+
+    Raises
+    ------
+    ValueError
+        Naming the suggested setting that is unknown or out of range.
+    """
+    block = upgrade_profile(document).get("suggested")
+    if not block:
+        return None
+    return BraceSettings.from_dict(block.get("settings") or {})
 
 
 def _ref_file(ref: Mapping[str, Any], files: FileLookup, where: str) -> InputFile | None:

@@ -37,6 +37,7 @@ from kneebrace.loop import identify_patient_inverse_plant, patient_plant, run_co
 from kneebrace.metrics import _recovery_from_means  # Eq. 5.1 from two mean absolute errors
 from kneebrace.patient import Patient
 from kneebrace.settings import BraceSettings, number_specs
+from kneebrace.version import __version__
 
 __all__ = [
     "TUNED",
@@ -46,6 +47,7 @@ __all__ = [
     "TuningResult",
     "evaluate_settings",
     "preference_score",
+    "suggestion_document",
     "tune_settings",
     "tuning_case",
 ]
@@ -355,3 +357,77 @@ def tune_settings(
         seconds=time.perf_counter() - start,
         method=f"scipy differential_evolution (seed {seed}), then rounded to the slider steps",
     )
+
+
+def _finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+def suggestion_document(
+    result: TuningResult,
+    *,
+    bounds: TuningBounds,
+    min_recovery_pct: float | None,
+    seed: int,
+    duration_s: float,
+    time_budget_s: float,
+    laxity: tuple[float, float],
+    based_on_version: int,
+    created_at: str,
+) -> dict[str, object]:
+    """The profile's ``suggested`` block (format in :mod:`kneebrace.profile`) for a result.
+
+    Parameters
+    ----------
+    result:
+        What :func:`tune_settings` found.
+    bounds, min_recovery_pct, seed, duration_s, time_budget_s:
+        What the search was given (stored as the study that produced the suggestion).
+    laxity:
+        The patient's anterior side-to-side difference (mm) and internal-rotation increase
+        (deg), :func:`kneebrace.cohort.position.plant_laxity`.
+    based_on_version:
+        The profile version whose patient and settings were tuned.
+    created_at:
+        ISO 8601 time the search finished (UTC).
+
+    Raises
+    ------
+    ValueError
+        If the suggestion is infeasible (no candidate within the bounds ran without a fault
+        and above the floor): there is nothing to suggest.
+    """
+    if not result.suggested.feasible or result.score == _INFEASIBLE:
+        raise ValueError(
+            "no settings within the bounds run without a fault"
+            + ("" if min_recovery_pct is None else f" and recover at least {min_recovery_pct:g} %")
+        )
+
+    def recovery(evaluation: Evaluation) -> dict[str, float | None]:
+        return {
+            "ap_pct": _finite_or_none(evaluation.recovery_ap_pct),
+            "ie_pct": _finite_or_none(evaluation.recovery_ie_pct),
+        }
+
+    return {
+        "settings": result.suggested.settings.to_dict(),
+        "expected_recovery": recovery(result.suggested),
+        "current_recovery": recovery(result.current),
+        "laxity": {"ap_side_to_side_mm": float(laxity[0]), "ie_increase_deg": float(laxity[1])},
+        "study": {
+            "optimiser": result.method,
+            "bounds": {name: [low, high] for name, (low, high) in bounds.ranges.items()},
+            "ap_weight": result.ap_weight,
+            "min_recovery_pct": min_recovery_pct,
+            "score": result.score,
+            "current_score": None if result.current_score == _INFEASIBLE else result.current_score,
+            "evaluations": result.evaluations,
+            "seconds": result.seconds,
+            "seed": seed,
+            "duration_s": duration_s,
+            "time_budget_s": time_budget_s,
+            "based_on_version": based_on_version,
+            "software_version": __version__,
+            "created_at": created_at,
+        },
+    }

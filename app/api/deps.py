@@ -11,6 +11,7 @@ from app.db.session import Database
 from app.security import Principal, origin_allowed, principal_from_connection
 from app.services.jobs import SimulationService
 from app.services.profiles import ProfileService
+from app.services.tuning import TuningService
 
 STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 #: What a user with the one-time first-start password may still call.
@@ -33,6 +34,10 @@ def get_profiles(request: Request) -> ProfileService:
 
 def get_simulations(request: Request) -> SimulationService:
     return request.app.state.simulations
+
+
+def get_tuning(request: Request) -> TuningService:
+    return request.app.state.tuning
 
 
 async def current_principal(request: Request) -> Principal:
@@ -77,6 +82,7 @@ SettingsDep = Annotated[Settings, Depends(get_settings)]
 DatabaseDep = Annotated[Database, Depends(get_db)]
 ProfilesDep = Annotated[ProfileService, Depends(get_profiles)]
 SimulationsDep = Annotated[SimulationService, Depends(get_simulations)]
+TuningDep = Annotated[TuningService, Depends(get_tuning)]
 CurrentPrincipal = Annotated[Principal, Depends(current_principal)]
 WritePrincipal = Annotated[Principal, Depends(writing_principal)]
 AdminPrincipal = Annotated[Principal, Depends(admin_principal)]

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import secrets
 import threading
+from collections.abc import Callable
 from concurrent.futures import CancelledError, Future
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -23,10 +24,11 @@ from sqlalchemy import or_, select, update
 
 from app.db.models import Patient, SimulationJob
 from app.db.session import Database
-from app.schemas import SimulationRequest
+from app.schemas import ProfileData, SimulationRequest
 from app.security import Principal
 from app.services import audit
 from app.services.errors import Forbidden, InvalidData, NotFound, ServiceError
+from app.services.datasets import StoredFiles
 from app.services.profiles import ProfileService
 from app.services.workers import WorkerPool, simulate_task
 from kneebrace.errors import DataProblem
@@ -189,9 +191,35 @@ class SimulationService:
     ) -> dict[str, Any]:
         """Queue a background run; returns the job (status "queued"). 429 when the pool's
         queue or the clinic's quota is full (nothing is stored then)."""
+        job_id = self.submit_job(
+            principal,
+            patient_code,
+            request=request.model_dump(mode="json"),
+            action="simulation.submit",
+            task=lambda profile, blobs, _version: (
+                simulate_task,
+                (profile, request, blobs, patient_code),
+            ),
+        )
+        return self.get(principal, job_id)
+
+    def submit_job(
+        self,
+        principal: Principal,
+        patient_code: str,
+        *,
+        request: dict[str, Any],
+        action: str,
+        task: Callable[[ProfileData, StoredFiles, int], tuple[Callable[..., Any], tuple[Any, ...]]],
+        finish: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
+    ) -> int:
+        """Queue ``fn(*args)`` (``task(profile, files, version)`` of the current profile) as a
+        job of ``request`` (its ``kind`` tells simulations and tuning studies apart); its result
+        passes through ``finish`` (on this server) before it is stored. Returns the job id."""
         if not principal.can_write:
             raise Forbidden("this API key is read-only")
         patient_id, version, profile, blobs = self.profiles.snapshot(principal, patient_code)
+        fn, args = task(profile, blobs, version)
         with self.pool.admit(principal.clinic_id) as release:
             with self.db.write() as session:
                 job = SimulationJob(
@@ -199,7 +227,7 @@ class SimulationService:
                     patient_id=patient_id,
                     profile_version=version,
                     status="queued",
-                    request=request.model_dump(mode="json"),
+                    request=request,
                     server_id=self.server_id,
                     heartbeat_at=_now(),
                 )
@@ -207,22 +235,25 @@ class SimulationService:
                 audit.record(
                     session,
                     actor=principal.actor,
-                    action="simulation.submit",
+                    action=action,
                     outcome="ok",
                     clinic_id=principal.clinic_id,
                     target=f"patient:{patient_code}",
                 )
                 session.flush()
                 job_id = job.id
-            future = self.pool.submit_admitted(
-                release, simulate_task, profile, request, blobs, patient_code
-            )
+            future = self.pool.submit_admitted(release, fn, *args)
         with self._lock:
             self._futures[job_id] = future
-        future.add_done_callback(lambda f: self._finished(job_id, f))
-        return self.get(principal, job_id)
+        future.add_done_callback(lambda f: self._finished(job_id, f, finish))
+        return job_id
 
-    def _finished(self, job_id: int, future: Future[dict[str, Any]]) -> None:
+    def _finished(
+        self,
+        job_id: int,
+        future: Future[dict[str, Any]],
+        finish: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
+    ) -> None:
         with self._lock:
             if self._futures.pop(job_id, None) is None:
                 return  # shutdown() took it
@@ -231,6 +262,8 @@ class SimulationService:
             return
         try:
             result = future.result()
+            if finish is not None:
+                result = finish(result)
         except ServiceError as exc:
             self._set(job_id, status="failed", error=exc.message, finished_at=_now())
         except CancelledError:
@@ -252,14 +285,15 @@ class SimulationService:
                 for key, value in values.items():
                     setattr(job, key, value)
 
-    def get(self, principal: Principal, job_id: int) -> dict[str, Any]:
+    def get(self, principal: Principal, job_id: int, *, kind: str = "simulation") -> dict[str, Any]:
+        """One of the clinic's jobs of ``kind`` (another kind's id is not found)."""
         with self.db.read() as session:
             row = session.execute(
                 select(SimulationJob, Patient.code)
                 .join(Patient, Patient.id == SimulationJob.patient_id)
                 .where(SimulationJob.id == job_id, SimulationJob.clinic_id == principal.clinic_id)
             ).first()
-            if row is None:
+            if row is None or dict(row[0].request).get("kind", "simulation") != kind:
                 raise NotFound("no such job")
             job, code = row
             return {

@@ -29,6 +29,7 @@ from app.schemas import (
     ExportedFile,
     ProfileData,
     ProfileExport,
+    SuggestedSettings,
     UploadedFile,
     UploadedGait,
     missing_fields,
@@ -588,6 +589,77 @@ class ProfileService:
                 clinic_id=principal.clinic_id,
                 target=f"patient:{patient_code}",
                 detail=f"from={version} version={patient.head_version}",
+            )
+            return self._out(session, patient, data)
+
+    # --- suggested settings --------------------------------------------------------------
+    def save_suggestion(
+        self, principal: Principal, patient_code: str, block: Mapping[str, Any]
+    ) -> dict[str, Any]:
+        """Store a tuning study's suggestion (``kneebrace.profile``, ``suggested``) as a new
+        version: the tuned version with the block added, only if it is still the current one
+        (409 otherwise: the suggestion was made for settings or data that changed)."""
+        suggested = SuggestedSettings.model_validate(block)
+        based_on = suggested.study.based_on_version
+        with self.db.write() as session:
+            patient = self._patient(session, principal, patient_code)
+            if patient.head_version != based_on:
+                raise Conflict(
+                    f"the profile changed while tuning ran (version {based_on} was tuned, "
+                    f"version {patient.head_version} is current); start tuning again"
+                )
+            data = self._current(session, patient) | {
+                "suggested": suggested.model_dump(mode="json")
+            }
+            patient = self._bump(
+                session,
+                principal,
+                patient_code,
+                etag_for(patient.revision),
+                new_data=data,
+                comment=f"suggested settings (tuned version {based_on})",
+            )
+            audit.record(
+                session,
+                actor=principal.actor,
+                action="profile.suggestion",
+                outcome="ok",
+                clinic_id=principal.clinic_id,
+                target=f"patient:{patient_code}",
+                detail=f"from={based_on} version={patient.head_version}",
+            )
+            return self._out(session, patient, data)
+
+    def apply_suggestion(
+        self, principal: Principal, patient_code: str, if_match: str | None
+    ) -> dict[str, Any]:
+        """Use the suggested settings: a new version whose ``settings`` are the suggestion's
+        (409 if the profile holds none)."""
+        parse_if_match(if_match)
+        self._require_write(principal)
+        with self.db.write() as session:
+            patient = self._patient(session, principal, patient_code)
+            current = self._current(session, patient)
+            suggested = current.get("suggested")
+            if not suggested:
+                raise Conflict("the profile holds no suggested settings (start tuning first)")
+            data = current | {"settings": dict(suggested["settings"])}
+            patient = self._bump(
+                session,
+                principal,
+                patient_code,
+                if_match,
+                new_data=data,
+                comment="used the suggested settings",
+            )
+            audit.record(
+                session,
+                actor=principal.actor,
+                action="profile.use_suggestion",
+                outcome="ok",
+                clinic_id=principal.clinic_id,
+                target=f"patient:{patient_code}",
+                detail=f"version={patient.head_version}",
             )
             return self._out(session, patient, data)
 
