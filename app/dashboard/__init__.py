@@ -50,7 +50,12 @@ def mount_dashboard(
             return profile_service
         return getattr(app.state, "profiles", None)
 
-    manager = DashboardManager(patients=patients, push_rate_hz=push_rate_hz, viser_port=viser_port)
+    manager = DashboardManager(
+        patients=patients,
+        tuning=lambda: getattr(app.state, "tuning", None),
+        push_rate_hz=push_rate_hz,
+        viser_port=viser_port,
+    )
     app.state.dashboard_manager = manager
     app.include_router(
         build_router(manager, principal_provider=principal_provider, origin_check=origin_check)

@@ -35,6 +35,7 @@ import viser
 
 from app.dashboard.loop import LoopScheduler, SessionLoop
 from app.dashboard.session import DashboardSession, PatientContext, SessionRefused
+from app.dashboard.suggest import SuggestionStore, TabTuning, TuningSource
 from app.dashboard.view import DashboardView, show_refusal
 from app.schemas import ProfileData
 from app.services import datasets as ds
@@ -65,7 +66,7 @@ class PrincipalLike(Protocol):
     def display_name(self) -> str: ...
 
 
-class PatientSource(Protocol):
+class PatientSource(SuggestionStore, Protocol):
     """What the dashboard needs of ``app.services.profiles.ProfileService``."""
 
     def list_patients(self, principal: Any) -> list[dict[str, Any]]: ...
@@ -202,10 +203,12 @@ class DashboardManager:
         self,
         *,
         patients: Callable[[], PatientSource | None] = lambda: None,
+        tuning: Callable[[], TuningSource | None] = lambda: None,
         push_rate_hz: float = 30.0,
         viser_port: int = 0,
     ) -> None:
         self._patients = patients
+        self._tuning = tuning
         self.push_rate_hz = push_rate_hz
         self._lock = threading.Lock()
         self._tickets: dict[str, TabGrant] = {}
@@ -368,6 +371,14 @@ class DashboardManager:
                 self._entries[client.client_id] = entry
             return
         entry.session = session
+        tuning = self._tuning()
+        tab_tuning = (
+            TabTuning(
+                source, tuning, entry, context.patient_code, lambda: self._still_allowed(entry)
+            )
+            if store is not None and tuning is not None and source is not None
+            else None
+        )
         entry.view = DashboardView(
             client,
             session,
@@ -375,6 +386,7 @@ class DashboardManager:
             patients=codes,
             on_patient=lambda c: self._switch(client, c),
             signed_in_as=getattr(principal, "display_name", None),
+            tuning=tab_tuning,
         )
         view = entry.view
         entry.loop = SessionLoop(

@@ -33,6 +33,7 @@ from app.dashboard.session import (
     DashboardSession,
     SettingRefused,
 )
+from app.dashboard.suggest import SuggestPanel, TabTuning
 from kneebrace.assessment import RecoveryVerdict
 from kneebrace.errors import DataProblem
 from kneebrace.gait import NORMATIVE_GAIT_NAME
@@ -216,8 +217,10 @@ class DashboardView:
         patients: list[str] | None = None,
         on_patient: Callable[[str], None] | None = None,
         signed_in_as: str | None = None,
+        tuning: TabTuning | None = None,
     ) -> None:
         self.client = client
+        self.tuning = tuning
         self.session = session
         self.on_save = on_save
         self.signed_in_as = signed_in_as
@@ -362,6 +365,8 @@ class DashboardView:
                 "Reset fault",
                 hint="Clear a latched safety fault (only once the sensor data are valid again).",
             ).on_click(lambda _: self._reset_fault())
+        if self.tuning is not None:
+            self.suggest_panel = SuggestPanel(gui, s, self.tuning, self.sliders)
         with gui.add_folder("Report"):
             gui.add_button(
                 "Save to profile",

@@ -27,8 +27,8 @@ from app.db.session import Database
 from app.schemas import ProfileData, SimulationRequest
 from app.security import Principal
 from app.services import audit
-from app.services.errors import Forbidden, InvalidData, NotFound, ServiceError
 from app.services.datasets import StoredFiles
+from app.services.errors import Forbidden, InvalidData, NotFound, ServiceError
 from app.services.profiles import ProfileService
 from app.services.workers import WorkerPool, simulate_task
 from kneebrace.errors import DataProblem

@@ -13,7 +13,11 @@ of the cohort's (the same measures as the study table, :data:`~kneebrace.cohort.
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Final
 
 import numpy as np
 import pandas as pd
@@ -22,10 +26,23 @@ from kneebrace.cohort.virtual import internal_rotation_increase_deg
 from kneebrace.laxity.scaling import anterior_side_to_side_mm
 from kneebrace.plant import KneeBracePlant
 
-__all__ = ["POSITION_MEASURES", "CohortPosition", "cohort_position", "plant_laxity"]
+__all__ = [
+    "DEFAULT_ARM",
+    "POSITION_MEASURES",
+    "CohortPosition",
+    "cohort_position",
+    "default_cohort_table",
+    "plant_laxity",
+    "write_position_table",
+]
 
 #: The measures placed, columns of the study table.
 POSITION_MEASURES = ("ap_side_to_side_mm", "ie_increase_deg", "recovery_ap_pct", "recovery_ie_pct")
+
+#: The default cohort's arm that is shipped: the thesis controller at the default settings.
+DEFAULT_ARM: Final = "thesis priority=1"
+#: Package data: the default cohort's measures (:func:`write_position_table`).
+_DEFAULT_TABLE: Final = "default_cohort_position.csv"
 
 
 @dataclass(frozen=True)
@@ -84,3 +101,48 @@ def cohort_position(
             float("nan") if cohort.size == 0 else 100.0 * float(np.mean(cohort <= value))
         )
     return CohortPosition(arm=arm, patients=min(counts), values=values, percentiles=percentiles)
+
+
+def write_position_table(results: pd.DataFrame, out: str | Path, *, arm: str) -> int:
+    """Write ``arm``'s rows of a study table, only the :data:`POSITION_MEASURES`, as the CSV
+    :func:`default_cohort_table` reads; returns the rows written.
+
+    Raises
+    ------
+    ValueError
+        If the table has no row of ``arm``.
+    """
+    rows = results[results["arm"] == arm]
+    if rows.empty:
+        raise ValueError(f"no cohort rows of arm {arm!r}")
+    rows[["arm", *POSITION_MEASURES]].to_csv(out, index=False, float_format="%.4f")
+    return len(rows)
+
+
+def default_cohort_table() -> pd.DataFrame:
+    """The default 1 000-patient cohort's measures at the default settings (arm
+    :data:`DEFAULT_ARM`), shipped with the package; ``kneebrace/data/SOURCE.md`` says how it was
+    made (``python -m kneebrace.cohort.position RESULTS_CSV``)."""
+    source = resources.files("kneebrace") / "data" / "cohort" / _DEFAULT_TABLE
+    with source.open("r", encoding="utf-8") as handle:
+        return pd.read_csv(handle)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Write the packaged default-cohort table from a ``kneebrace cohort`` study's results."""
+    parser = argparse.ArgumentParser(prog="python -m kneebrace.cohort.position")
+    parser.add_argument("results", type=Path, help="results.csv of the default cohort study")
+    parser.add_argument("--arm", default=DEFAULT_ARM)
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path(__file__).resolve().parents[1] / "data" / "cohort" / _DEFAULT_TABLE,
+    )
+    args = parser.parse_args(argv)
+    table = pd.read_csv(args.results, keep_default_na=False, na_values=[""])
+    print(f"{write_position_table(table, args.out, arm=args.arm)} rows -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

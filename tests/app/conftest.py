@@ -17,6 +17,7 @@ from sqlalchemy.engine import make_url
 
 from app.core.config import Settings
 from app.main import create_app
+from app.schemas import ProfileData
 from app.services import accounts
 
 ORIGIN = "http://127.0.0.1:8000"
@@ -134,3 +135,30 @@ def cheap_password_hashing(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(
         app.security, "_hasher", PasswordHasher(time_cost=1, memory_cost=8, parallelism=1)
     )
+
+
+def example_suggestion(*, priority_r: float) -> dict[str, Any]:
+    """A stored ``suggested`` block (``kneebrace.profile``) as a tuning study writes it, for
+    tests that need one without running a study (tests/app/test_tuning.py runs one)."""
+    return {
+        "settings": ProfileData().settings.model_dump() | {"priority_r": priority_r},
+        "expected_recovery": {"ap_pct": 80.0, "ie_pct": None},
+        "current_recovery": {"ap_pct": 70.0, "ie_pct": -1.0},
+        "laxity": {"ap_side_to_side_mm": 3.9, "ie_increase_deg": 2.5},
+        "study": {
+            "optimiser": "scipy differential_evolution (seed 0)",
+            "bounds": {"priority_r": [0.5, 1.0]},
+            "ap_weight": 1.0,
+            "min_recovery_pct": None,
+            "score": 80.0,
+            "current_score": 70.0,
+            "evaluations": 66,
+            "seconds": 3.0,
+            "seed": 0,
+            "duration_s": 12.0,
+            "time_budget_s": 1.0,
+            "based_on_version": 1,
+            "software_version": "0.0",
+            "created_at": "2026-12-18T16:00:00Z",
+        },
+    }

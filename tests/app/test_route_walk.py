@@ -31,7 +31,14 @@ from app.main import create_app
 from app.schemas import ErrorBody
 from app.security import sha256_hex
 from app.services import accounts
-from tests.app.conftest import ORIGIN, PASSWORD, World, make_settings, populate
+from tests.app.conftest import (
+    ORIGIN,
+    PASSWORD,
+    World,
+    example_suggestion,
+    make_settings,
+    populate,
+)
 
 LAXITY = Path(__file__).resolve().parents[2] / "kneebrace" / "data" / "laxity"
 LAXITY_AP = (LAXITY / "acl_intact_ap.csv").read_bytes()
@@ -96,6 +103,7 @@ class Target:
     code: str
     sha256: str
     job_id: int
+    tuning_job_id: int
     session_id: str
     export: dict[str, Any]
 
@@ -107,6 +115,9 @@ def _json(body: Any) -> dict[str, Any]:
 def _csv(body: bytes) -> dict[str, Any]:
     return {"content": body, "headers": {"Content-Type": "text/csv"}}
 
+
+#: The smallest tuning study (its job runs in the background).
+QUICK_TUNING = {"time_budget_s": 0.1, "bounds": {"priority_r": [1.0, 1.0]}}
 
 #: A valid request for every non-public route: (path filled in, request options); ``etag`` is
 #: the target patient's current ETag.
@@ -175,6 +186,14 @@ PLAN: dict[tuple[str, str], Request] = {
         _json({"flexion_deg": 30.0, "duration_s": 0.2}),
     ),
     ("GET", "/api/simulations/{job_id}"): lambda t, e: (f"/api/simulations/{t.job_id}", {}),
+    ("GET", "/api/patients/{code}/tuning/{job_id}"): lambda t, e: (
+        f"/api/patients/{t.code}/tuning/{t.tuning_job_id}",
+        {},
+    ),
+    ("POST", "/api/patients/{code}/suggested/apply"): lambda t, e: (
+        f"/api/patients/{t.code}/suggested/apply",
+        {},
+    ),
     ("GET", "/api/dashboard/sessions"): lambda t, e: ("/api/dashboard/sessions", {}),
     ("GET", "/api/dashboard/sessions/{session_id}/faults"): lambda t, e: (
         f"/api/dashboard/sessions/{t.session_id}/faults",
@@ -194,6 +213,11 @@ PLAN: dict[tuple[str, str], Request] = {
     ("GET", "/viser/{path:path}"): lambda t, e: ("/viser/index.html", {}),
     (WS, "/viser"): lambda t, e: ("/viser", {}),
     (WS, "/viser/"): lambda t, e: ("/viser/", {}),
+    # a study last but for the archive: its result is refused on an archived patient
+    ("POST", "/api/patients/{code}/tuning"): lambda t, e: (
+        f"/api/patients/{t.code}/tuning",
+        _json(QUICK_TUNING),
+    ),
     # archive and unarchive last: an archived patient refuses the other writes (409)
     ("DELETE", "/api/patients/{code}"): lambda t, e: (f"/api/patients/{t.code}", {}),
     ("POST", "/api/patients/{code}/unarchive"): lambda t, e: (
@@ -314,8 +338,13 @@ class DashWorld:
 def _setup_clinic(world: World, clinic: str) -> Target:
     client, headers = world.client, world.key_headers(f"{clinic}:read-write")
     code = f"{clinic}-0001"
-    created = client.post("/api/patients", json={"code": code, "profile": {}}, headers=headers)
+    # every version holds a suggestion (to use); the study submitted here is refused when it
+    # ends, because the upload makes a newer version first (its job id is walked)
+    profile = {"suggested": example_suggestion(priority_r=0.9)}
+    created = client.post("/api/patients", json={"code": code, "profile": profile}, headers=headers)
     assert created.status_code == 201, created.text
+    tuning = client.post(f"/api/patients/{code}/tuning", json=QUICK_TUNING, headers=headers)
+    assert tuning.status_code == 202, tuning.text
     upload = client.put(
         f"/api/patients/{code}/laxity/intact/ap?file_name=lab.csv",
         content=LAXITY_AP,
@@ -333,6 +362,7 @@ def _setup_clinic(world: World, clinic: str) -> Target:
         code=code,
         sha256=upload.json()["sha256"],
         job_id=int(job.json()["job_id"]),
+        tuning_job_id=int(tuning.json()["job_id"]),
         session_id="",
         export=export,
     )

@@ -6,10 +6,9 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from app.schemas import ProfileData
 from kneebrace.profile import settings_from_profile, suggested_settings_from_profile
 from kneebrace.tuning import TUNED
-from tests.app.conftest import World
+from tests.app.conftest import World, example_suggestion
 
 WRITE = "A:read-write"
 #: A small study (the first generation and one more): enough to find better settings than the
@@ -130,28 +129,7 @@ def test_tuning_is_clinic_scoped_and_needs_write(sqlite_world: World) -> None:
 def test_profile_with_a_suggestion_round_trips(sqlite_world: World) -> None:
     """Export and import keep the suggested block as it was stored."""
     world, headers = sqlite_world, sqlite_world.key_headers(WRITE)
-    block = {
-        "settings": ProfileData().settings.model_dump() | {"priority_r": 0.9},
-        "expected_recovery": {"ap_pct": 80.0, "ie_pct": None},
-        "current_recovery": {"ap_pct": 70.0, "ie_pct": -1.0},
-        "laxity": {"ap_side_to_side_mm": 3.9, "ie_increase_deg": 2.5},
-        "study": {
-            "optimiser": "scipy differential_evolution (seed 0)",
-            "bounds": {"priority_r": [0.5, 1.0]},
-            "ap_weight": 1.0,
-            "min_recovery_pct": None,
-            "score": 80.0,
-            "current_score": 70.0,
-            "evaluations": 66,
-            "seconds": 3.0,
-            "seed": 0,
-            "duration_s": 12.0,
-            "time_budget_s": 1.0,
-            "based_on_version": 1,
-            "software_version": "0.0",
-            "created_at": "2026-12-18T16:00:00Z",
-        },
-    }
+    block = example_suggestion(priority_r=0.9)
     created = world.client.post(
         "/api/patients", json={"code": "P-0004", "profile": {"suggested": block}}, headers=headers
     )
