@@ -218,6 +218,7 @@ class SuggestedSettings(_Strict):
 
     settings: SettingsModel
     expected_recovery: Recovery
+    current_settings: SettingsModel = Field(description="the settings that were tuned")
     current_recovery: Recovery = Field(description="of the settings that were tuned")
     laxity: PatientLaxity
     study: TuningStudy

@@ -19,7 +19,8 @@ with ``REF = {"source": "default"} | {"source": "upload", "sha256": ..., "file_n
 
     {"settings": {... BraceSettings.to_dict() ...},
      "expected_recovery": {"ap_pct": ..., "ie_pct": ...},   # of the suggested settings
-     "current_recovery": {"ap_pct": ..., "ie_pct": ...},    # of the settings that were tuned
+     "current_settings": {...},                             # the settings that were tuned
+     "current_recovery": {"ap_pct": ..., "ie_pct": ...},    # and their recovery
      "laxity": {"ap_side_to_side_mm": ..., "ie_increase_deg": ...},
      "study": {"optimiser": ..., "bounds": {NAME: [LOW, HIGH]}, "ap_weight": ...,
                "min_recovery_pct": null | ..., "score": ..., "current_score": ...,

@@ -412,6 +412,7 @@ def suggestion_document(
     return {
         "settings": result.suggested.settings.to_dict(),
         "expected_recovery": recovery(result.suggested),
+        "current_settings": result.current.settings.to_dict(),
         "current_recovery": recovery(result.current),
         "laxity": {"ap_side_to_side_mm": float(laxity[0]), "ie_increase_deg": float(laxity[1])},
         "study": {

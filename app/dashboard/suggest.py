@@ -129,9 +129,9 @@ def _label(name: str) -> str:
     return f"{spec.label} [{spec.unit}]" if spec.unit else spec.label
 
 
-def suggestion_markdown(suggested: SuggestedSettings, tuned: dict[str, Any]) -> str:
+def suggestion_markdown(suggested: SuggestedSettings) -> str:
     """The suggestion beside the settings that were tuned, with both expected recoveries."""
-    new = suggested.settings.model_dump()
+    new, tuned = suggested.settings.model_dump(), suggested.current_settings.model_dump()
     study = suggested.study
     rows = [
         f"| | tuned (version {study.based_on_version}) | suggested |",
@@ -207,10 +207,18 @@ class SuggestPanel:
                 0.5,
                 hint="1 = only front-back recovery counts, 0 = only rotation (IE) recovery.",
             )
+            self.search_s = gui.add_slider(
+                "Search time [s]",
+                1.0,
+                60.0,
+                1.0,
+                60.0,
+                hint="How long to search; a longer search may find better settings.",
+            )
             self.find = gui.add_button(
                 "Find suggested settings",
                 hint="Search priority, learning gains and slew rate for this patient in the "
-                "background (about a minute); the result is saved as a suggestion (a new "
+                "background (for the search time); the result is saved as a suggestion (a new "
                 "version) and runs only when you use it.",
             )
             self.find.on_click(lambda _: self._start())
@@ -229,13 +237,12 @@ class SuggestPanel:
 
     def render(self, state: str | None = None) -> None:
         suggested = self._suggested()
-        tuned = self.session.context.profile.settings.model_dump()
         if state is not None:
             self.state.content = state
         elif suggested is None:
             self.state.content = "No suggestion yet."
         else:
-            self.state.content = suggestion_markdown(suggested, tuned)
+            self.state.content = suggestion_markdown(suggested)
         in_use = suggested is not None and all(
             self.session.settings_dict()[n] == getattr(suggested.settings, n) for n in TUNED
         )
@@ -249,7 +256,9 @@ class SuggestPanel:
     def _start(self) -> None:
         if self._poller is not None and self._poller.is_alive():
             return
-        request = TuningRequest(ap_weight=float(self.ap_weight.value))
+        request = TuningRequest(
+            ap_weight=float(self.ap_weight.value), time_budget_s=float(self.search_s.value)
+        )
         try:
             job = self.tab.start(request)
         except ServiceError as error:

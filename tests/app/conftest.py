@@ -143,6 +143,7 @@ def example_suggestion(*, priority_r: float) -> dict[str, Any]:
     return {
         "settings": ProfileData().settings.model_dump() | {"priority_r": priority_r},
         "expected_recovery": {"ap_pct": 80.0, "ie_pct": None},
+        "current_settings": ProfileData().settings.model_dump(),
         "current_recovery": {"ap_pct": 70.0, "ie_pct": -1.0},
         "laxity": {"ap_side_to_side_mm": 3.9, "ie_increase_deg": 2.5},
         "study": {

@@ -45,6 +45,7 @@ def test_tuning_job_stores_a_suggestion_that_can_be_used(sqlite_world: World) ->
     assert suggested == status["suggested"]
     v1 = world.client.get("/api/patients/P-0001/versions/1", headers=headers).json()
     assert v1["profile"] == created.json()["profile"]
+    assert suggested["current_settings"] == created.json()["profile"]["settings"]
     study = suggested["study"]
     assert study["based_on_version"] == 1 and study["ap_weight"] == 0.8
     assert study["bounds"]["priority_r"] == [0.8, 1.0]

@@ -9,13 +9,22 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from kneebrace import __version__
 from kneebrace.cli import main
+from kneebrace.cohort.position import (
+    DEFAULT_ARM,
+    cohort_position,
+    default_cohort_table,
+    plant_laxity,
+)
 from kneebrace.patient import Patient
+from kneebrace.profile import suggested_settings_from_profile
 from kneebrace.settings import BraceSettings
 from kneebrace.tuning import (
     TuningBounds,
     evaluate_settings,
     preference_score,
+    suggestion_document,
     tune_settings,
     tuning_case,
 )
@@ -110,3 +119,56 @@ def test_the_tune_command_places_the_patient_in_a_cohort(tmp_path, capsys) -> No
     ap = current["values"]["recovery_ap_pct"]
     assert current["percentiles"]["recovery_ap_pct"] == 10.0 * (np.floor(ap / 10.0) + 1)
     assert current["patients"] == 10
+
+
+def test_the_suggestion_document_states_its_study_and_refuses_an_infeasible_one(case) -> None:
+    bounds = TuningBounds({"priority_r": (1.0, 1.0), "slew_rate_n_per_s": (1280, 1280)})
+    result = tune_settings(PATIENT, case=case, bounds=bounds, generations=1, population=2)
+    options = {
+        "bounds": bounds,
+        "min_recovery_pct": None,
+        "seed": 0,
+        "duration_s": 12.0,
+        "time_budget_s": 60.0,
+        "laxity": plant_laxity(case.model.plant),
+        "based_on_version": 3,
+        "created_at": "2026-12-18T17:00:00+00:00",
+    }
+    block = suggestion_document(result, **options)
+    assert json.loads(json.dumps(block, allow_nan=False)) == block
+    assert (
+        suggested_settings_from_profile({"format_version": 2, "suggested": block})
+        == result.suggested.settings
+    )
+    assert block["current_settings"] == BraceSettings().to_dict()
+    assert block["expected_recovery"] == {
+        "ap_pct": result.suggested.recovery_ap_pct,
+        "ie_pct": result.suggested.recovery_ie_pct,
+    }
+    study = block["study"]
+    assert study["bounds"]["priority_r"] == [1.0, 1.0] and study["based_on_version"] == 3
+    assert study["software_version"] == __version__ and study["score"] == result.score
+    # a floor no setting reaches leaves nothing to suggest
+    floored = tune_settings(
+        PATIENT, case=case, bounds=bounds, generations=1, population=2, min_recovery_pct=99.0
+    )
+    with pytest.raises(ValueError, match="recover at least 99"):
+        suggestion_document(floored, **options | {"min_recovery_pct": 99.0})
+
+
+def test_the_packaged_default_cohort_places_the_built_in_knee_as_documented() -> None:
+    """docs/cohort.md: the cadaver knee (side-to-side 3.87 mm) is at the 17th percentile of the
+    default 1 000-patient cohort's side-to-side difference."""
+    table = default_cohort_table()
+    assert len(table) == 1000 and set(table["arm"]) == {DEFAULT_ARM}
+    ssd, ie_increase = plant_laxity(tuning_case(PATIENT).model.plant)
+    position = cohort_position(
+        table,
+        arm=DEFAULT_ARM,
+        ap_side_to_side_mm=ssd,
+        ie_increase_deg=ie_increase,
+        recovery_ap_pct=74.3,  # the cohort's median AP recovery at r = 1 (docs/cohort.md)
+        recovery_ie_pct=-1.1,
+    )
+    assert round(position.percentiles["ap_side_to_side_mm"]) == 17
+    assert 49 <= position.percentiles["recovery_ap_pct"] <= 51
