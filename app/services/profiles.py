@@ -566,6 +566,34 @@ class ProfileService:
                 "changes": diff_profiles(old, new),
             }
 
+    def _save_version(
+        self,
+        session: Session,
+        principal: Principal,
+        patient_code: str,
+        if_match: str | None,
+        data: dict[str, Any],
+        *,
+        comment: str,
+        action: str,
+        detail: str,
+    ) -> dict[str, Any]:
+        """A new version of ``data`` (ETag-checked), audited as ``action``; ``detail`` may name
+        the new ``{version}``."""
+        patient = self._bump(
+            session, principal, patient_code, if_match, new_data=data, comment=comment
+        )
+        audit.record(
+            session,
+            actor=principal.actor,
+            action=action,
+            outcome="ok",
+            clinic_id=principal.clinic_id,
+            target=f"patient:{patient_code}",
+            detail=detail.format(version=patient.head_version),
+        )
+        return self._out(session, patient, data)
+
     def restore_version(
         self, principal: Principal, patient_code: str, version: int, if_match: str | None
     ) -> dict[str, Any]:
@@ -573,24 +601,16 @@ class ProfileService:
         with self.db.write() as session:
             patient = self._patient(session, principal, patient_code)
             data = stored_document(self._version(session, patient, version).data)
-            patient = self._bump(
+            return self._save_version(
                 session,
                 principal,
                 patient_code,
                 if_match,
-                new_data=data,
+                data,
                 comment=f"restored version {version}",
-            )
-            audit.record(
-                session,
-                actor=principal.actor,
                 action="profile.restore",
-                outcome="ok",
-                clinic_id=principal.clinic_id,
-                target=f"patient:{patient_code}",
-                detail=f"from={version} version={patient.head_version}",
+                detail=f"from={version} version={{version}}",
             )
-            return self._out(session, patient, data)
 
     # --- suggested settings --------------------------------------------------------------
     def save_suggestion(
@@ -611,24 +631,16 @@ class ProfileService:
             data = self._current(session, patient) | {
                 "suggested": suggested.model_dump(mode="json")
             }
-            patient = self._bump(
+            return self._save_version(
                 session,
                 principal,
                 patient_code,
                 etag_for(patient.revision),
-                new_data=data,
+                data,
                 comment=f"suggested settings (tuned version {based_on})",
-            )
-            audit.record(
-                session,
-                actor=principal.actor,
                 action="profile.suggestion",
-                outcome="ok",
-                clinic_id=principal.clinic_id,
-                target=f"patient:{patient_code}",
-                detail=f"from={based_on} version={patient.head_version}",
+                detail=f"from={based_on} version={{version}}",
             )
-            return self._out(session, patient, data)
 
     def apply_suggestion(
         self, principal: Principal, patient_code: str, if_match: str | None
@@ -644,24 +656,16 @@ class ProfileService:
             if not suggested:
                 raise Conflict("the profile holds no suggested settings (start tuning first)")
             data = current | {"settings": dict(suggested["settings"])}
-            patient = self._bump(
+            return self._save_version(
                 session,
                 principal,
                 patient_code,
                 if_match,
-                new_data=data,
+                data,
                 comment="used the suggested settings",
-            )
-            audit.record(
-                session,
-                actor=principal.actor,
                 action="profile.use_suggestion",
-                outcome="ok",
-                clinic_id=principal.clinic_id,
-                target=f"patient:{patient_code}",
-                detail=f"version={patient.head_version}",
+                detail="version={version}",
             )
-            return self._out(session, patient, data)
 
     # --- uploads -------------------------------------------------------------------------
     def _store_blob(self, session: Session, clinic_id: int, kind: str, content: bytes) -> str:

@@ -67,6 +67,14 @@ def plant_laxity(plant: KneeBracePlant) -> tuple[float, float]:
     )
 
 
+def _arm_rows(table: pd.DataFrame, arm: str) -> pd.DataFrame:
+    rows = table[table["arm"] == arm]
+    if rows.empty:
+        known = ", ".join(dict.fromkeys(table["arm"].astype(str)))
+        raise ValueError(f"no cohort rows of arm {arm!r} (arms: {known})")
+    return rows
+
+
 def cohort_position(
     table: pd.DataFrame,
     *,
@@ -83,10 +91,7 @@ def cohort_position(
     ValueError
         If the table has no row of ``arm``.
     """
-    rows = table[table["arm"] == arm]
-    if rows.empty:
-        known = ", ".join(dict.fromkeys(table["arm"].astype(str)))
-        raise ValueError(f"no cohort rows of arm {arm!r} (arms: {known})")
+    rows = _arm_rows(table, arm)
     values = {
         "ap_side_to_side_mm": float(ap_side_to_side_mm),
         "ie_increase_deg": float(ie_increase_deg),
@@ -112,9 +117,7 @@ def write_position_table(results: pd.DataFrame, out: str | Path, *, arm: str) ->
     ValueError
         If the table has no row of ``arm``.
     """
-    rows = results[results["arm"] == arm]
-    if rows.empty:
-        raise ValueError(f"no cohort rows of arm {arm!r}")
+    rows = _arm_rows(results, arm)
     rows[["arm", *POSITION_MEASURES]].to_csv(out, index=False, float_format="%.4f")
     return len(rows)
 

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Path, Response
 from starlette.concurrency import run_in_threadpool
 
 from app.api.deps import CurrentPrincipal, IfMatch, ProfilesDep, TuningDep, WritePrincipal
-from app.api.routes.patients import CodePath
+from app.api.routes.patients import CodePath, _with_etag
 from app.schemas import PatientOut, TuningJobOut, TuningRequest
 
 router = APIRouter(prefix="/patients", tags=["tuning"])
@@ -45,6 +45,4 @@ def use_suggested_settings(
 ) -> dict[str, Any]:
     """Use the suggested settings: a new version whose settings are the profile's suggested
     ones (409 if it holds none). Needs ``If-Match`` (428 without, 412 if stale)."""
-    out = profiles.apply_suggestion(principal, code, if_match)
-    response.headers["ETag"] = str(out["etag"])
-    return out
+    return _with_etag(response, profiles.apply_suggestion(principal, code, if_match))
