@@ -29,6 +29,7 @@ from app.schemas import (
     ExportedFile,
     ProfileData,
     ProfileExport,
+    SuggestedSettings,
     UploadedFile,
     UploadedGait,
     missing_fields,
@@ -565,6 +566,34 @@ class ProfileService:
                 "changes": diff_profiles(old, new),
             }
 
+    def _save_version(
+        self,
+        session: Session,
+        principal: Principal,
+        patient_code: str,
+        if_match: str | None,
+        data: dict[str, Any],
+        *,
+        comment: str,
+        action: str,
+        detail: str,
+    ) -> dict[str, Any]:
+        """A new version of ``data`` (ETag-checked), audited as ``action``; ``detail`` may name
+        the new ``{version}``."""
+        patient = self._bump(
+            session, principal, patient_code, if_match, new_data=data, comment=comment
+        )
+        audit.record(
+            session,
+            actor=principal.actor,
+            action=action,
+            outcome="ok",
+            clinic_id=principal.clinic_id,
+            target=f"patient:{patient_code}",
+            detail=detail.format(version=patient.head_version),
+        )
+        return self._out(session, patient, data)
+
     def restore_version(
         self, principal: Principal, patient_code: str, version: int, if_match: str | None
     ) -> dict[str, Any]:
@@ -572,24 +601,71 @@ class ProfileService:
         with self.db.write() as session:
             patient = self._patient(session, principal, patient_code)
             data = stored_document(self._version(session, patient, version).data)
-            patient = self._bump(
+            return self._save_version(
                 session,
                 principal,
                 patient_code,
                 if_match,
-                new_data=data,
+                data,
                 comment=f"restored version {version}",
-            )
-            audit.record(
-                session,
-                actor=principal.actor,
                 action="profile.restore",
-                outcome="ok",
-                clinic_id=principal.clinic_id,
-                target=f"patient:{patient_code}",
-                detail=f"from={version} version={patient.head_version}",
+                detail=f"from={version} version={{version}}",
             )
-            return self._out(session, patient, data)
+
+    # --- suggested settings --------------------------------------------------------------
+    def save_suggestion(
+        self, principal: Principal, patient_code: str, block: Mapping[str, Any]
+    ) -> dict[str, Any]:
+        """Store a tuning study's suggestion (``kneebrace.profile``, ``suggested``) as a new
+        version: the tuned version with the block added, only if it is still the current one
+        (409 otherwise: the suggestion was made for settings or data that changed)."""
+        suggested = SuggestedSettings.model_validate(block)
+        based_on = suggested.study.based_on_version
+        with self.db.write() as session:
+            patient = self._patient(session, principal, patient_code)
+            if patient.head_version != based_on:
+                raise Conflict(
+                    f"the profile changed while tuning ran (version {based_on} was tuned, "
+                    f"version {patient.head_version} is current); start tuning again"
+                )
+            data = self._current(session, patient) | {
+                "suggested": suggested.model_dump(mode="json")
+            }
+            return self._save_version(
+                session,
+                principal,
+                patient_code,
+                etag_for(patient.revision),
+                data,
+                comment=f"suggested settings (tuned version {based_on})",
+                action="profile.suggestion",
+                detail=f"from={based_on} version={{version}}",
+            )
+
+    def apply_suggestion(
+        self, principal: Principal, patient_code: str, if_match: str | None
+    ) -> dict[str, Any]:
+        """Use the suggested settings: a new version whose ``settings`` are the suggestion's
+        (409 if the profile holds none)."""
+        parse_if_match(if_match)
+        self._require_write(principal)
+        with self.db.write() as session:
+            patient = self._patient(session, principal, patient_code)
+            current = self._current(session, patient)
+            suggested = current.get("suggested")
+            if not suggested:
+                raise Conflict("the profile holds no suggested settings (start tuning first)")
+            data = current | {"settings": dict(suggested["settings"])}
+            return self._save_version(
+                session,
+                principal,
+                patient_code,
+                if_match,
+                data,
+                comment="used the suggested settings",
+                action="profile.use_suggestion",
+                detail="version={version}",
+            )
 
     # --- uploads -------------------------------------------------------------------------
     def _store_blob(self, session: Session, clinic_id: int, kind: str, content: bytes) -> str:
