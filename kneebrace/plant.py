@@ -462,8 +462,13 @@ class KneeBracePlant:
         ie_torque_nmm: ArrayLike,
         f_medial_n: ArrayLike,
         f_lateral_n: ArrayLike,
+        *,
+        max_iterations: int | None = None,
     ) -> tuple[Array, Array]:
-        """Only the braced knee: ``(ap_displacement_mm, ie_rotation_deg)``, vectorized."""
+        """Only the braced knee: ``(ap_displacement_mm, ie_rotation_deg)``, vectorized.
+
+        ``max_iterations``: Newton iterations allowed (default :attr:`max_iterations`); a sweep
+        far beyond the PAMs' range, started from the unbraced pose, may need more."""
         flexion, ap_force, ie_torque, medial, lateral = np.broadcast_arrays(
             *(
                 np.asarray(v, dtype=float)
@@ -473,7 +478,7 @@ class KneeBracePlant:
         x0 = self._deficient.evaluate("ap", ap_force, flexion)[0]
         phi0 = self._deficient.evaluate("ie", ie_torque, flexion)[0]
         ap, ie, _, _, _ = self._solve_braced(
-            flexion, ap_force, ie_torque, medial, lateral, x0, phi0
+            flexion, ap_force, ie_torque, medial, lateral, x0, phi0, max_iterations
         )
         return ap, ie
 
@@ -486,6 +491,7 @@ class KneeBracePlant:
         lateral: Array,
         x: Array,
         phi: Array,
+        max_iterations: int | None = None,
     ) -> tuple[Array, Array, Array, Array, npt.NDArray[np.bool_]]:
         # Newton on r(x, phi) = (x - X(F_ext + F_b), phi - PHI(T_ext + T_b)); the Jacobian from
         # the laxity compliances and the brace's analytic pose derivatives. Converged samples
@@ -499,7 +505,8 @@ class KneeBracePlant:
         flat = [a.ravel() for a in (flexion, ap_force, ie_torque, medial, lateral)]
         xf, phif = x.ravel(), phi.ravel()
         bap, bie, outf = brace_ap.ravel(), brace_ie.ravel(), outside.ravel()
-        for _ in range(self.max_iterations):
+        iterations = self.max_iterations if max_iterations is None else max_iterations
+        for _ in range(iterations):
             th, f_ext, t_ext, fm, fl = (a[active] for a in flat)
             xa, pa = xf[active], phif[active]
             d = self.brace.loads_with_derivatives(th, xa, pa, fm, fl)
@@ -524,6 +531,4 @@ class KneeBracePlant:
             xf[idx] = xa[keep] - ((j22 * r1 - j12 * r2) / det)[keep]
             phif[idx] = pa[keep] - ((-j21 * r1 + j11 * r2) / det)[keep]
             active = idx
-        raise RuntimeError(
-            f"braced-knee equilibrium did not converge in {self.max_iterations} iterations"
-        )
+        raise RuntimeError(f"braced-knee equilibrium did not converge in {iterations} iterations")

@@ -229,3 +229,14 @@ def test_the_cohort_command_writes_the_study(tmp_path, capsys) -> None:
         assert (out / name).stat().st_size > 0
     pd.testing.assert_frame_equal(read_cohort_csv(out / "cohort.csv"), draw_cohort(2, seed=0))
     assert "2 patients" in capsys.readouterr().out
+
+
+def test_the_laxest_knees_of_the_default_cohort_are_identified() -> None:
+    """Rows 3, 140, 147, 313, 417 and 717 of the default cohort need more Newton iterations in
+    the inverse-plant sweep (up to 240 N a PAM) than a live sample's 30."""
+    from kneebrace.cohort.virtual import virtual_loop_model
+
+    cohort = draw_cohort(1000, seed=0)
+    for i in (3, 140, 147, 313, 417, 717):
+        model = virtual_loop_model(cohort.iloc[i])
+        assert np.all(np.isfinite(model.tables.ap_displacement_mm))
