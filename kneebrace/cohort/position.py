@@ -39,8 +39,8 @@ __all__ = [
 #: The measures placed, columns of the study table.
 POSITION_MEASURES = ("ap_side_to_side_mm", "ie_increase_deg", "recovery_ap_pct", "recovery_ie_pct")
 
-#: The default cohort's arm that is shipped: the thesis controller at the default settings.
-DEFAULT_ARM: Final = "thesis priority=1"
+#: The default cohort's arm that is shipped: the default controller at the default settings.
+DEFAULT_ARM: Final = "phase_learning"
 #: Package data: the default cohort's measures (:func:`write_position_table`).
 _DEFAULT_TABLE: Final = "default_cohort_position.csv"
 

@@ -167,8 +167,8 @@ def test_the_packaged_default_cohort_places_the_built_in_knee_as_documented() ->
         arm=DEFAULT_ARM,
         ap_side_to_side_mm=ssd,
         ie_increase_deg=ie_increase,
-        recovery_ap_pct=74.3,  # the cohort's median AP recovery at r = 1 (docs/cohort.md)
-        recovery_ie_pct=-1.1,
+        recovery_ap_pct=92.57,  # the cohort's median AP recovery at the defaults (docs/cohort.md)
+        recovery_ie_pct=-0.49,
     )
     assert round(position.percentiles["ap_side_to_side_mm"]) == 17
     assert 49 <= position.percentiles["recovery_ap_pct"] <= 51
