@@ -60,7 +60,8 @@ def recovery_distribution_figure(table: pd.DataFrame) -> Figure:
         ax.set_xticks(positions, arms, rotation=20)
         ax.axhline(0.0, color="0.5", linewidth=0.8, linestyle="--")
         ax.set_ylabel(label)
-    figure.suptitle(f"Recovery over the last 2 complete strides, {table['patient_id'].nunique()} patients")
+    patients = table["patient_id"].nunique()
+    figure.suptitle(f"Recovery over the last 2 complete strides, {patients} patients")
     return figure
 
 
