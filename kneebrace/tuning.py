@@ -3,8 +3,9 @@ bounds and AP/IE preference, as a suggestion.
 
 The search varies r, the two learning gains and the slew rate (:data:`TUNED`); every other
 setting (controller, f_max, inverse plant, anti-windup, soft limits) is the patient's current one.
-A candidate is scored by its Eq. 5.1 recovery over the final 2 s of a 12 s walk of the patient
-(the same run as :func:`kneebrace.simulation.simulate_patient`, on the compiled kernel):
+A candidate is scored by its Eq. 5.1 recovery over the last 2 complete strides of a 12 s walk of
+the patient (the same run and window as :func:`kneebrace.simulation.simulate_patient`, on the
+compiled kernel):
 ``score = w * AP + (1 - w) * IE`` with the clinician's AP weight ``w``. The safety limits are the
 supervisor's (force limit and slew are enforced on every sample); a candidate whose supervisor
 latches a fault or whose plant solve fails is infeasible, and so is one below the clinician's
@@ -32,6 +33,7 @@ import numpy as np
 from scipy.optimize import differential_evolution
 
 from kneebrace.cohort.runs import run_isolated
+from kneebrace.cohort.study import scoring_slice
 from kneebrace.kernel import LoopModel
 from kneebrace.loop import identify_patient_inverse_plant, patient_plant, run_config
 from kneebrace.metrics import _recovery_from_means  # Eq. 5.1 from two mean absolute errors
@@ -54,7 +56,8 @@ __all__ = [
 
 #: The settings the tuner searches.
 TUNED: Final = ("priority_r", "gamma_ap_n_per_mm", "gamma_ie_n_per_deg", "slew_rate_n_per_s")
-#: Recovery is scored over the final window of the walk, s.
+#: The shortest walk, s (candidates are scored over the walk's last 2 complete strides, as a
+#: run's ``last_window``: :func:`kneebrace.cohort.study.scoring_slice`).
 WINDOW_S: Final = 2.0
 #: Score of an infeasible candidate (below any feasible one: recovery is <= 100 %).
 _INFEASIBLE: Final = -1.0e6
@@ -96,7 +99,8 @@ class TuningCase:
     inputs: dict[str, np.ndarray]
     """The walk's loop inputs, ``[1, L]`` (every candidate runs the same walk)."""
     deficient_mae: tuple[float, float]
-    """Unbraced injured-vs-healthy mean absolute error over the final window, mm and deg."""
+    """Unbraced injured-vs-healthy mean absolute error over the last 2 complete strides, mm and
+    deg."""
     period_samples: int
     n_samples: int
     window_samples: int
@@ -119,10 +123,13 @@ def tuning_case(patient: Patient, *, duration_s: float = 12.0) -> TuningCase:
     flex, ap, ie = (
         np.asarray(a, dtype=float) for a in (gait.flexion_deg, gait.ap_force_n, gait.ie_torque_nmm)
     )
+    # Scored over the last 2 complete strides, as a run's last_window: the walk stops where the
+    # last complete stride ends (the loop is causal: the strides before are the run's own).
+    tail = scoring_slice(gait.stride_indices(), flex.size)
+    n = int(tail.stop)
+    window = n - int(tail.start)
+    flex, ap, ie = flex[:n], ap[:n], ie[:n]
     intact_ap, intact_ie, deficient_ap, deficient_ie = plant.solve_unbraced(flex, ap, ie)
-    n = flex.size
-    window = int(round(WINDOW_S * gait.rate_hz))
-    tail = slice(n - window, n)
     return TuningCase(
         model=LoopModel(
             plant=plant, geometry=geometry, tables=identify_patient_inverse_plant(plant)
@@ -151,7 +158,7 @@ class Evaluation:
 
     settings: BraceSettings
     recovery_ap_pct: float
-    """Eq. 5.1 over the final window, % (NaN if the run failed)."""
+    """Eq. 5.1 over the last 2 complete strides, % (NaN if the run failed)."""
     recovery_ie_pct: float
     fault: str
     """Supervisor fault latched at the end, or ''."""

@@ -172,3 +172,15 @@ def test_the_packaged_default_cohort_places_the_built_in_knee_as_documented() ->
     )
     assert round(position.percentiles["ap_side_to_side_mm"]) == 17
     assert 49 <= position.percentiles["recovery_ap_pct"] <= 51
+
+
+def test_a_candidate_scores_as_the_patients_run_reports() -> None:
+    """The tuner's recovery of a candidate is the run summary's last window (2 strides)."""
+    from kneebrace.simulation import simulate_patient
+    from kneebrace.tuning import evaluate_settings
+
+    settings = BraceSettings(priority_r=0.5, controller="thesis")
+    (evaluation,) = evaluate_settings(tuning_case(PATIENT), [settings])
+    window = simulate_patient(PATIENT, settings, duration_s=12.0, with_oracle=False).summary
+    assert evaluation.recovery_ap_pct == pytest.approx(window.last_window.recovery_ap_pct, abs=1e-9)
+    assert evaluation.recovery_ie_pct == pytest.approx(window.last_window.recovery_ie_pct, abs=1e-9)
