@@ -49,6 +49,7 @@ __all__ = [
     "SoftLimitRow",
     "SwitchSpec",
     "number_specs",
+    "reads_setting",
     "soft_limits_from_rows",
     "soft_limits_to_rows",
     "switch_specs",
@@ -91,6 +92,8 @@ class NumberSpec:
     advanced:
         True for an engineering setting (the dashboard's "Advanced (engineering)" folder,
         closed by default).
+    controller:
+        The controller kind that alone reads the setting (None: all do).
     """
 
     label: str
@@ -102,6 +105,7 @@ class NumberSpec:
     cli_flag: str
     hint: str = field(default="", kw_only=True)
     advanced: bool = field(default=False, kw_only=True)
+    controller: str | None = field(default=None, kw_only=True)
 
     def check(self, name: str, value: object) -> float:
         """``value`` as a float if it is a finite real number within the range, else ValueError."""
@@ -272,6 +276,7 @@ class BraceSettings:
             "1 - exp(-3 x speed) of a correction is learned per stride, decaying after 3 strides "
             "to 15 % of it; 0 = it does not learn). The thesis controller ignores it.",
             cli_flag="--learning-speed",
+            controller="phase_learning",
             hint="How quickly the brace adapts its pull to the patient's steps: faster finds "
             "the right pull in fewer steps, slower is calmer when the sensors are noisy "
             "(0 = it does not learn).",
@@ -288,6 +293,7 @@ class BraceSettings:
             doc="Thesis controller: Arimoto learning gain of the AP ILC (thesis Eq. 4.3; "
             "default 4, Sec. 5.2).",
             cli_flag="--gamma-ap",
+            controller="thesis",
             hint="How much the brace corrects its forward-shift pull after each step (0 = it "
             "does not learn).",
             advanced=True,
@@ -304,6 +310,7 @@ class BraceSettings:
             doc="Thesis controller: Arimoto learning gain of the IE ILC (thesis Eq. 4.3; "
             "default 1, oscillatory above about 2, Sec. 5.2).",
             cli_flag="--gamma-ie",
+            controller="thesis",
             hint="How much the brace corrects its twisting pull after each step; above about 2 "
             "the rotation can start to swing.",
             advanced=True,
@@ -428,6 +435,16 @@ def number_specs() -> dict[str, NumberSpec]:
         for f in dataclasses.fields(BraceSettings)
         if "spec" in f.metadata
     }
+
+
+def reads_setting(controller: str, name: str) -> bool:
+    """True if the controller kind ``controller`` reads the numeric setting ``name``.
+
+    >>> reads_setting("thesis", "gamma_ap_n_per_mm"), reads_setting("thesis", "learning_speed")
+    (True, False)
+    """
+    only = number_specs()[name].controller
+    return only is None or only == controller
 
 
 def switch_specs() -> dict[str, SwitchSpec]:

@@ -1,7 +1,9 @@
 """Per-patient tuning: the settings that recover a patient's knee best, within a clinician's
 bounds and AP/IE preference, as a suggestion.
 
-The search varies r, the two learning gains and the slew rate (:data:`TUNED`); every other
+The search varies r, the learning gains the patient's controller reads (the phase-learning
+controller's learning speed, or the thesis controller's two ILC gains;
+:func:`kneebrace.settings.reads_setting`) and the slew rate (:data:`TUNED`); every other
 setting (controller, f_max, inverse plant, anti-windup, soft limits) is the patient's current one.
 A candidate is scored by its Eq. 5.1 recovery over the last 2 complete strides of a 12 s walk of
 the patient (the same run and window as :func:`kneebrace.simulation.simulate_patient`, on the
@@ -38,7 +40,7 @@ from kneebrace.kernel import LoopModel
 from kneebrace.loop import identify_patient_inverse_plant, patient_plant, run_config
 from kneebrace.metrics import _recovery_from_means  # Eq. 5.1 from two mean absolute errors
 from kneebrace.patient import Patient
-from kneebrace.settings import BraceSettings, number_specs
+from kneebrace.settings import BraceSettings, number_specs, reads_setting
 from kneebrace.version import __version__
 
 __all__ = [
@@ -55,7 +57,13 @@ __all__ = [
 ]
 
 #: The settings the tuner searches.
-TUNED: Final = ("priority_r", "gamma_ap_n_per_mm", "gamma_ie_n_per_deg", "slew_rate_n_per_s")
+TUNED: Final = (
+    "priority_r",
+    "learning_speed",
+    "gamma_ap_n_per_mm",
+    "gamma_ie_n_per_deg",
+    "slew_rate_n_per_s",
+)
 #: The shortest walk, s (candidates are scored over the walk's last 2 complete strides, as a
 #: run's ``last_window``: :func:`kneebrace.cohort.study.scoring_slice`).
 WINDOW_S: Final = 2.0
@@ -317,7 +325,12 @@ def tune_settings(
     bounds = bounds or TuningBounds()
     preference_score(0.0, 0.0, ap_weight)  # validates the weight
     case = case or tuning_case(patient, duration_s=duration_s)
-    free = [n for n, (lo, hi) in bounds.ranges.items() if hi > lo]
+    # only what the patient's controller reads (the others keep their current values)
+    free = [
+        n
+        for n, (lo, hi) in bounds.ranges.items()
+        if hi > lo and reads_setting(current.controller, n)
+    ]
     fixed = {n: lo for n, (lo, hi) in bounds.ranges.items() if hi == lo}
     base = current.replace(**fixed)
     count = 0

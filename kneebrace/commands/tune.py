@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"clinician bound of one tuned setting ({', '.join(TUNED)}); repeatable",
     )
     parser.add_argument(
-        "--min-recovery", type=float, default=None, help="floor on each DoF's recovery, %%"
+        "--min-recovery", type=float, default=None, help="floor on each DoF's recovery, %"
     )
     parser.add_argument("--seed", type=int, default=0, help="optimiser seed (default 0)")
     parser.add_argument(

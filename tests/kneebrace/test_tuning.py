@@ -21,6 +21,7 @@ from kneebrace.patient import Patient
 from kneebrace.profile import suggested_settings_from_profile
 from kneebrace.settings import BraceSettings
 from kneebrace.tuning import (
+    TUNED,
     TuningBounds,
     evaluate_settings,
     preference_score,
@@ -184,3 +185,18 @@ def test_a_candidate_scores_as_the_patients_run_reports() -> None:
     window = simulate_patient(PATIENT, settings, duration_s=12.0, with_oracle=False).summary
     assert evaluation.recovery_ap_pct == pytest.approx(window.last_window.recovery_ap_pct, abs=1e-9)
     assert evaluation.recovery_ie_pct == pytest.approx(window.last_window.recovery_ie_pct, abs=1e-9)
+
+
+@pytest.mark.parametrize("controller", ["phase_learning", "thesis"])
+def test_only_what_the_controller_reads_is_tuned(controller: str) -> None:
+    """The phase-learning controller reads the learning speed, the thesis controller the two
+    ILC gains (kneebrace.settings.reads_setting): the others keep their current values."""
+    from kneebrace.settings import reads_setting
+
+    current = BraceSettings(controller=controller)  # type: ignore[arg-type]
+    result = tune_settings(PATIENT, current=current, time_budget_s=3.0)
+    for name in TUNED:
+        if not reads_setting(controller, name):
+            assert getattr(result.suggested.settings, name) == getattr(current, name)
+    assert not reads_setting("thesis", "learning_speed")
+    assert not reads_setting("phase_learning", "gamma_ap_n_per_mm")
