@@ -167,7 +167,7 @@ def cohort_markdown(
     laxity_at = at(math.nan, math.nan)
     lines = [
         f"**Where the patient sits** among the {patients} patients of the default virtual "
-        "cohort (thesis controller, default settings; percentile = % of them at or below):",
+        "cohort (the default controller and settings; percentile = % of them at or below):",
         f"- injury: front-back side-to-side difference {laxity[0]:.1f} mm, "
         f"percentile {laxity_at['ap_side_to_side_mm']:.0f}; rotation increase "
         f"{laxity[1]:.1f} deg, percentile {laxity_at['ie_increase_deg']:.0f}",
