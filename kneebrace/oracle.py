@@ -45,6 +45,7 @@ import scipy.sparse as sp
 from scipy.optimize import linprog
 
 from kneebrace.conventions import PAM_MAX_FORCE_N
+from kneebrace.plant import OFFLINE_NEWTON_ITERATIONS
 
 __all__ = [
     "WEIGHT_FLOOR",
@@ -135,7 +136,12 @@ class _Conditions:
         """Braced-minus-reference AP (mm) and IE (deg) errors for forces ``f`` (k, 2)."""
         sel = slice(None) if at is None else at
         ap, ie = self._plant.solve_braced(
-            self.flexion[sel], self.ap_force[sel], self.ie_torque[sel], f[:, 0], f[:, 1]
+            self.flexion[sel],
+            self.ap_force[sel],
+            self.ie_torque[sel],
+            f[:, 0],
+            f[:, 1],
+            max_iterations=OFFLINE_NEWTON_ITERATIONS,
         )
         return np.asarray(ap) - self.ref_ap[sel], np.asarray(ie) - self.ref_ie[sel]
 

@@ -58,6 +58,7 @@ from kneebrace.errors import OperatingRangeError
 from kneebrace.extrapolation import LoadRange, outside_load_range
 
 __all__ = [
+    "OFFLINE_NEWTON_ITERATIONS",
     "BraceModel",
     "KneeBracePlant",
     "LaxityModel",
@@ -332,6 +333,14 @@ _HARD_LIMIT_REASON = (
     "the knee model's hard limit (twice the thesis's +-400 N / +-12 500 N*mm): beyond it the "
     "extrapolated knee stops being meaningful"
 )
+
+
+#: Newton iterations an offline solve may take (the inverse-plant sweep, the bounds): started
+#: from the unbraced pose, far from the solution (up to 240 N a PAM in the fine sweep, 80 N with
+#: gait loads in a bound's multi-start) a lax knee needs more than a live sample's 30. Measured:
+#: 6 of the default cohort's 1000 virtual knees (``kneebrace.cohort``) need more than 30 in the
+#: sweep; all converge within 200.
+OFFLINE_NEWTON_ITERATIONS = 200
 
 
 class KneeBracePlant:

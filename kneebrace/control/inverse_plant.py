@@ -55,6 +55,7 @@ import numpy as np
 import numpy.typing as npt
 
 from kneebrace.conventions import PAM_MAX_FORCE_N
+from kneebrace.plant import OFFLINE_NEWTON_ITERATIONS
 
 __all__ = [
     "BETWEEN_ANGLES",
@@ -83,11 +84,6 @@ FINE_FLEXION_GRID_DEG = tuple(float(a) for a in range(91))
 #: The default AP sweep's extension beyond the PAM range, N of AP component (3 f_max: a push
 #: of about 280 N anteriorly, :func:`identify_inverse_plant`).
 FINE_AP_EXTENSION_N = 3.0 * PAM_MAX_FORCE_N
-#: Newton iterations the AP sweep may take: started from the unbraced pose, up to 240 N per PAM
-#: (the fine sweep's extension) on a lax knee needs more than a live sample's 30 (measured: 6 of
-#: the 1000 virtual knees of the default cohort, ``kneebrace.cohort``, need more than 30, all
-#: converge within 200).
-SWEEP_NEWTON_ITERATIONS = 200
 
 #: Beyond the swept displacements: continue ``"linear"`` ly with the end slopes (both variants),
 #: or ``"hold"`` the end values (an option: Eq. 4.1 then does nothing where reference and
@@ -356,7 +352,7 @@ def identify_inverse_plant(
         ap_component = np.concatenate([ap_component, beyond])
     theta_ap = np.repeat(angles, ap_component.size)
     a = np.tile(ap_component, len(angles))
-    x, _ = plant.solve_braced(theta_ap, 0.0, 0.0, a, a, max_iterations=SWEEP_NEWTON_ITERATIONS)
+    x, _ = plant.solve_braced(theta_ap, 0.0, 0.0, a, a, max_iterations=OFFLINE_NEWTON_ITERATIONS)
     x = x.reshape(len(angles), ap_component.size)
     if extend_to_n is not None:
         x_push = _anterior_extension(plant, angles, push)
@@ -370,7 +366,7 @@ def identify_inverse_plant(
         0.0,
         np.maximum(m, 0.0),
         np.maximum(-m, 0.0),
-        max_iterations=SWEEP_NEWTON_ITERATIONS,
+        max_iterations=OFFLINE_NEWTON_ITERATIONS,
     )
     phi = phi.reshape(len(angles), ie_component.size)
     if np.any(np.diff(x, axis=1) >= 0):
@@ -405,7 +401,7 @@ def _anterior_extension(plant, angles: Array, push: Array) -> Array:
             zero,
             zero,
             zero,
-            max_iterations=SWEEP_NEWTON_ITERATIONS,
+            max_iterations=OFFLINE_NEWTON_ITERATIONS,
         )
     return np.asarray(x, dtype=float).reshape(angles.size, push.size)
 
