@@ -132,11 +132,6 @@ class RunConditions:
     def noisy(self) -> bool:
         return any(getattr(self, name) > 0 for name in MAX_NOISE)
 
-    @property
-    def nominal(self) -> bool:
-        """True for the nominal run (no departure at all)."""
-        return self == RunConditions(seed=self.seed)
-
     @staticmethod
     def options() -> list[tuple[str, str, Any, str]]:
         """``(field, cli_flag, default, doc)`` of every condition (the CLI's flags)."""
